@@ -1,0 +1,426 @@
+"""N simulated worlds of DQ-Bench: the B1 + Z1 robot, a platform, one YCB object, terrain (Newton + MuJoCo-Warp).
+
+The :class:`World` owns the Newton model, the ``SolverMuJoCo`` solver, every buffer and the captured control step.
+One control step is ``substeps`` physics steps of ``dt`` (default 4 x 5 ms = 20 ms, 50 Hz); each physics step first
+applies the platform's PD wrench. The whole control step (wrench, solver, state gather) is recorded once as a Warp
+graph and replayed (CPU graph capture, Warp 1.19), which removes most of the host overhead of eager mujoco_warp.
+
+Layout: world ``w`` owns bodies ``[w * B, (w + 1) * B)``, coordinates ``[w * C, (w + 1) * C)`` and dofs
+``[w * D, (w + 1) * D)``: first the robot (free base, 19 revolute joints), then the platform (free), then the object
+(free). Joint order inside the robot is Newton's (depth-first), not the authoring order: use :attr:`World.joint_index`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import warp as wp
+
+from dqwarp import b1z1_constants as rc
+from dqwarp.kernels import world as kw
+from dqwarp.terrain import TerrainConfig, make_terrain_cfg
+
+__all__ = ["World", "WorldConfig", "make_world_cfg"]
+
+_VALID_DEVICES_HINT = "'cpu' or 'cuda' / 'cuda:N' (when a CUDA device is present)"
+
+
+@dataclass(frozen=True, kw_only=True)
+class WorldConfig:
+    """Configuration of :class:`World`. Units: m, kg, s, rad."""
+
+    num_worlds: int = 16
+    """Number of parallel worlds."""
+    device: str = "cpu"
+    """Warp device: ``"cpu"`` (default) or a CUDA device."""
+    seed: int = 0
+    """Seed of object assignment, terrain and resets."""
+    dt: float = 0.005
+    """Physics step [s]."""
+    substeps: int = 4
+    """Physics steps per control step (must be even: the captured graph swaps the two states)."""
+    objects: tuple[str, ...] | str = "seen"
+    """YCB ids, or a split name (``"seen"``, ``"unseen"``, ``"all"``); assigned to worlds by a seeded permutation."""
+    terrain: TerrainConfig = field(default_factory=make_terrain_cfg)
+    """Terrain of every world."""
+    leg_kp: float | None = None
+    """Leg PD stiffness [N m/rad]; ``None`` = the spec (80, the original's value, meant for a policy that adds
+    offsets: pure PD at 80 squats to about 0.28 m)."""
+    leg_kd: float | None = None
+    """Leg PD damping [N m s/rad]; ``None`` = the spec (2)."""
+    base_height: float = 0.58
+    """Initial trunk height above the terrain [m] (default pose: feet about 1-3 cm above ground)."""
+    platform_size: tuple[float, float, float] = (0.2, 0.2, 0.1)
+    """Platform box extents [m]."""
+    platform_mass: float = 5.0
+    """Platform mass [kg]."""
+    platform_pos: tuple[float, float, float] = (2.0, 0.0, 0.4)
+    """Platform centre relative to the robot's start [m] (z: above the terrain)."""
+    platform_gains: tuple[float, float, float, float] = (4000.0, 300.0, 200.0, 20.0)
+    """Platform PD wrench gains: (kp_lin [N/m], kd_lin [N s/m], kp_ang [N m/rad], kd_ang [N m s/rad])."""
+    platform_max_force: float = 800.0
+    """Bound on the platform's PD force [N]."""
+    friction: float = 1.0
+    """Coulomb friction of robot, platform and object shapes."""
+    contact_gap: float = 0.01
+    """Contact detection gap [m] (Newton's default 0.1 creates many useless far contacts)."""
+    nconmax: int = 64
+    """Contacts per world."""
+    njmax: int = 320
+    """Constraint rows per world."""
+    solver_iterations: int = 50
+    """MuJoCo Newton-solver iterations."""
+    ls_iterations: int = 10
+    """MuJoCo line-search iterations."""
+    capture: bool = True
+    """Record the control step as a Warp graph and replay it (else: eager launches)."""
+
+
+def make_world_cfg(**overrides) -> WorldConfig:
+    """The default world configuration, with keyword overrides (validated)."""
+    return dataclasses.replace(WorldConfig(), **overrides)
+
+
+def _validate(cfg: WorldConfig) -> None:
+    if cfg.num_worlds < 1:
+        raise ValueError(f"num_worlds must be >= 1, got {cfg.num_worlds}")
+    if cfg.substeps < 2 or cfg.substeps % 2:
+        raise ValueError(f"substeps must be even and >= 2, got {cfg.substeps}")
+    if cfg.dt <= 0:
+        raise ValueError(f"dt must be positive, got {cfg.dt}")
+    dev = str(cfg.device)
+    if dev != "cpu" and not dev.startswith("cuda"):
+        raise ValueError(f"unknown device {dev!r}: valid are {_VALID_DEVICES_HINT}")
+    if dev.startswith("cuda") and not wp.is_cuda_available():
+        raise ValueError(f"device {dev!r} requested but no CUDA device is available; valid here: 'cpu'")
+
+
+def _object_assignment(cfg: WorldConfig):
+    from dqwarp.objects import get_object, select_objects
+
+    if isinstance(cfg.objects, str):
+        specs = select_objects(cfg.objects)
+    else:
+        if not cfg.objects:
+            raise ValueError("objects must name at least one YCB id")
+        specs = [get_object(o) for o in cfg.objects]
+    rng = np.random.default_rng(cfg.seed)
+    order = rng.permutation(len(specs))
+    return [specs[order[w % len(specs)]] for w in range(cfg.num_worlds)]
+
+
+class World:
+    """N worlds of robot + platform + object on terrain, stepped by Newton's SolverMuJoCo.
+
+    Torch views (zero-copy, made once, valid for the life of the world; shapes with N = ``num_worlds``):
+
+    * ``root_pose`` (N, 7): trunk position [m] and quaternion (x, y, z, w), world frame.
+    * ``root_vel`` (N, 6): trunk linear [m/s] and angular [rad/s] velocity (Newton free-joint convention).
+    * ``dof_pos`` / ``dof_vel`` (N, 19): robot joint positions [rad] / velocities [rad/s], Newton order.
+    * ``joint_target`` (N, 19): PD position targets [rad], Newton order (writes reach the solver).
+    * ``ee_pose`` (N, 7): end-effector point and link06 orientation (x, y, z, w).
+    * ``platform_pose`` / ``object_pose`` (N, 7): poses of the platform and object bodies.
+    * ``nonfinite`` (N,) bool: worlds whose state turned non-finite in the last step.
+
+    Args:
+        cfg: configuration.
+    """
+
+    def __init__(self, cfg: WorldConfig):
+        import newton
+        import torch
+
+        _validate(cfg)
+        self.cfg = cfg
+        self.device = wp.get_device(cfg.device)
+        self.num_worlds = n = cfg.num_worlds
+        spec = rc.robot_spec()
+        if not rc.ROBOT_USD.is_file():
+            raise FileNotFoundError(f"robot asset not found: {rc.ROBOT_USD} (build it with tools/build_robot_usd.py)")
+        self.objects = _object_assignment(cfg)
+
+        robot = newton.ModelBuilder()
+        robot.rigid_gap = cfg.contact_gap
+        robot.default_shape_cfg.mu = cfg.friction
+        newton.solvers.SolverMuJoCo.register_custom_attributes(robot)
+        try:
+            robot.add_usd(str(rc.ROBOT_USD), enable_self_collisions=False)
+        except Exception as e:  # pxr raises many types on a corrupt layer
+            raise ValueError(f"cannot load robot asset {rc.ROBOT_USD}: {e}") from e
+        names = [lbl.rsplit("/", 1)[-1] for lbl in robot.joint_label]
+        self.joint_names: tuple[str, ...] = tuple(names[1:])
+        missing = set(rc.ROBOT_JOINTS) - set(self.joint_names)
+        if missing or len(self.joint_names) != len(rc.ROBOT_JOINTS):
+            raise ValueError(f"robot asset {rc.ROBOT_USD} has joints {self.joint_names}, missing {sorted(missing)}")
+        self.joint_index = {name: i for i, name in enumerate(self.joint_names)}
+        """Column of each robot joint in ``dof_pos``/``dof_vel``/``joint_target``."""
+        self.body_names = tuple(lbl.rsplit("/", 1)[-1] for lbl in robot.body_label)
+        self.body_index = {name: i for i, name in enumerate(self.body_names)}
+        """Index of each robot body inside a world's block of bodies."""
+        jspec = {j["name"]: j for j in spec["joints"]}
+        for i, name in enumerate(self.joint_names):
+            j = jspec[name]
+            qs, ds = robot.joint_q_start[i + 1], robot.joint_qd_start[i + 1]
+            robot.joint_q[qs] = j["default_rad"]
+            robot.joint_target_q[qs] = j["default_rad"]
+            if j["group"] == "leg":
+                robot.joint_target_ke[ds] = cfg.leg_kp if cfg.leg_kp is not None else j["kp_Nm_per_rad"]
+                robot.joint_target_kd[ds] = cfg.leg_kd if cfg.leg_kd is not None else j["kd_Nms_per_rad"]
+        self.robot_coords = robot.joint_coord_count
+        self.robot_dofs = robot.joint_dof_count
+        self.robot_bodies = robot.body_count
+
+        main = newton.ModelBuilder()
+        main.rigid_gap = cfg.contact_gap
+        main.default_shape_cfg.mu = cfg.friction
+        newton.solvers.SolverMuJoCo.register_custom_attributes(main)
+        from dqwarp.objects import load_object_geometry
+        from dqwarp.terrain import add_terrain
+
+        geometry_cache = {}
+        px, py, pz = cfg.platform_pos
+        for w in range(n):
+            main.begin_world()
+            main.add_builder(robot)
+            plat = main.add_body(
+                xform=wp.transform((px, py, pz), wp.quat_identity()),
+                mass=cfg.platform_mass,
+                label="platform",
+                lock_inertia=True,
+            )
+            hx, hy, hz = (0.5 * s for s in cfg.platform_size)
+            pcfg = newton.ModelBuilder.ShapeConfig(density=0.0, mu=cfg.friction, gap=cfg.contact_gap)
+            main.add_shape_box(plat, hx=hx, hy=hy, hz=hz, cfg=pcfg)
+            i_box = cfg.platform_mass / 12.0
+            main.body_inertia[plat] = wp.mat33(
+                i_box * (4 * hy * hy + 4 * hz * hz), 0.0, 0.0,
+                0.0, i_box * (4 * hx * hx + 4 * hz * hz), 0.0,
+                0.0, 0.0, i_box * (4 * hx * hx + 4 * hy * hy),
+            )
+            ob = self.objects[w]
+            if ob.ycb_id not in geometry_cache:
+                geo = load_object_geometry(ob)
+                meshes = [newton.Mesh(v, f.reshape(-1), compute_inertia=False) for v, f in geo.collision_parts]
+                geometry_cache[ob.ycb_id] = (geo, meshes)
+            geo, meshes = geometry_cache[ob.ycb_id]
+            obj = main.add_body(
+                xform=wp.transform((px, py, pz + hz + 0.5 * ob.dims_m[2] + 0.002), wp.quat_identity()),
+                mass=geo.mass_kg,
+                com=wp.vec3(*geo.com_m),
+                inertia=wp.mat33(*np.asarray(geo.inertia_kgm2, dtype=float).ravel()),
+                label=f"object_{ob.ycb_id}",
+                lock_inertia=True,
+            )
+            ocfg = newton.ModelBuilder.ShapeConfig(density=0.0, mu=cfg.friction, gap=cfg.contact_gap)
+            for mesh in meshes:
+                main.add_shape_convex_hull(obj, mesh=mesh, cfg=ocfg)
+            if cfg.terrain.mode != "flat":
+                add_terrain(main, cfg.terrain)
+            main.end_world()
+        if cfg.terrain.mode == "flat":
+            main.add_ground_plane(cfg=newton.ModelBuilder.ShapeConfig(mu=cfg.friction, gap=cfg.contact_gap))
+        self.model = model = main.finalize(device=self.device)
+        if model.world_count != n:
+            raise RuntimeError(f"expected {n} worlds, model has {model.world_count}")
+        self.bodies_per_world = model.body_count // n
+        self.coords_per_world = model.joint_coord_count // n
+        self.dofs_per_world = model.joint_dof_count // n
+        self.platform_body = self.robot_bodies
+        self.object_body = self.robot_bodies + 1
+        self.ee_body = self.body_index[rc.EE_BODY]
+        self.ee_offset = wp.vec3(*spec["frames"]["ee"]["pos"])
+
+        self.solver = newton.solvers.SolverMuJoCo(
+            model,
+            nconmax=cfg.nconmax,
+            njmax=cfg.njmax,
+            iterations=cfg.solver_iterations,
+            ls_iterations=cfg.ls_iterations,
+        )
+        self.state_0, self.state_1 = model.state(), model.state()
+        self.control = model.control()
+        self.terrain = None
+        if cfg.terrain.mode != "flat":
+            from dqwarp.terrain import Terrain
+
+            self.terrain = Terrain(model, self.solver, cfg.terrain, seed=cfg.seed)
+
+        # buffers (owners allocate, kernels write)
+        dev = self.device
+        self._default_q = wp.array(model.joint_q.numpy().reshape(n, -1), dtype=float, device=dev)
+        root0 = np.zeros((n, 7), dtype=np.float32)
+        root0[:, 2] = cfg.base_height
+        root0[:, 6] = 1.0
+        self.spawn_root = wp.array(root0, dtype=float, device=dev)
+        """Robot base pose used by :meth:`reset` (N, 7); the task may rewrite it before a reset."""
+        self.spawn_platform = wp.array(np.tile(np.array(cfg.platform_pos, np.float32), (n, 1)), dtype=wp.vec3, device=dev)
+        """Platform centre used by :meth:`reset` (N,) vec3 [m]."""
+        obj_z = np.array([pz + 0.5 * cfg.platform_size[2] + 0.5 * o.dims_m[2] + 0.002 for o in self.objects], np.float32)
+        self.spawn_object = wp.array(np.stack([np.full(n, px), np.full(n, py), obj_z], 1).astype(np.float32), dtype=wp.vec3, device=dev)
+        """Object centre used by :meth:`reset` (N,) vec3 [m]."""
+        self.platform_ref_pos = wp.array(self.spawn_platform.numpy(), dtype=wp.vec3, device=dev)
+        """Platform reference position (N,) vec3 [m], tracked by the PD wrench each physics step."""
+        self.platform_ref_vel = wp.zeros(n, dtype=wp.vec3, device=dev)
+        """Platform reference velocity (N,) vec3 [m/s]."""
+        self.platform_ref_quat = wp.array(np.tile([0, 0, 0, 1], (n, 1)).astype(np.float32), dtype=wp.quat, device=dev)
+        """Platform reference orientation (N,) quat (x, y, z, w)."""
+        self._root_pose = wp.zeros((n, 7), dtype=float, device=dev)
+        self._root_vel = wp.zeros((n, 6), dtype=float, device=dev)
+        nj = len(self.joint_names)
+        self._dof_pos = wp.zeros((n, nj), dtype=float, device=dev)
+        self._dof_vel = wp.zeros((n, nj), dtype=float, device=dev)
+        self._ee_pose = wp.zeros((n, 7), dtype=float, device=dev)
+        self._platform_pose = wp.zeros((n, 7), dtype=float, device=dev)
+        self._object_pose = wp.zeros((n, 7), dtype=float, device=dev)
+        self._nonfinite = wp.zeros(n, dtype=wp.bool, device=dev)
+        self._all_mask = wp.array(np.ones(n, dtype=bool), dtype=wp.bool, device=dev)
+
+        self.root_pose = wp.to_torch(self._root_pose)
+        self.root_vel = wp.to_torch(self._root_vel)
+        self.dof_pos = wp.to_torch(self._dof_pos)
+        self.dof_vel = wp.to_torch(self._dof_vel)
+        self.ee_pose = wp.to_torch(self._ee_pose)
+        self.platform_pose = wp.to_torch(self._platform_pose)
+        self.object_pose = wp.to_torch(self._object_pose)
+        self.nonfinite = wp.to_torch(self._nonfinite)
+        target = wp.to_torch(self.control.joint_target_q).view(n, self.coords_per_world)
+        self.joint_target = target[:, 7 : self.robot_coords]
+        self.body_q = wp.to_torch(self.state_0.body_q).view(n, self.bodies_per_world, 7)
+        """All body poses (N, bodies_per_world, 7) of the current state (robot bodies first)."""
+        self.body_qd = wp.to_torch(self.state_0.body_qd).view(n, self.bodies_per_world, 6)
+        """All body velocities (N, bodies_per_world, 6): linear [m/s] then angular [rad/s], world frame."""
+        self.default_dof_pos = torch.tensor(
+            [jspec[name]["default_rad"] for name in self.joint_names], dtype=torch.float32, device=target.device
+        )
+        """Default joint angles (19,) [rad], Newton order."""
+
+        self.reset(self._all_mask)
+        self._graph = None
+        self._simulate()  # warm-up: compiles kernels and fills the solver's lazy buffers
+        self.reset(self._all_mask)
+        if cfg.capture:
+            with wp.ScopedCapture(device=self.device) as cap:
+                self._simulate()
+            self._graph = cap.graph
+        self.step_count = 0
+
+    # ------------------------------------------------------------------ stepping
+    def _simulate(self) -> None:
+        kp, kd, kpa, kda = self.cfg.platform_gains
+        g = 9.81
+        for _ in range(self.cfg.substeps):
+            wp.launch(
+                kw.apply_platform_wrench_kernel,
+                dim=self.num_worlds,
+                inputs=[
+                    self.state_0.body_q,
+                    self.state_0.body_qd,
+                    self.platform_body,
+                    self.bodies_per_world,
+                    self.platform_ref_pos,
+                    self.platform_ref_vel,
+                    self.platform_ref_quat,
+                    self.cfg.platform_mass,
+                    g,
+                    kp,
+                    kd,
+                    kpa,
+                    kda,
+                    self.cfg.platform_max_force,
+                ],
+                outputs=[self.state_0.body_f],
+                device=self.device,
+            )
+            self.solver.step(self.state_0, self.state_1, self.control, None, self.cfg.dt)
+            self.state_0, self.state_1 = self.state_1, self.state_0
+        self._gather()
+
+    def _gather(self) -> None:
+        wp.launch(
+            kw.gather_world_state_kernel,
+            dim=self.num_worlds,
+            inputs=[
+                self.state_0.joint_q,
+                self.state_0.joint_qd,
+                self.state_0.body_q,
+                self.coords_per_world,
+                self.dofs_per_world,
+                self.bodies_per_world,
+                self.robot_coords,
+                self.robot_dofs,
+                self.ee_body,
+                self.ee_offset,
+                self.platform_body,
+                self.object_body,
+            ],
+            outputs=[
+                self._root_pose,
+                self._root_vel,
+                self._dof_pos,
+                self._dof_vel,
+                self._ee_pose,
+                self._platform_pose,
+                self._object_pose,
+                self._nonfinite,
+            ],
+            device=self.device,
+        )
+
+    def step(self) -> None:
+        """Advance every world by one control step (``substeps`` x ``dt``). No host synchronisation."""
+        if self._graph is not None:
+            wp.capture_launch(self._graph)
+        else:
+            self._simulate()
+        self.step_count += 1
+
+    def reset(self, mask: wp.array) -> None:
+        """Reset the worlds selected by ``mask`` (N,) ``wp.bool``: default pose at the spawn poses, at rest.
+
+        The terrain of those worlds is resampled when it is rough. Other worlds are untouched.
+        """
+        if self.terrain is not None:
+            self.terrain.resample(mask)
+        wp.launch(
+            kw.reset_worlds_kernel,
+            dim=self.num_worlds,
+            inputs=[
+                mask,
+                self._default_q,
+                self.spawn_root,
+                self.spawn_platform,
+                self.spawn_object,
+                self.coords_per_world,
+                self.dofs_per_world,
+                self.robot_coords,
+            ],
+            outputs=[self.state_0.joint_q, self.state_0.joint_qd, self.platform_ref_pos, self.platform_ref_vel],
+            device=self.device,
+        )
+        import newton
+
+        newton.eval_fk(self.model, self.state_0.joint_q, self.state_0.joint_qd, self.state_0)
+        self._gather()
+
+    def reset_nonfinite(self) -> None:
+        """Reset the worlds flagged in :attr:`nonfinite` (kernels only, no host sync)."""
+        self.reset(self._nonfinite)
+
+    @property
+    def sim_time(self) -> float:
+        """Simulated time since construction [s]."""
+        return self.step_count * self.cfg.substeps * self.cfg.dt
+
+    def __repr__(self) -> str:
+        return (
+            f"World(num_worlds={self.num_worlds}, device={self.device}, terrain={self.cfg.terrain.mode}, "
+            f"dt={self.cfg.dt}, substeps={self.cfg.substeps}, captured={self._graph is not None})"
+        )
+
+
+def spawn_height(cfg: WorldConfig) -> float:
+    """Initial trunk height [m] above the terrain."""
+    return cfg.base_height + 0.0 * math.pi

@@ -1,0 +1,166 @@
+"""Warp kernels of the simulated world: platform wrench, state views, resets, health checks.
+
+One thread per world (``world_id = wp.tid()``). Per-world layouts are contiguous: world ``w`` owns bodies
+``[w * bodies_per_world, (w + 1) * bodies_per_world)`` and likewise for joint coordinates and dofs.
+"""
+
+import warp as wp
+
+wp.set_module_options({"enable_backward": False})
+
+
+@wp.func
+def _quat_err(q: wp.quat, q_ref: wp.quat) -> wp.vec3:
+    """Rotation vector [rad] that takes ``q`` to ``q_ref`` (world frame)."""
+    dq = q_ref * wp.quat_inverse(q)
+    if dq[3] < 0.0:
+        dq = wp.quat(-dq[0], -dq[1], -dq[2], -dq[3])
+    axis = wp.vec3(dq[0], dq[1], dq[2])
+    s = wp.length(axis)
+    if s < 1.0e-9:
+        return 2.0 * axis
+    return axis * (2.0 * wp.atan2(s, dq[3]) / s)
+
+
+@wp.kernel
+def apply_platform_wrench_kernel(
+    body_q: wp.array[wp.transform],
+    body_qd: wp.array[wp.spatial_vector],
+    platform_body: int,
+    bodies_per_world: int,
+    ref_pos: wp.array[wp.vec3],
+    ref_vel: wp.array[wp.vec3],
+    ref_quat: wp.array[wp.quat],
+    mass: float,
+    gravity: float,
+    kp_lin: float,
+    kd_lin: float,
+    kp_ang: float,
+    kd_ang: float,
+    max_force: float,
+    # output
+    body_f: wp.array[wp.spatial_vector],
+):
+    """PD wrench [N, N m] on each world's platform towards its reference pose, plus gravity compensation."""
+    world_id = wp.tid()
+    b = world_id * bodies_per_world + platform_body
+    x = body_q[b]
+    v = body_qd[b]
+    p = wp.transform_get_translation(x)
+    q = wp.transform_get_rotation(x)
+    lin_v = wp.vec3(v[0], v[1], v[2])
+    ang_v = wp.vec3(v[3], v[4], v[5])
+    f = kp_lin * (ref_pos[world_id] - p) + kd_lin * (ref_vel[world_id] - lin_v) + wp.vec3(0.0, 0.0, mass * gravity)
+    fn = wp.length(f)
+    if fn > max_force:
+        f = f * (max_force / fn)
+    t = kp_ang * _quat_err(q, ref_quat[world_id]) - kd_ang * ang_v
+    body_f[b] = wp.spatial_vector(f, t)
+
+
+@wp.kernel
+def gather_world_state_kernel(
+    joint_q: wp.array[float],
+    joint_qd: wp.array[float],
+    body_q: wp.array[wp.transform],
+    coords_per_world: int,
+    dofs_per_world: int,
+    bodies_per_world: int,
+    robot_coords: int,
+    robot_dofs: int,
+    ee_body: int,
+    ee_offset: wp.vec3,
+    platform_body: int,
+    object_body: int,
+    # output
+    root_pose: wp.array2d[float],
+    root_vel: wp.array2d[float],
+    dof_pos: wp.array2d[float],
+    dof_vel: wp.array2d[float],
+    ee_pose: wp.array2d[float],
+    platform_pose: wp.array2d[float],
+    object_pose: wp.array2d[float],
+    nonfinite: wp.array[wp.bool],
+):
+    """Copy each world's state into fixed per-world buffers and flag worlds whose state is not finite.
+
+    Poses are (px, py, pz, qx, qy, qz, qw) [m]; root velocity is (v, w) [m/s, rad/s] as in ``joint_qd``.
+    """
+    w = wp.tid()
+    c0 = w * coords_per_world
+    d0 = w * dofs_per_world
+    bad = bool(False)
+    for i in range(7):
+        root_pose[w, i] = joint_q[c0 + i]
+        bad = bad or not wp.isfinite(joint_q[c0 + i])
+    for i in range(6):
+        root_vel[w, i] = joint_qd[d0 + i]
+        bad = bad or not wp.isfinite(joint_qd[d0 + i])
+    for i in range(robot_coords - 7):
+        dof_pos[w, i] = joint_q[c0 + 7 + i]
+        dof_vel[w, i] = joint_qd[d0 + 6 + i]
+        bad = bad or not (wp.isfinite(joint_q[c0 + 7 + i]) and wp.isfinite(joint_qd[d0 + 6 + i]))
+    xe = body_q[w * bodies_per_world + ee_body]
+    pe = wp.transform_point(xe, ee_offset)
+    qe = wp.transform_get_rotation(xe)
+    xp = body_q[w * bodies_per_world + platform_body]
+    xo = body_q[w * bodies_per_world + object_body]
+    for i in range(3):
+        ee_pose[w, i] = pe[i]
+        platform_pose[w, i] = xp[i]
+        object_pose[w, i] = xo[i]
+    for i in range(4):
+        ee_pose[w, 3 + i] = qe[i]
+        platform_pose[w, 3 + i] = xp[3 + i]
+        object_pose[w, 3 + i] = xo[3 + i]
+    for i in range(7):
+        bad = bad or not (wp.isfinite(xp[i]) and wp.isfinite(xo[i]))
+    nonfinite[w] = bad
+
+
+@wp.kernel
+def reset_worlds_kernel(
+    mask: wp.array[wp.bool],
+    default_q: wp.array2d[float],
+    root_pose: wp.array2d[float],
+    platform_pos: wp.array[wp.vec3],
+    object_pos: wp.array[wp.vec3],
+    coords_per_world: int,
+    dofs_per_world: int,
+    robot_coords: int,
+    # output
+    joint_q: wp.array[float],
+    joint_qd: wp.array[float],
+    ref_pos: wp.array[wp.vec3],
+    ref_vel: wp.array[wp.vec3],
+):
+    """Reset the masked worlds: robot at ``root_pose`` in its default joint pose, platform and object at rest.
+
+    ``default_q`` (num_worlds, coords_per_world) holds the per-world default coordinates; ``root_pose``
+    (num_worlds, 7) the robot base pose; ``platform_pos``/``object_pos`` (num_worlds,) the platform and object
+    centres [m] (both upright).
+    """
+    w = wp.tid()
+    if not mask[w]:
+        return
+    c0 = w * coords_per_world
+    d0 = w * dofs_per_world
+    for i in range(coords_per_world):
+        joint_q[c0 + i] = default_q[w, i]
+    for i in range(7):
+        joint_q[c0 + i] = root_pose[w, i]
+    for i in range(dofs_per_world):
+        joint_qd[d0 + i] = 0.0
+    # platform free joint follows the robot's coordinates, then the object's
+    pc = c0 + robot_coords
+    oc = pc + 7
+    for i in range(3):
+        joint_q[pc + i] = platform_pos[w][i]
+        joint_q[oc + i] = object_pos[w][i]
+    for i in range(3):
+        joint_q[pc + 3 + i] = 0.0
+        joint_q[oc + 3 + i] = 0.0
+    joint_q[pc + 6] = 1.0
+    joint_q[oc + 6] = 1.0
+    ref_pos[w] = platform_pos[w]
+    ref_vel[w] = wp.vec3(0.0, 0.0, 0.0)
