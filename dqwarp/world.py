@@ -13,7 +13,6 @@ Layout: world ``w`` owns bodies ``[w * B, (w + 1) * B)``, coordinates ``[w * C, 
 from __future__ import annotations
 
 import dataclasses
-import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -77,6 +76,8 @@ class WorldConfig:
     """MuJoCo line-search iterations."""
     capture: bool = True
     """Record the control step as a Warp graph and replay it (else: eager launches)."""
+    with_objects: bool = True
+    """Add the platform and the object to every world (the locomotion task leaves them out)."""
 
 
 def make_world_cfg(**overrides) -> WorldConfig:
@@ -127,9 +128,12 @@ class World:
 
     Args:
         cfg: configuration.
+        substep_hook: optional ``hook(state)`` called before every physics step with the current
+            ``newton.State``; it must only launch kernels (it is recorded into the captured graph). The
+            low-level task uses it for the arm's IK.
     """
 
-    def __init__(self, cfg: WorldConfig):
+    def __init__(self, cfg: WorldConfig, substep_hook=None):
         import newton
         import torch
 
@@ -140,7 +144,8 @@ class World:
         spec = rc.robot_spec()
         if not rc.ROBOT_USD.is_file():
             raise FileNotFoundError(f"robot asset not found: {rc.ROBOT_USD} (build it with tools/build_robot_usd.py)")
-        self.objects = _object_assignment(cfg)
+        self.objects = _object_assignment(cfg) if cfg.with_objects else []
+        self._substep_hook = substep_hook
 
         robot = newton.ModelBuilder()
         robot.rigid_gap = cfg.contact_gap
@@ -177,14 +182,21 @@ class World:
         main.rigid_gap = cfg.contact_gap
         main.default_shape_cfg.mu = cfg.friction
         newton.solvers.SolverMuJoCo.register_custom_attributes(main)
-        from dqwarp.objects import load_object_geometry
         from dqwarp.terrain import add_terrain
+
+        if cfg.with_objects:
+            from dqwarp.objects import load_object_geometry
 
         geometry_cache = {}
         px, py, pz = cfg.platform_pos
         for w in range(n):
             main.begin_world()
             main.add_builder(robot)
+            if not cfg.with_objects:
+                if cfg.terrain.mode != "flat":
+                    add_terrain(main, cfg.terrain)
+                main.end_world()
+                continue
             plat = main.add_body(
                 xform=wp.transform((px, py, pz), wp.quat_identity()),
                 mass=cfg.platform_mass,
@@ -228,8 +240,8 @@ class World:
         self.bodies_per_world = model.body_count // n
         self.coords_per_world = model.joint_coord_count // n
         self.dofs_per_world = model.joint_dof_count // n
-        self.platform_body = self.robot_bodies
-        self.object_body = self.robot_bodies + 1
+        self.platform_body = self.robot_bodies if cfg.with_objects else -1
+        self.object_body = self.robot_bodies + 1 if cfg.with_objects else -1
         self.ee_body = self.body_index[rc.EE_BODY]
         self.ee_offset = wp.vec3(*spec["frames"]["ee"]["pos"])
 
@@ -258,7 +270,9 @@ class World:
         """Robot base pose used by :meth:`reset` (N, 7); the task may rewrite it before a reset."""
         self.spawn_platform = wp.array(np.tile(np.array(cfg.platform_pos, np.float32), (n, 1)), dtype=wp.vec3, device=dev)
         """Platform centre used by :meth:`reset` (N,) vec3 [m]."""
-        obj_z = np.array([pz + 0.5 * cfg.platform_size[2] + 0.5 * o.dims_m[2] + 0.002 for o in self.objects], np.float32)
+        obj_z = np.array(
+            [pz + 0.5 * cfg.platform_size[2] + 0.5 * o.dims_m[2] + 0.002 for o in self.objects] or [0.0] * n, np.float32
+        )
         self.spawn_object = wp.array(np.stack([np.full(n, px), np.full(n, py), obj_z], 1).astype(np.float32), dtype=wp.vec3, device=dev)
         """Object centre used by :meth:`reset` (N,) vec3 [m]."""
         self.platform_ref_pos = wp.array(self.spawn_platform.numpy(), dtype=wp.vec3, device=dev)
@@ -312,6 +326,12 @@ class World:
         kp, kd, kpa, kda = self.cfg.platform_gains
         g = 9.81
         for _ in range(self.cfg.substeps):
+            if self._substep_hook is not None:
+                self._substep_hook(self.state_0)
+            if self.platform_body < 0:
+                self.solver.step(self.state_0, self.state_1, self.control, None, self.cfg.dt)
+                self.state_0, self.state_1 = self.state_1, self.state_0
+                continue
             wp.launch(
                 kw.apply_platform_wrench_kernel,
                 dim=self.num_worlds,
@@ -421,6 +441,3 @@ class World:
         )
 
 
-def spawn_height(cfg: WorldConfig) -> float:
-    """Initial trunk height [m] above the terrain."""
-    return cfg.base_height + 0.0 * math.pi

@@ -103,18 +103,17 @@ def gather_world_state_kernel(
     xe = body_q[w * bodies_per_world + ee_body]
     pe = wp.transform_point(xe, ee_offset)
     qe = wp.transform_get_rotation(xe)
-    xp = body_q[w * bodies_per_world + platform_body]
-    xo = body_q[w * bodies_per_world + object_body]
     for i in range(3):
         ee_pose[w, i] = pe[i]
-        platform_pose[w, i] = xp[i]
-        object_pose[w, i] = xo[i]
     for i in range(4):
         ee_pose[w, 3 + i] = qe[i]
-        platform_pose[w, 3 + i] = xp[3 + i]
-        object_pose[w, 3 + i] = xo[3 + i]
-    for i in range(7):
-        bad = bad or not (wp.isfinite(xp[i]) and wp.isfinite(xo[i]))
+    if platform_body >= 0:
+        xp = body_q[w * bodies_per_world + platform_body]
+        xo = body_q[w * bodies_per_world + object_body]
+        for i in range(7):
+            platform_pose[w, i] = xp[i]
+            object_pose[w, i] = xo[i]
+            bad = bad or not (wp.isfinite(xp[i]) and wp.isfinite(xo[i]))
     nonfinite[w] = bad
 
 
@@ -151,6 +150,9 @@ def reset_worlds_kernel(
         joint_q[c0 + i] = root_pose[w, i]
     for i in range(dofs_per_world):
         joint_qd[d0 + i] = 0.0
+    ref_vel[w] = wp.vec3(0.0, 0.0, 0.0)
+    if coords_per_world == robot_coords:
+        return
     # platform free joint follows the robot's coordinates, then the object's
     pc = c0 + robot_coords
     oc = pc + 7
@@ -163,4 +165,3 @@ def reset_worlds_kernel(
     joint_q[pc + 6] = 1.0
     joint_q[oc + 6] = 1.0
     ref_pos[w] = platform_pos[w]
-    ref_vel[w] = wp.vec3(0.0, 0.0, 0.0)

@@ -1,0 +1,388 @@
+"""Low-level task: the B1 + Z1 walks on rough terrain on (vx, yaw-rate) commands while the arm tracks an EE goal.
+
+rsl-rl ``VecEnv``. Actions: 12 leg joint offsets (policy order FR, FL, RR, RL x hip, thigh, calf) at 50 Hz,
+executed by the legs' PD drives; the arm follows the end-effector goal by damped-least-squares IK before every
+physics step; the gripper holds its default by PD.
+
+Observation groups (``TensorDict``, batch ``num_envs``):
+
+* ``"policy"`` (N, 67): proprioception, see :func:`dqwarp.kernels.locomotion.compute_locomotion_obs_kernel`.
+* ``"history"`` (N, H * 67): the last H proprioception frames, oldest first.
+* ``"privileged"`` (N, 21): critic-only physical parameters and state.
+
+Rewards: the paper's low-level table plus end-effector tracking (``LOCO_REWARD_TERMS``; ``docs/llp_rewards.md``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import warp as wp
+
+from dqwarp import b1z1_constants as rc
+from dqwarp.kernels import locomotion as kl
+from dqwarp.terrain import TerrainConfig, make_terrain_cfg
+from dqwarp.world import World, make_world_cfg
+
+__all__ = ["LOCO_REWARD_TERMS", "LocomotionConfig", "LocomotionTask", "make_locomotion_cfg"]
+
+LOCO_REWARD_TERMS: tuple[tuple[str, float], ...] = (
+    ("track_lin_vel", 1.0),
+    ("track_yaw", 0.5),
+    ("ang_vel_xy", 0.05),
+    ("torques", 2.0e-5),
+    ("action_rate", 0.25),
+    ("collision", 0.001),
+    ("feet_air_time", 2.0),
+    ("default_pose", 1.0),
+    ("lin_vel_z", -1.5),
+    ("base_height", -5.0),
+    ("swing_force", -0.2),
+    ("stance_vel", -0.2),
+    ("track_ee", 1.0),
+)
+"""(name, weight) of each reward term, in kernel column order. Weights as in the paper's table; a term's sign
+is in its definition (costs are negative) unless the table puts it on the weight."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class LocomotionConfig:
+    """Low-level task configuration. Units: m, s, rad."""
+
+    num_envs: int = 64
+    device: str = "cpu"
+    seed: int = 0
+    terrain: TerrainConfig = field(default_factory=make_terrain_cfg)
+    episode_s: float = 10.0
+    """Episode length [s] (500 control steps)."""
+    action_scale: tuple[float, float, float] = (0.4, 0.45, 0.45)
+    """Scale of the (hip, thigh, calf) actions [rad]."""
+    action_clip: float = 10.0
+    reward_terms: tuple[tuple[str, float], ...] = LOCO_REWARD_TERMS
+    base_height_target: float = 0.55
+    """Target trunk height above the terrain [m]."""
+    cmd_period_s: float = 3.0
+    vx_range: tuple[float, float] = (-0.8, 0.8)
+    yaw_range: tuple[float, float] = (-1.0, 1.0)
+    ee_center: tuple[float, float, float] = (0.3, 0.0, 0.7)
+    """Centre of the EE goal sphere in the heading frame; z is a height above the terrain [m]."""
+    ee_l_range: tuple[float, float] = (0.4, 0.95)
+    ee_pitch_range: tuple[float, float] = (-math.pi / 2.5, math.pi / 3)
+    ee_yaw_range: tuple[float, float] = (-1.2, 1.2)
+    ee_traj_time_s: tuple[float, float] = (1.0, 3.0)
+    ee_hold_time_s: tuple[float, float] = (0.5, 2.0)
+    ee_rpy_noise: float = 0.5
+    ik_damping: float = 0.05
+    ik_max_step: float = 0.2
+    """Largest IK joint step per physics step [rad]."""
+    gait_freq_hz: float = 2.0
+    gait_duration: float = 0.5
+    gait_kappa: float = 0.07
+    history_len: int = 10
+    term_roll_pitch: float = 0.8
+    term_height: float = 0.2
+    """Terminate below this trunk height above the terrain [m]."""
+    spawn_xy: float = 0.5
+    spawn_yaw: float = math.pi / 2
+    base_height: float = 0.6
+    """Spawn trunk height above the terrain [m]."""
+    motor_strength: tuple[float, float] = (0.7, 1.3)
+    added_mass_kg: tuple[float, float] = (0.0, 15.0)
+    com_offset_m: float = 0.15
+    friction_range: tuple[float, float] = (0.3, 3.0)
+    push_interval_s: float = 8.0
+    push_vel: float = 0.5
+    capture: bool = True
+
+
+def make_locomotion_cfg(**overrides) -> LocomotionConfig:
+    """Default low-level task configuration with keyword overrides."""
+    return dataclasses.replace(LocomotionConfig(), **overrides)
+
+
+class LocomotionTask:
+    """The low-level task as an rsl-rl ``VecEnv``; see the module docstring."""
+
+    def __init__(self, cfg: LocomotionConfig):
+        import torch
+        from tensordict import TensorDict
+
+        self.cfg = cfg
+        self.num_envs = n = cfg.num_envs
+        self.num_actions = kl.N_LEG
+        self.control_dt = 0.02
+        self.max_episode_length = int(round(cfg.episode_s / self.control_dt))
+        wcfg = make_world_cfg(
+            num_worlds=n, device=cfg.device, seed=cfg.seed, terrain=cfg.terrain, with_objects=False,
+            base_height=cfg.base_height, capture=False,
+        )
+        self._ik_ready = False
+        self.world = world = World(wcfg, substep_hook=self._ik_hook)
+        self.device_wp = world.device
+        dev = self.device_wp
+        self.device = str(world.root_pose.device)
+        spec = rc.robot_spec()
+        jspec = {j["name"]: j for j in spec["joints"]}
+        self._policy_to_newton = wp.array([world.joint_index[nm] for nm in rc.ROBOT_JOINTS], dtype=int, device=dev)
+        self._default = wp.array(world.default_dof_pos.numpy(), dtype=float, device=dev)
+        self._effort = wp.array([jspec[nm]["effort_Nm"] for nm in world.joint_names], dtype=float, device=dev)
+        self._action_scale = wp.array(list(cfg.action_scale) * 4, dtype=float, device=dev)
+        self._leg_kp = jspec["FR_hip_joint"]["kp_Nm_per_rad"]
+        self._leg_kd = jspec["FR_hip_joint"]["kd_Nms_per_rad"]
+        names = [t[0] for t in cfg.reward_terms]
+        if len(names) != kl.N_TERMS:
+            raise ValueError(f"reward_terms must list {kl.N_TERMS} terms, got {len(names)}")
+        self.reward_names = tuple(names)
+        self._weights = wp.array([t[1] for t in cfg.reward_terms], dtype=float, device=dev)
+
+        arm_axes = {"z1_waist": (0, 0, 1), "z1_shoulder": (0, 1, 0), "z1_elbow": (0, 1, 0),
+                    "z1_wrist_angle": (0, 1, 0), "z1_forearm_roll": (0, 0, 1), "z1_wrist_rotate": (1, 0, 0)}
+        for j in spec["joints"]:
+            if j["name"] in arm_axes:
+                arm_axes[j["name"]] = tuple(float(j["axis"] == a) for a in "XYZ")
+        self._arm_bodies = wp.array([world.body_index[jspec[nm]["child"]] for nm in rc.ARM_JOINTS], dtype=int, device=dev)
+        self._arm_axes = wp.array([arm_axes[nm] for nm in rc.ARM_JOINTS], dtype=wp.vec3, device=dev)
+        self._arm_coords = wp.array([7 + world.joint_index[nm] for nm in rc.ARM_JOINTS], dtype=int, device=dev)
+        self._calf_bodies = wp.array([world.body_index[f"{leg}_calf"] for leg in ("FR", "FL", "RR", "RL")], dtype=int, device=dev)
+        self._thigh_bodies = wp.array([world.body_index[f"{leg}_thigh"] for leg in ("FR", "FL", "RR", "RL")], dtype=int, device=dev)
+        self._arm_base_offset = wp.vec3(0.3, 0.0, 0.09)
+
+        if world.terrain is not None:
+            self._heights = world.terrain.heights
+            self._half = world.terrain.half_extent_m
+        else:
+            self._heights = wp.zeros((n, 2, 2), dtype=float, device=dev)
+            self._half = (1.0e3, 1.0e3)
+
+        # task state (owners allocate, kernels write)
+        z = lambda *shape, dtype=float: wp.zeros(shape, dtype=dtype, device=dev)  # noqa: E731
+        self._rng = wp.array(np.random.default_rng(cfg.seed).integers(1, 2**31, n).astype(np.uint32), dtype=wp.uint32, device=dev)
+        self._actions = z(n, kl.N_LEG)
+        self._leg_actions = z(n, kl.N_LEG)
+        self._last_leg_actions = z(n, kl.N_LEG)
+        self._motor = wp.array(np.ones((n, kl.N_LEG), np.float32), dtype=float, device=dev)
+        self._commands = z(n, 2)
+        self._cmd_timer = z(n)
+        self._ee_sph_start = z(n, dtype=wp.vec3)
+        self._ee_sph_end = z(n, dtype=wp.vec3)
+        self._ee_rpy_delta = z(n, dtype=wp.vec3)
+        self._ee_traj_t = z(n)
+        self._ee_traj_T = wp.array(np.ones(n, np.float32), dtype=float, device=dev)
+        self._ee_hold_T = wp.array(np.ones(n, np.float32), dtype=float, device=dev)
+        self._ee_goal_pos = z(n, dtype=wp.vec3)
+        self._ee_goal_quat = wp.array(np.tile([0, 0, 0, 1], (n, 1)).astype(np.float32), dtype=wp.quat, device=dev)
+        self._gait_phase = z(n)
+        self._foot_contact = z(n, 4)
+        self._foot_air = z(n, 4)
+        self._episode_length = z(n, dtype=wp.int32)
+        self._reward_terms = z(n, kl.N_TERMS)
+        self._episode_sums = z(n, kl.N_TERMS)
+        self._reward = z(n)
+        self._terminated = z(n, dtype=wp.bool)
+        self._time_out = z(n, dtype=wp.bool)
+        self._done = z(n, dtype=wp.bool)
+        self._all = wp.array(np.ones(n, bool), dtype=wp.bool, device=dev)
+        self._proprio = z(n, kl.PROPRIO_DIM)
+        self._history = z(n, cfg.history_len, kl.PROPRIO_DIM)
+        self._privileged = z(n, kl.PRIV_DIM)
+        self._priv_params = self._randomize_physics()
+
+        t = wp.to_torch
+        self.actions_t = t(self._actions)
+        self.rewards_t = t(self._reward)
+        self.dones_t = t(self._done)
+        self.time_outs_t = t(self._time_out)
+        self._episode_length_t = t(self._episode_length)
+        self.reward_terms_t = t(self._reward_terms)
+        self.episode_sums_t = t(self._episode_sums)
+        self.commands_t = t(self._commands)
+        self.ee_goal_t = t(self._ee_goal_pos)
+        self.obs = TensorDict(
+            {
+                "policy": t(self._proprio),
+                "history": t(self._history).view(n, -1),
+                "privileged": t(self._privileged),
+            },
+            batch_size=[n],
+            device=self.device,
+        )
+        self.extras: dict = {"time_outs": self.time_outs_t, "log": {}}
+        self.cfg_dict = dataclasses.asdict(cfg)
+
+        self._reset(self._all)
+        self._ik_ready = True
+        if cfg.capture:
+            world._simulate()  # warm-up with the IK hook, then record the control step
+            self._reset(self._all)
+            with wp.ScopedCapture(device=dev) as cap:
+                world._simulate()
+            world._graph = cap.graph
+        self._push_steps = int(round(cfg.push_interval_s / self.control_dt))
+        self.common_step_counter = 0
+        self._target_wp = wp.from_torch(world.joint_target)
+        self._none = wp.zeros(n, dtype=wp.bool, device=dev)
+        self._qd_t = wp.to_torch(world.state_0.joint_qd).view(n, -1)
+        del torch
+
+    @property
+    def episode_length_buf(self):
+        """Control steps since each world's episode start (N,) int32 (a view of the task's buffer)."""
+        return self._episode_length_t
+
+    @episode_length_buf.setter
+    def episode_length_buf(self, value) -> None:
+        # rsl-rl assigns a new tensor to randomise episode starts: copy it into the buffer the kernels use
+        self._episode_length_t.copy_(value)
+
+    # ------------------------------------------------------------------ helpers
+    def _randomize_physics(self) -> wp.array:
+        """Per-world added base mass, COM offset and friction (once, at construction); returns (N, 5) params."""
+        import newton
+
+        cfg, w, n = self.cfg, self.world, self.num_envs
+        rng = np.random.default_rng(cfg.seed + 1)
+        m = w.model
+        bpw = w.bodies_per_world
+        trunk = w.body_index["trunk"]
+        mass = m.body_mass.numpy()
+        inv_mass = m.body_inv_mass.numpy()
+        com = m.body_com.numpy()
+        added = rng.uniform(*cfg.added_mass_kg, n)
+        dcom = rng.uniform(-cfg.com_offset_m, cfg.com_offset_m, (n, 3))
+        dcom[:, 2] *= 0.3  # keep the COM inside the trunk's height
+        idx = np.arange(n) * bpw + trunk
+        mass[idx] += added
+        inv_mass[idx] = 1.0 / mass[idx]
+        com[idx] += dcom
+        m.body_mass.assign(mass)
+        m.body_inv_mass.assign(inv_mass)
+        m.body_com.assign(com)
+        mu = rng.uniform(*cfg.friction_range, n)
+        shape_mu = m.shape_material_mu.numpy()
+        shape_world = m.shape_world.numpy()
+        for s in range(m.shape_count):
+            if shape_world[s] >= 0:
+                shape_mu[s] = mu[shape_world[s]]
+        m.shape_material_mu.assign(shape_mu)
+        w.solver.notify_model_changed(newton.ModelFlags.BODY_INERTIAL_PROPERTIES | newton.ModelFlags.SHAPE_PROPERTIES)
+        params = np.concatenate([added[:, None], dcom, mu[:, None]], 1).astype(np.float32)
+        return wp.array(params, dtype=float, device=w.device)
+
+    def _ik_hook(self, state) -> None:
+        if not self._ik_ready:
+            return
+        w = self.world
+        wp.launch(
+            kl.arm_ik_kernel,
+            dim=self.num_envs,
+            inputs=[
+                state.body_q, state.joint_q, w.bodies_per_world, w.coords_per_world, self._arm_bodies,
+                self._arm_axes, self._arm_coords, w.ee_body, w.ee_offset, self._ee_goal_pos, self._ee_goal_quat,
+                self.cfg.ik_damping, self.cfg.ik_max_step,
+            ],
+            outputs=[w.control.joint_target_q],
+            device=w.device,
+        )
+
+    def _update_commands(self, mask: wp.array) -> None:
+        c = self.cfg
+        wp.launch(
+            kl.update_commands_kernel,
+            dim=self.num_envs,
+            inputs=[
+                mask, self.world._root_pose, self._heights, self._half[0], self._half[1], self.control_dt,
+                c.cmd_period_s, wp.vec2(*c.vx_range), wp.vec2(*c.yaw_range), wp.vec3(*c.ee_center),
+                wp.vec2(*c.ee_l_range), wp.vec2(*c.ee_pitch_range), wp.vec2(*c.ee_yaw_range),
+                wp.vec2(*c.ee_traj_time_s), wp.vec2(*c.ee_hold_time_s), c.ee_rpy_noise,
+            ],
+            outputs=[
+                self._rng, self._commands, self._cmd_timer, self._ee_sph_start, self._ee_sph_end,
+                self._ee_rpy_delta, self._ee_traj_t, self._ee_traj_T, self._ee_hold_T, self._ee_goal_pos,
+                self._ee_goal_quat,
+            ],
+            device=self.device_wp,
+        )
+
+    def _reset(self, mask: wp.array) -> None:
+        c, w = self.cfg, self.world
+        wp.launch(
+            kl.reset_locomotion_kernel,
+            dim=self.num_envs,
+            inputs=[mask, self._heights, self._half[0], self._half[1], c.spawn_xy, c.spawn_yaw, c.base_height,
+                    wp.vec2(*c.motor_strength)],
+            outputs=[self._rng, w.spawn_root, self._motor, self._leg_actions, self._last_leg_actions,
+                     self._gait_phase, self._foot_air, self._foot_contact, self._episode_length, self._episode_sums],
+            device=self.device_wp,
+        )
+        w.reset(mask)
+        self._update_commands(mask)
+
+    def _compute_obs(self, mask: wp.array) -> None:
+        w = self.world
+        wp.launch(
+            kl.compute_locomotion_obs_kernel,
+            dim=self.num_envs,
+            inputs=[
+                w._root_pose, w._root_vel, w._dof_pos, w._dof_vel, self._default, self._policy_to_newton,
+                self._leg_actions, self._foot_contact, self._commands, self._ee_goal_pos, self._arm_base_offset,
+                self._gait_phase, self._heights, self._half[0], self._half[1], self._priv_params, self._motor, mask,
+            ],
+            outputs=[self._last_leg_actions, self._proprio, self._history, self._privileged],
+            device=self.device_wp,
+        )
+
+    # ------------------------------------------------------------------ VecEnv
+    def get_observations(self):
+        """Current observations (the same TensorDict every call)."""
+        return self.obs
+
+    def step(self, actions):
+        """One 20 ms control step. Returns ``(obs, rewards (N,), dones (N,), extras)``."""
+        w, c = self.world, self.cfg
+        self.actions_t.copy_(actions)
+        wp.launch(
+            kl.apply_leg_actions_kernel,
+            dim=self.num_envs,
+            inputs=[self._actions, self._default, self._action_scale, self._motor, self._policy_to_newton,
+                    c.action_clip],
+            outputs=[self._leg_actions, self._target_wp],
+            device=self.device_wp,
+        )
+        w.step()
+        wp.launch(
+            kl.compute_locomotion_step_kernel,
+            dim=self.num_envs,
+            inputs=[
+                w._root_pose, w._root_vel, w._dof_pos, w._dof_vel, w._ee_pose, w.state_0.body_q, w.state_0.body_qd,
+                w.model.body_com, w.bodies_per_world, self._calf_bodies, self._thigh_bodies, self._heights,
+                self._half[0], self._half[1], self._target_wp, self._default, self._policy_to_newton,
+                self._leg_kp, self._leg_kd, self._effort, self._leg_actions, self._last_leg_actions, self._commands,
+                self._ee_goal_pos, self._weights, self.control_dt, c.base_height_target, c.gait_freq_hz,
+                c.gait_duration, c.gait_kappa, self.max_episode_length, c.term_roll_pitch, c.term_height,
+                w._nonfinite,
+            ],
+            outputs=[
+                self._gait_phase, self._foot_contact, self._foot_air, self._episode_length, self._reward_terms,
+                self._reward, self._terminated, self._time_out, self._done, self._episode_sums,
+            ],
+            device=self.device_wp,
+        )
+        self._reset(self._done)
+        self._update_commands(self._none)
+        self._compute_obs(self._done)
+        means = self.reward_terms_t.mean(0)  # on device; rsl-rl's logger reads these once per iteration
+        self.extras["log"] = {f"reward/{nm}": means[k] for k, nm in enumerate(self.reward_names)}
+        self.common_step_counter += 1
+        if self._push_steps > 0 and self.common_step_counter % self._push_steps == 0:
+            self._push()
+        return self.obs, self.rewards_t, self.dones_t, self.extras
+
+    def _push(self) -> None:
+        """Random horizontal push of every base [m/s] (every ``push_interval_s``)."""
+        import torch
+
+        kick = (torch.rand(self.num_envs, 2, device=self._qd_t.device) * 2 - 1) * self.cfg.push_vel
+        self._qd_t[:, 0:2] += kick

@@ -1,0 +1,165 @@
+"""``python -m dqwarp.train``: the staged DQ-Net pipeline (LLP -> teacher -> student) with rsl-rl.
+
+Stages: ``llp`` (low-level whole-body policy, PPO on :class:`~dqwarp.tasks.locomotion.LocomotionTask`),
+``teacher`` and ``student`` (not built yet: they are announced and skipped), ``all`` (every stage that exists, in
+order). Presets: ``smoke`` (about a minute, what the tests use), ``cpu`` (this machine, hours), ``paper`` (GPU
+scale, thousands of worlds). A run folder holds the resolved config (``config.json``), TensorBoard logs and
+checkpoints ``model_<it>.pt``; ``--resume`` continues from the newest checkpoint in ``--run-dir``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import re
+import sys
+import time
+from pathlib import Path
+
+__all__ = ["PRESETS", "llp_train_cfg", "main"]
+
+PRESETS = {
+    "smoke": {"num_envs": 8, "iterations": 3, "num_steps_per_env": 8, "save_interval": 2},
+    "cpu": {"num_envs": 128, "iterations": 20000, "num_steps_per_env": 24, "save_interval": 25},
+    "paper": {"num_envs": 4096, "iterations": 45000, "num_steps_per_env": 24, "save_interval": 500},
+}
+STAGES = ("llp", "teacher", "student", "all")
+_NOT_BUILT = {"teacher": "the privileged teacher with the Grasp Fusion Module", "student": "the vision student"}
+
+
+def llp_train_cfg(num_steps_per_env: int, save_interval: int) -> dict:
+    """rsl-rl ``OnPolicyRunner`` config of the LLP (PPO numbers from the original, ANCHORS.md section 2.6)."""
+    return {
+        "num_steps_per_env": num_steps_per_env,
+        "save_interval": save_interval,
+        "obs_groups": {"actor": ["policy", "history"], "critic": ["policy", "history", "privileged"]},
+        "logger": "tensorboard",
+        "algorithm": {
+            "class_name": "PPO",
+            "learning_rate": 2.0e-4,
+            "num_learning_epochs": 5,
+            "num_mini_batches": 4,
+            "clip_param": 0.2,
+            "gamma": 0.99,
+            "lam": 0.95,
+            "entropy_coef": 0.0,
+            "desired_kl": 0.01,
+            "schedule": "fixed",
+            "max_grad_norm": 1.0,
+            "value_loss_coef": 1.0,
+            "use_clipped_value_loss": True,
+        },
+        "actor": {
+            "class_name": "MLPModel",
+            "hidden_dims": [512, 256, 128],
+            "activation": "elu",
+            "obs_normalization": True,
+            "distribution_cfg": {"class_name": "GaussianDistribution", "init_std": 0.8},
+        },
+        "critic": {"class_name": "MLPModel", "hidden_dims": [512, 256, 128], "activation": "elu", "obs_normalization": True},
+    }
+
+
+def _latest_checkpoint(run_dir: Path) -> Path | None:
+    ckpts = sorted(run_dir.glob("model_*.pt"), key=lambda p: int(re.findall(r"\d+", p.stem)[-1]))
+    return ckpts[-1] if ckpts else None
+
+
+def train_llp(args: argparse.Namespace) -> Path:
+    """Train (or resume) the low-level policy; returns the last checkpoint."""
+    import torch
+    from rsl_rl.runners import OnPolicyRunner
+    from tqdm import tqdm
+
+    from dqwarp.tasks.locomotion import LocomotionTask, make_locomotion_cfg
+    from dqwarp.terrain import make_terrain_cfg
+
+    preset = dict(PRESETS[args.preset])
+    if args.num_envs:
+        preset["num_envs"] = args.num_envs
+    if args.iterations:
+        preset["iterations"] = args.iterations
+    run_dir = Path(args.run_dir or f"runs/llp_{args.preset}").resolve()
+    if run_dir.exists() and any(run_dir.glob("model_*.pt")) and not args.resume:
+        raise SystemExit(f"{run_dir} already holds checkpoints: pass --resume to continue, or another --run-dir")
+    run_dir.mkdir(parents=True, exist_ok=True)
+    torch.manual_seed(args.seed)
+    task_cfg = make_locomotion_cfg(
+        num_envs=preset["num_envs"], device=args.device, seed=args.seed, terrain=make_terrain_cfg(mode=args.terrain)
+    )
+    train_cfg = llp_train_cfg(preset["num_steps_per_env"], preset["save_interval"])
+    resolved = {
+        "stage": "llp",
+        "preset": args.preset,
+        "iterations": preset["iterations"],
+        "task": dataclasses.asdict(task_cfg),
+        "train": train_cfg,
+        "command": " ".join(sys.argv),
+    }
+    (run_dir / "config.json").write_text(json.dumps(resolved, indent=1, default=str))
+    print(f"[dqwarp.train] llp: {preset['num_envs']} envs on {args.device}, run dir {run_dir}", flush=True)
+    t0 = time.time()
+    env = LocomotionTask(task_cfg)
+    print(f"[dqwarp.train] task ready in {time.time() - t0:.1f} s", flush=True)
+    runner = OnPolicyRunner(env, train_cfg, log_dir=str(run_dir), device="cpu" if args.device == "cpu" else args.device)
+    start = 0
+    if args.resume:
+        ckpt = _latest_checkpoint(run_dir)
+        if ckpt is not None:
+            runner.load(str(ckpt))
+            start = runner.current_learning_iteration + 1
+            runner.current_learning_iteration = start
+            print(f"[dqwarp.train] resumed from {ckpt} (iteration {start})", flush=True)
+    total = preset["iterations"]
+    chunk = max(1, preset["save_interval"])
+    bar = tqdm(total=total, initial=min(start, total), desc="llp", unit="it", disable=args.no_progress)
+    it = start
+    first = True
+    while it < total:
+        n = min(chunk, total - it)
+        runner.learn(n, init_at_random_ep_len=first and start == 0)
+        first = False
+        it += n
+        runner.current_learning_iteration = it
+        bar.update(n)
+    bar.close()
+    last = _latest_checkpoint(run_dir)
+    steps = (total - start) * preset["num_steps_per_env"] * preset["num_envs"]
+    wall = time.time() - t0
+    print(f"[dqwarp.train] llp done: {total - start} iterations, {steps} env-steps in {wall:.0f} s "
+          f"({steps / max(wall, 1e-9):.0f} env-steps/s incl. setup), last checkpoint {last}", flush=True)
+    return last
+
+
+def _parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="python -m dqwarp.train", description=__doc__.splitlines()[0],
+                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    ap.add_argument("--stage", choices=STAGES, default="all", help="stage to train")
+    ap.add_argument("--preset", choices=tuple(PRESETS), default="smoke", help="scale of the run")
+    ap.add_argument("--device", default="cpu", help="'cpu' or a CUDA device such as 'cuda:0'")
+    ap.add_argument("--run-dir", default=None, help="run folder (default runs/<stage>_<preset>)")
+    ap.add_argument("--resume", action="store_true", help="continue from the newest checkpoint in --run-dir")
+    ap.add_argument("--num-envs", type=int, default=None, help="override the preset's number of worlds")
+    ap.add_argument("--iterations", type=int, default=None, help="override the preset's PPO iterations")
+    ap.add_argument("--terrain", choices=("rough", "flat"), default="rough", help="terrain of the LLP task")
+    ap.add_argument("--seed", type=int, default=0, help="random seed")
+    ap.add_argument("--no-progress", action="store_true", help="no progress bar")
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    if args.device != "cpu" and not args.device.startswith("cuda"):
+        raise SystemExit(f"unknown device {args.device!r}: valid are 'cpu' or 'cuda[:N]'")
+    stages = ("llp", "teacher", "student") if args.stage == "all" else (args.stage,)
+    for stage in stages:
+        if stage == "llp":
+            train_llp(args)
+        else:
+            print(f"[dqwarp.train] stage {stage!r} ({_NOT_BUILT[stage]}) is not built yet: skipped", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,627 @@
+"""Warp kernels of the low-level (locomotion + end-effector tracking) task.
+
+One thread per world (``env_id = wp.tid()``). Joint arrays of the world are in Newton's order; the task passes
+``policy_to_newton`` (19,) to read them in the policy's order (FR, FL, RR, RL legs, then arm, then gripper).
+Quaternions are (x, y, z, w). Reward terms are documented in ``docs/llp_rewards.md``.
+"""
+
+import warp as wp
+
+from dqwarp.kernels.terrain import terrain_height
+
+wp.set_module_options({"enable_backward": False})
+
+N_LEG = 12
+N_ARM = 6
+N_TERMS = 13
+PROPRIO_DIM = 67
+PRIV_DIM = 21
+
+_vec_terms = wp.types.vector(length=N_TERMS, dtype=float)
+
+# reward term columns (order = LOCO_REWARD_TERMS in dqwarp/tasks/locomotion.py)
+TRACK_LIN_VEL = 0
+TRACK_YAW = 1
+ANG_VEL_XY = 2
+TORQUES = 3
+ACTION_RATE = 4
+COLLISION = 5
+FEET_AIR_TIME = 6
+DEFAULT_POSE = 7
+LIN_VEL_Z = 8
+BASE_HEIGHT = 9
+SWING_FORCE = 10
+STANCE_VEL = 11
+TRACK_EE = 12
+
+
+@wp.func
+def _yaw_quat(q: wp.quat) -> wp.quat:
+    """Heading-only part of an orientation."""
+    fwd = wp.quat_rotate(q, wp.vec3(1.0, 0.0, 0.0))
+    return wp.quat_from_axis_angle(wp.vec3(0.0, 0.0, 1.0), wp.atan2(fwd[1], fwd[0]))
+
+
+@wp.func
+def _roll_pitch(q: wp.quat) -> wp.vec2:
+    """Roll and pitch [rad] of an orientation (ZYX Euler)."""
+    x = q[0]
+    y = q[1]
+    z = q[2]
+    w = q[3]
+    roll = wp.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+    pitch = wp.asin(wp.clamp(2.0 * (w * y - z * x), -1.0, 1.0))
+    return wp.vec2(roll, pitch)
+
+
+@wp.func
+def _quat_from_rpy(r: float, p: float, y: float) -> wp.quat:
+    """Fixed-axis XYZ roll-pitch-yaw to a quaternion, R = Rz(y) Ry(p) Rx(r)."""
+    qx = wp.quat_from_axis_angle(wp.vec3(1.0, 0.0, 0.0), r)
+    qy = wp.quat_from_axis_angle(wp.vec3(0.0, 1.0, 0.0), p)
+    qz = wp.quat_from_axis_angle(wp.vec3(0.0, 0.0, 1.0), y)
+    return qz * qy * qx
+
+
+@wp.func
+def _rot_err(q: wp.quat, q_ref: wp.quat) -> wp.vec3:
+    """Rotation vector [rad] (world frame) that takes ``q`` to ``q_ref``."""
+    dq = q_ref * wp.quat_inverse(q)
+    if dq[3] < 0.0:
+        dq = wp.quat(-dq[0], -dq[1], -dq[2], -dq[3])
+    axis = wp.vec3(dq[0], dq[1], dq[2])
+    s = wp.length(axis)
+    if s < 1.0e-9:
+        return 2.0 * axis
+    return axis * (2.0 * wp.atan2(s, dq[3]) / s)
+
+
+@wp.func
+def sphere_to_cart(s: wp.vec3) -> wp.vec3:
+    """(length, pitch, yaw) [m, rad, rad] to a Cartesian offset [m]."""
+    return wp.vec3(
+        s[0] * wp.cos(s[1]) * wp.cos(s[2]), s[0] * wp.cos(s[1]) * wp.sin(s[2]), s[0] * wp.sin(s[1])
+    )
+
+
+@wp.func
+def desired_contact(phase: float, duration: float, kappa: float) -> float:
+    """Smoothed desired stance indicator in [0, 1] of a foot at gait ``phase`` in [0, 1) (stance first)."""
+    p = phase - wp.floor(phase)
+    a = 0.5 * (1.0 + wp.erf((p - 0.0) / (kappa * wp.sqrt(2.0))))
+    b = 0.5 * (1.0 + wp.erf((p - duration) / (kappa * wp.sqrt(2.0))))
+    c = 0.5 * (1.0 + wp.erf((p - 1.0) / (kappa * wp.sqrt(2.0))))
+    return a * (1.0 - b) + c
+
+
+@wp.func
+def reward_track_lin_vel(cmd_vx: float, v_body: wp.vec3, sigma: float) -> float:
+    e = (cmd_vx - v_body[0]) * (cmd_vx - v_body[0]) + v_body[1] * v_body[1]
+    return wp.exp(-e / sigma)
+
+
+@wp.func
+def reward_track_yaw(cmd_yaw: float, w_body: wp.vec3, sigma: float) -> float:
+    return wp.exp(-(cmd_yaw - w_body[2]) * (cmd_yaw - w_body[2]) / sigma)
+
+
+@wp.func
+def cost_ang_vel_xy(w_body: wp.vec3) -> float:
+    return -(w_body[0] * w_body[0] + w_body[1] * w_body[1])
+
+
+@wp.func
+def cost_lin_vel_z(v_body: wp.vec3) -> float:
+    return v_body[2] * v_body[2]
+
+
+@wp.func
+def cost_base_height(h: float, target: float) -> float:
+    return wp.abs(h - target)
+
+
+@wp.func
+def reward_track_ee(p: wp.vec3, p_ref: wp.vec3) -> float:
+    d = p - p_ref
+    return wp.exp(-2.0 * (wp.abs(d[0]) + wp.abs(d[1]) + wp.abs(d[2])))
+
+
+@wp.kernel
+def apply_leg_actions_kernel(
+    actions: wp.array2d[float],
+    default_pos: wp.array[float],
+    action_scale: wp.array[float],
+    motor_strength: wp.array2d[float],
+    policy_to_newton: wp.array[int],
+    clip: float,
+    # output
+    leg_actions: wp.array2d[float],
+    joint_target: wp.array2d[float],
+):
+    """Leg targets [rad] = default + clip(a) * scale * motor strength, written in Newton order."""
+    env_id = wp.tid()
+    for i in range(N_LEG):
+        a = wp.clamp(actions[env_id, i], -clip, clip)
+        leg_actions[env_id, i] = a
+        j = policy_to_newton[i]
+        joint_target[env_id, j] = default_pos[j] + a * action_scale[i] * motor_strength[env_id, i]
+
+
+@wp.func
+def _solve_spd6(a: wp.spatial_matrix, b: wp.spatial_vector):
+    """Solve A x = b for a symmetric positive-definite 6x6 A (Cholesky)."""
+    l = wp.spatial_matrix()
+    for i in range(6):
+        for j in range(i + 1):
+            s = a[i, j]
+            for k in range(j):
+                s -= l[i, k] * l[j, k]
+            if i == j:
+                l[i, i] = wp.sqrt(wp.max(s, 1.0e-12))
+            else:
+                l[i, j] = s / l[j, j]
+    y = wp.spatial_vector()
+    for i in range(6):
+        s = b[i]
+        for k in range(i):
+            s -= l[i, k] * y[k]
+        y[i] = s / l[i, i]
+    x = wp.spatial_vector()
+    for ii in range(6):
+        i = 5 - ii
+        s = y[i]
+        for k in range(i + 1, 6):
+            s -= l[k, i] * x[k]
+        x[i] = s / l[i, i]
+    return x
+
+
+@wp.kernel
+def arm_ik_kernel(
+    body_q: wp.array[wp.transform],
+    joint_q: wp.array[float],
+    bodies_per_world: int,
+    coords_per_world: int,
+    arm_bodies: wp.array[int],
+    arm_axes: wp.array[wp.vec3],
+    arm_coords: wp.array[int],
+    ee_body: int,
+    ee_offset: wp.vec3,
+    ee_goal_pos: wp.array[wp.vec3],
+    ee_goal_quat: wp.array[wp.quat],
+    damping: float,
+    max_step: float,
+    # output
+    joint_target: wp.array[float],
+):
+    """Damped least squares IK step: target = q + J^T (J J^T + lambda^2 I)^-1 e for the 6 arm joints.
+
+    ``J`` (6 x 6) is the geometric Jacobian of the end-effector point (rows: linear, angular, world frame);
+    ``e`` = (position error [m], rotation-vector error [rad]). ``arm_bodies[i]`` is the child body of arm joint
+    ``i`` (its origin is the joint origin), ``arm_axes[i]`` the joint axis in that body's frame,
+    ``arm_coords[i]`` the joint's coordinate index inside a world.
+    """
+    env_id = wp.tid()
+    b0 = env_id * bodies_per_world
+    xe = body_q[b0 + ee_body]
+    pe = wp.transform_point(xe, ee_offset)
+    e_lin = ee_goal_pos[env_id] - pe
+    e_ang = _rot_err(wp.transform_get_rotation(xe), ee_goal_quat[env_id])
+    jac = wp.spatial_matrix()
+    for i in range(N_ARM):
+        xb = body_q[b0 + arm_bodies[i]]
+        axis = wp.quat_rotate(wp.transform_get_rotation(xb), arm_axes[i])
+        lin = wp.cross(axis, pe - wp.transform_get_translation(xb))
+        for r in range(3):
+            jac[r, i] = lin[r]
+            jac[3 + r, i] = axis[r]
+    a = jac * wp.transpose(jac)
+    for i in range(6):
+        a[i, i] = a[i, i] + damping * damping
+    e = wp.spatial_vector(e_lin[0], e_lin[1], e_lin[2], e_ang[0], e_ang[1], e_ang[2])
+    y = _solve_spd6(a, e)
+    c0 = env_id * coords_per_world
+    for i in range(N_ARM):
+        dq = float(0.0)
+        for r in range(6):
+            dq += jac[r, i] * y[r]
+        c = c0 + arm_coords[i]
+        joint_target[c] = joint_q[c] + wp.clamp(dq, -max_step, max_step)
+
+
+@wp.kernel
+def update_commands_kernel(
+    reset_mask: wp.array[wp.bool],
+    root_pose: wp.array2d[float],
+    heights: wp.array3d[float],
+    half_x: float,
+    half_y: float,
+    dt: float,
+    cmd_period: float,
+    vx_range: wp.vec2,
+    yaw_range: wp.vec2,
+    ee_center: wp.vec3,
+    ee_l_range: wp.vec2,
+    ee_pitch_range: wp.vec2,
+    ee_yaw_range: wp.vec2,
+    ee_traj_time: wp.vec2,
+    ee_hold_time: wp.vec2,
+    ee_rpy_noise: float,
+    # output
+    rng: wp.array[wp.uint32],
+    commands: wp.array2d[float],
+    cmd_timer: wp.array[float],
+    ee_sph_start: wp.array[wp.vec3],
+    ee_sph_end: wp.array[wp.vec3],
+    ee_rpy_delta: wp.array[wp.vec3],
+    ee_traj_t: wp.array[float],
+    ee_traj_T: wp.array[float],
+    ee_hold_T: wp.array[float],
+    ee_goal_pos: wp.array[wp.vec3],
+    ee_goal_quat: wp.array[wp.quat],
+):
+    """Advance the base-velocity and end-effector commands; resample on schedule or on reset.
+
+    Base commands (vx [m/s], yaw rate [rad/s]) are resampled every ``cmd_period`` [s] and zeroed when both are
+    small (|vx| <= 0.2 and |yaw| <= 0.5). The end-effector goal moves linearly in spherical coordinates
+    (length, pitch, yaw) about ``ee_center`` (in the heading frame; z is a height above the terrain under the
+    base) from the previous goal to a new sample over ``ee_traj_time`` [s], holds for ``ee_hold_time`` [s], then
+    resamples. Goal orientation: roll pi/2, pitch -pitch_goal + 0.38, yaw = goal yaw, each plus a uniform
+    offset of +-``ee_rpy_noise``, composed with the heading.
+    """
+    env_id = wp.tid()
+    state = rng[env_id]
+    reset = reset_mask[env_id]
+    t = cmd_timer[env_id] + dt
+    if reset or t >= cmd_period:
+        t = float(0.0)
+        vx = wp.randf(state, vx_range[0], vx_range[1])
+        yaw = wp.randf(state, yaw_range[0], yaw_range[1])
+        if wp.abs(vx) <= 0.2 and wp.abs(yaw) <= 0.5:
+            vx = 0.0
+            yaw = 0.0
+        commands[env_id, 0] = vx
+        commands[env_id, 1] = yaw
+    cmd_timer[env_id] = t
+
+    tt = ee_traj_t[env_id] + dt
+    if reset:
+        ee_sph_start[env_id] = wp.vec3(0.5, 0.3927, 0.0)
+        ee_sph_end[env_id] = wp.vec3(0.7, 0.0, 0.0)
+        ee_rpy_delta[env_id] = wp.vec3(0.0, 0.0, 0.0)
+        ee_traj_T[env_id] = wp.randf(state, ee_traj_time[0], ee_traj_time[1])
+        ee_hold_T[env_id] = wp.randf(state, ee_hold_time[0], ee_hold_time[1])
+        tt = float(0.0)
+    elif tt >= ee_traj_T[env_id] + ee_hold_T[env_id]:
+        ee_sph_start[env_id] = ee_sph_end[env_id]
+        ee_sph_end[env_id] = wp.vec3(
+            wp.randf(state, ee_l_range[0], ee_l_range[1]),
+            wp.randf(state, ee_pitch_range[0], ee_pitch_range[1]),
+            wp.randf(state, ee_yaw_range[0], ee_yaw_range[1]),
+        )
+        ee_rpy_delta[env_id] = wp.vec3(
+            wp.randf(state, -ee_rpy_noise, ee_rpy_noise),
+            wp.randf(state, -ee_rpy_noise, ee_rpy_noise),
+            wp.randf(state, -ee_rpy_noise, ee_rpy_noise),
+        )
+        ee_traj_T[env_id] = wp.randf(state, ee_traj_time[0], ee_traj_time[1])
+        ee_hold_T[env_id] = wp.randf(state, ee_hold_time[0], ee_hold_time[1])
+        tt = float(0.0)
+    ee_traj_t[env_id] = tt
+    rng[env_id] = state
+
+    alpha = wp.min(tt / ee_traj_T[env_id], 1.0)
+    sph = (1.0 - alpha) * ee_sph_start[env_id] + alpha * ee_sph_end[env_id]
+    bp = wp.vec3(root_pose[env_id, 0], root_pose[env_id, 1], root_pose[env_id, 2])
+    bq = wp.quat(root_pose[env_id, 3], root_pose[env_id, 4], root_pose[env_id, 5], root_pose[env_id, 6])
+    qyaw = _yaw_quat(bq)
+    ground = terrain_height(heights, env_id, half_x, half_y, bp[0], bp[1])
+    center = wp.vec3(bp[0], bp[1], ground) + wp.quat_rotate(qyaw, ee_center)
+    ee_goal_pos[env_id] = center + wp.quat_rotate(qyaw, sphere_to_cart(sph))
+    d = ee_rpy_delta[env_id]
+    ee_goal_quat[env_id] = qyaw * _quat_from_rpy(1.5708 + d[0], -sph[1] + 0.38 + d[1], sph[2] + d[2])
+
+
+@wp.kernel
+def compute_locomotion_step_kernel(
+    root_pose: wp.array2d[float],
+    root_vel: wp.array2d[float],
+    dof_pos: wp.array2d[float],
+    dof_vel: wp.array2d[float],
+    ee_pose: wp.array2d[float],
+    body_q: wp.array[wp.transform],
+    body_qd: wp.array[wp.spatial_vector],
+    body_com: wp.array[wp.vec3],
+    bodies_per_world: int,
+    calf_bodies: wp.array[int],
+    thigh_bodies: wp.array[int],
+    heights: wp.array3d[float],
+    half_x: float,
+    half_y: float,
+    joint_target: wp.array2d[float],
+    default_pos: wp.array[float],
+    policy_to_newton: wp.array[int],
+    leg_kp: float,
+    leg_kd: float,
+    effort: wp.array[float],
+    leg_actions: wp.array2d[float],
+    last_leg_actions: wp.array2d[float],
+    commands: wp.array2d[float],
+    ee_goal_pos: wp.array[wp.vec3],
+    weights: wp.array[float],
+    dt: float,
+    base_height_target: float,
+    gait_freq: float,
+    gait_duration: float,
+    gait_kappa: float,
+    max_episode_steps: int,
+    term_roll_pitch: float,
+    term_height: float,
+    nonfinite: wp.array[wp.bool],
+    # output
+    gait_phase: wp.array[float],
+    foot_contact: wp.array2d[float],
+    foot_air_time: wp.array2d[float],
+    episode_length: wp.array[wp.int32],
+    reward_terms: wp.array2d[float],
+    reward: wp.array[float],
+    terminated: wp.array[wp.bool],
+    time_out: wp.array[wp.bool],
+    done: wp.array[wp.bool],
+    episode_sums: wp.array2d[float],
+):
+    """Gait clock, foot contacts and air time, the 13 reward terms (weighted, times ``dt``), terminations.
+
+    Foot contact: the foot sphere (radius 0.04 m) within 1.5 cm of the terrain surface. Collisions: knees
+    (calf origins) within 6 cm of the terrain, and the trunk below 0.25 m above the terrain.
+    """
+    env_id = wp.tid()
+    bp = wp.vec3(root_pose[env_id, 0], root_pose[env_id, 1], root_pose[env_id, 2])
+    bq = wp.quat(root_pose[env_id, 3], root_pose[env_id, 4], root_pose[env_id, 5], root_pose[env_id, 6])
+    v_body = wp.quat_rotate_inv(bq, wp.vec3(root_vel[env_id, 0], root_vel[env_id, 1], root_vel[env_id, 2]))
+    w_body = wp.quat_rotate_inv(bq, wp.vec3(root_vel[env_id, 3], root_vel[env_id, 4], root_vel[env_id, 5]))
+    h = bp[2] - terrain_height(heights, env_id, half_x, half_y, bp[0], bp[1])
+    vx_cmd = commands[env_id, 0]
+    yaw_cmd = commands[env_id, 1]
+    walking = wp.abs(vx_cmd) > 0.2 or wp.abs(yaw_cmd) > 0.5
+
+    phase = gait_phase[env_id]
+    if walking:
+        phase = phase + dt * gait_freq
+        phase = phase - wp.floor(phase)
+    else:
+        phase = 0.0
+    gait_phase[env_id] = phase
+
+    # feet: FR, FL, RR, RL; trot = diagonal pairs (FR, RL) and (FL, RR) half a period apart
+    b0 = env_id * bodies_per_world
+    air_reward = float(0.0)
+    swing = float(0.0)
+    stance = float(0.0)
+    n_coll = float(0.0)
+    for f in range(4):
+        offset = float(0.0)
+        if f == 1 or f == 2:
+            offset = 0.5
+        c_des = float(1.0)
+        if walking:
+            c_des = desired_contact(phase + offset, gait_duration, gait_kappa)
+        cb = b0 + calf_bodies[f]
+        xc = body_q[cb]
+        pf = wp.transform_point(xc, wp.vec3(0.0, 0.0, -0.35))
+        vc = body_qd[cb]
+        com_w = wp.transform_point(xc, body_com[cb])
+        vf = wp.vec3(vc[0], vc[1], vc[2]) + wp.cross(wp.vec3(vc[3], vc[4], vc[5]), pf - com_w)
+        gap = pf[2] - 0.04 - terrain_height(heights, env_id, half_x, half_y, pf[0], pf[1])
+        contact = float(0.0)
+        if gap < 0.015:
+            contact = 1.0
+        first = contact > 0.5 and foot_contact[env_id, f] < 0.5 and foot_air_time[env_id, f] > 0.0
+        if first and walking:
+            air_reward += foot_air_time[env_id, f] - 0.5
+        if contact > 0.5:
+            foot_air_time[env_id, f] = 0.0
+        else:
+            foot_air_time[env_id, f] = foot_air_time[env_id, f] + dt
+        foot_contact[env_id, f] = contact
+        swing += (1.0 - c_des) * contact
+        stance += c_des * (1.0 - wp.exp(-vf[2] * vf[2] / 0.5))
+        knee = wp.transform_get_translation(xc)
+        if knee[2] - terrain_height(heights, env_id, half_x, half_y, knee[0], knee[1]) < 0.06:
+            n_coll += 1.0
+        xt = wp.transform_get_translation(body_q[b0 + thigh_bodies[f]])
+        if xt[2] - terrain_height(heights, env_id, half_x, half_y, xt[0], xt[1]) < 0.06:
+            n_coll += 1.0
+    if h < 0.25:
+        n_coll += 1.0
+
+    tau2 = float(0.0)
+    rate = float(0.0)
+    dev = float(0.0)
+    for i in range(N_LEG):
+        j = policy_to_newton[i]
+        tau = leg_kp * (joint_target[env_id, j] - dof_pos[env_id, j]) - leg_kd * dof_vel[env_id, j]
+        tau = wp.clamp(tau, -effort[j], effort[j])
+        tau2 += tau * tau
+        da = leg_actions[env_id, i] - last_leg_actions[env_id, i]
+        rate += da * da
+        dev += wp.abs(dof_pos[env_id, j] - default_pos[j])
+    pe = wp.vec3(ee_pose[env_id, 0], ee_pose[env_id, 1], ee_pose[env_id, 2])
+
+    r = _vec_terms()
+    r[TRACK_LIN_VEL] = reward_track_lin_vel(vx_cmd, v_body, 0.25)
+    r[TRACK_YAW] = reward_track_yaw(yaw_cmd, w_body, 0.25)
+    r[ANG_VEL_XY] = cost_ang_vel_xy(w_body)
+    r[TORQUES] = -tau2
+    r[ACTION_RATE] = -rate
+    r[COLLISION] = -n_coll
+    r[FEET_AIR_TIME] = air_reward
+    r[DEFAULT_POSE] = wp.exp(-0.05 * dev)
+    r[LIN_VEL_Z] = cost_lin_vel_z(v_body)
+    r[BASE_HEIGHT] = cost_base_height(h, base_height_target)
+    r[SWING_FORCE] = swing
+    r[STANCE_VEL] = stance
+    r[TRACK_EE] = reward_track_ee(pe, ee_goal_pos[env_id])
+    total = float(0.0)
+    for k in range(N_TERMS):
+        v = r[k] * weights[k] * dt
+        reward_terms[env_id, k] = v
+        episode_sums[env_id, k] = episode_sums[env_id, k] + v
+        total += v
+    steps = episode_length[env_id] + 1
+    episode_length[env_id] = steps
+    rp = _roll_pitch(bq)
+    bad = nonfinite[env_id] or not wp.isfinite(total)
+    term = bad or wp.abs(rp[0]) > term_roll_pitch or wp.abs(rp[1]) > term_roll_pitch or h < term_height
+    tout = steps >= max_episode_steps
+    if bad:
+        total = 0.0
+    reward[env_id] = total
+    terminated[env_id] = term
+    time_out[env_id] = tout and not term
+    done[env_id] = term or tout
+
+
+@wp.kernel
+def reset_locomotion_kernel(
+    done: wp.array[wp.bool],
+    heights: wp.array3d[float],
+    half_x: float,
+    half_y: float,
+    spawn_xy: float,
+    spawn_yaw: float,
+    base_height: float,
+    motor_range: wp.vec2,
+    # output
+    rng: wp.array[wp.uint32],
+    spawn_root: wp.array2d[float],
+    motor_strength: wp.array2d[float],
+    leg_actions: wp.array2d[float],
+    last_leg_actions: wp.array2d[float],
+    gait_phase: wp.array[float],
+    foot_air_time: wp.array2d[float],
+    foot_contact: wp.array2d[float],
+    episode_length: wp.array[wp.int32],
+    episode_sums: wp.array2d[float],
+):
+    """Per-episode task state of the finished worlds: spawn pose on the terrain, motor strength, clocks."""
+    env_id = wp.tid()
+    if not done[env_id]:
+        return
+    state = rng[env_id]
+    x = wp.randf(state, -spawn_xy, spawn_xy)
+    y = wp.randf(state, -spawn_xy, spawn_xy)
+    yaw = wp.randf(state, -spawn_yaw, spawn_yaw)
+    q = wp.quat_from_axis_angle(wp.vec3(0.0, 0.0, 1.0), yaw)
+    spawn_root[env_id, 0] = x
+    spawn_root[env_id, 1] = y
+    spawn_root[env_id, 2] = base_height + terrain_height(heights, env_id, half_x, half_y, x, y)
+    for i in range(4):
+        spawn_root[env_id, 3 + i] = q[i]
+    for i in range(N_LEG):
+        motor_strength[env_id, i] = wp.randf(state, motor_range[0], motor_range[1])
+        leg_actions[env_id, i] = 0.0
+        last_leg_actions[env_id, i] = 0.0
+    for f in range(4):
+        foot_air_time[env_id, f] = 0.0
+        foot_contact[env_id, f] = 1.0
+    gait_phase[env_id] = 0.0
+    episode_length[env_id] = 0
+    for k in range(N_TERMS):
+        episode_sums[env_id, k] = 0.0
+    rng[env_id] = state
+
+
+@wp.kernel
+def compute_locomotion_obs_kernel(
+    root_pose: wp.array2d[float],
+    root_vel: wp.array2d[float],
+    dof_pos: wp.array2d[float],
+    dof_vel: wp.array2d[float],
+    default_pos: wp.array[float],
+    policy_to_newton: wp.array[int],
+    leg_actions: wp.array2d[float],
+    foot_contact: wp.array2d[float],
+    commands: wp.array2d[float],
+    ee_goal_pos: wp.array[wp.vec3],
+    arm_base_offset: wp.vec3,
+    gait_phase: wp.array[float],
+    heights: wp.array3d[float],
+    half_x: float,
+    half_y: float,
+    priv_params: wp.array2d[float],
+    motor_strength: wp.array2d[float],
+    reset_mask: wp.array[wp.bool],
+    # output
+    last_leg_actions: wp.array2d[float],
+    proprio: wp.array2d[float],
+    history: wp.array3d[float],
+    privileged: wp.array2d[float],
+):
+    """Proprioception (67), its history (H, 67; oldest first, filled with the current frame on reset), privileged.
+
+    Proprioception: roll, pitch [rad] (2); base angular velocity, base frame [rad/s] (3); joint positions minus
+    default, legs + arm, policy order [rad] (18); joint velocities x 0.05 (18); last leg actions (12); foot
+    contacts (4); commands vx [m/s], yaw rate [rad/s] (2); end-effector goal relative to the arm base, base frame
+    [m] (3); gait clock sin(2 pi phase_f) for 4 feet (4); walking flag (1).
+    Privileged: base linear velocity, base frame [m/s] (3); base height above terrain [m] (1); added base mass
+    [kg], base COM offset [m] (3), friction (1) from ``priv_params`` (5); motor strength - 1 (12).
+    """
+    env_id = wp.tid()
+    bp = wp.vec3(root_pose[env_id, 0], root_pose[env_id, 1], root_pose[env_id, 2])
+    bq = wp.quat(root_pose[env_id, 3], root_pose[env_id, 4], root_pose[env_id, 5], root_pose[env_id, 6])
+    rp = _roll_pitch(bq)
+    w_body = wp.quat_rotate_inv(bq, wp.vec3(root_vel[env_id, 3], root_vel[env_id, 4], root_vel[env_id, 5]))
+    v_body = wp.quat_rotate_inv(bq, wp.vec3(root_vel[env_id, 0], root_vel[env_id, 1], root_vel[env_id, 2]))
+    k = int(0)
+    proprio[env_id, 0] = rp[0]
+    proprio[env_id, 1] = rp[1]
+    for i in range(3):
+        proprio[env_id, 2 + i] = w_body[i]
+    k = 5
+    for i in range(N_LEG + N_ARM):
+        j = policy_to_newton[i]
+        proprio[env_id, k + i] = dof_pos[env_id, j] - default_pos[j]
+        proprio[env_id, k + N_LEG + N_ARM + i] = 0.05 * dof_vel[env_id, j]
+    k = 5 + 2 * (N_LEG + N_ARM)
+    for i in range(N_LEG):
+        proprio[env_id, k + i] = leg_actions[env_id, i]
+        last_leg_actions[env_id, i] = leg_actions[env_id, i]
+    k += N_LEG
+    for f in range(4):
+        proprio[env_id, k + f] = foot_contact[env_id, f]
+    k += 4
+    proprio[env_id, k] = commands[env_id, 0]
+    proprio[env_id, k + 1] = commands[env_id, 1]
+    k += 2
+    arm_base = wp.transform_point(wp.transform(bp, bq), arm_base_offset)
+    g = wp.quat_rotate_inv(bq, ee_goal_pos[env_id] - arm_base)
+    for i in range(3):
+        proprio[env_id, k + i] = g[i]
+    k += 3
+    walking = wp.abs(commands[env_id, 0]) > 0.2 or wp.abs(commands[env_id, 1]) > 0.5
+    for f in range(4):
+        offset = float(0.0)
+        if f == 1 or f == 2:
+            offset = 0.5
+        proprio[env_id, k + f] = wp.sin(2.0 * wp.pi * (gait_phase[env_id] + offset))
+    k += 4
+    proprio[env_id, k] = wp.where(walking, 1.0, 0.0)
+
+    n_hist = history.shape[1]
+    for t in range(n_hist):
+        for i in range(PROPRIO_DIM):
+            if reset_mask[env_id]:
+                history[env_id, t, i] = proprio[env_id, i]
+            elif t < n_hist - 1:
+                history[env_id, t, i] = history[env_id, t + 1, i]
+            else:
+                history[env_id, t, i] = proprio[env_id, i]
+
+    for i in range(3):
+        privileged[env_id, i] = v_body[i]
+    privileged[env_id, 3] = bp[2] - terrain_height(heights, env_id, half_x, half_y, bp[0], bp[1])
+    for i in range(5):
+        privileged[env_id, 4 + i] = priv_params[env_id, i]
+    for i in range(N_LEG):
+        privileged[env_id, 9 + i] = motor_strength[env_id, i] - 1.0
