@@ -23,8 +23,16 @@ def _rel(target: Path, start: Path) -> str:
     return os.path.relpath(target.resolve(), start.resolve().parent)
 
 
-def export_episode(out: Path, *, worlds: int = 2, steps: int = 100, objects: tuple[str, ...] | str = "seen",
-                   seed: int = 0, terrain: str = "rough", spacing: float = 4.0) -> Path:
+def export_episode(
+    out: Path,
+    *,
+    worlds: int = 2,
+    steps: int = 100,
+    objects: tuple[str, ...] | str = "seen",
+    seed: int = 0,
+    terrain: str = "rough",
+    spacing: float = 4.0,
+) -> Path:
     """Simulate ``worlds`` worlds for ``steps`` control steps and write the animated stage to ``out``."""
     from pxr import Gf, Sdf, Usd, UsdGeom
     from tqdm import tqdm
@@ -33,8 +41,16 @@ def export_episode(out: Path, *, worlds: int = 2, steps: int = 100, objects: tup
     from dqwarp.terrain import make_terrain_cfg
     from dqwarp.world import World, make_world_cfg
 
-    world = World(make_world_cfg(num_worlds=worlds, seed=seed, objects=objects, leg_kp=250.0, leg_kd=6.0,
-                                 terrain=make_terrain_cfg(mode=terrain)))
+    world = World(
+        make_world_cfg(
+            num_worlds=worlds,
+            seed=seed,
+            objects=objects,
+            leg_kp=250.0,
+            leg_kd=6.0,
+            terrain=make_terrain_cfg(mode=terrain),
+        )
+    )
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     if out.exists():
@@ -129,8 +145,11 @@ def _terrain_mesh(stage, path: str, world, w: int) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m dqwarp.export_usd", description=__doc__.splitlines()[0],
-                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    ap = argparse.ArgumentParser(
+        prog="python -m dqwarp.export_usd",
+        description=__doc__.splitlines()[0],
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
     ap.add_argument("--out", required=True, type=Path, help="USD file to write (.usda or .usd)")
     ap.add_argument("--worlds", type=int, default=2, help="number of worlds")
     ap.add_argument("--steps", type=int, default=100, help="control steps to simulate (20 ms each)")
@@ -139,8 +158,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--terrain", choices=("rough", "flat"), default="rough", help="terrain")
     args = ap.parse_args(argv)
     objects = (args.object,) if args.object else "seen"
-    path = export_episode(args.out, worlds=args.worlds, steps=args.steps, objects=objects, seed=args.seed,
-                          terrain=args.terrain)
+    path = export_episode(
+        args.out, worlds=args.worlds, steps=args.steps, objects=objects, seed=args.seed, terrain=args.terrain
+    )
     print(f"wrote {path}")
     return 0
 

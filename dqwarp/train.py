@@ -57,7 +57,12 @@ def llp_train_cfg(num_steps_per_env: int, save_interval: int) -> dict:
             "obs_normalization": True,
             "distribution_cfg": {"class_name": "GaussianDistribution", "init_std": 0.8},
         },
-        "critic": {"class_name": "MLPModel", "hidden_dims": [512, 256, 128], "activation": "elu", "obs_normalization": True},
+        "critic": {
+            "class_name": "MLPModel",
+            "hidden_dims": [512, 256, 128],
+            "activation": "elu",
+            "obs_normalization": True,
+        },
     }
 
 
@@ -127,14 +132,20 @@ def train_llp(args: argparse.Namespace) -> Path:
     last = _latest_checkpoint(run_dir)
     steps = (total - start) * preset["num_steps_per_env"] * preset["num_envs"]
     wall = time.time() - t0
-    print(f"[dqwarp.train] llp done: {total - start} iterations, {steps} env-steps in {wall:.0f} s "
-          f"({steps / max(wall, 1e-9):.0f} env-steps/s incl. setup), last checkpoint {last}", flush=True)
+    print(
+        f"[dqwarp.train] llp done: {total - start} iterations, {steps} env-steps in {wall:.0f} s "
+        f"({steps / max(wall, 1e-9):.0f} env-steps/s incl. setup), last checkpoint {last}",
+        flush=True,
+    )
     return last
 
 
 def _parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="python -m dqwarp.train", description=__doc__.splitlines()[0],
-                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    ap = argparse.ArgumentParser(
+        prog="python -m dqwarp.train",
+        description=__doc__.splitlines()[0],
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
     ap.add_argument("--stage", choices=STAGES, default="all", help="stage to train")
     ap.add_argument("--preset", choices=tuple(PRESETS), default="smoke", help="scale of the run")
     ap.add_argument("--device", default="cpu", help="'cpu' or a CUDA device such as 'cuda:0'")

@@ -208,9 +208,15 @@ class World:
             main.add_shape_box(plat, hx=hx, hy=hy, hz=hz, cfg=pcfg)
             i_box = cfg.platform_mass / 12.0
             main.body_inertia[plat] = wp.mat33(
-                i_box * (4 * hy * hy + 4 * hz * hz), 0.0, 0.0,
-                0.0, i_box * (4 * hx * hx + 4 * hz * hz), 0.0,
-                0.0, 0.0, i_box * (4 * hx * hx + 4 * hy * hy),
+                i_box * (4 * hy * hy + 4 * hz * hz),
+                0.0,
+                0.0,
+                0.0,
+                i_box * (4 * hx * hx + 4 * hz * hz),
+                0.0,
+                0.0,
+                0.0,
+                i_box * (4 * hx * hx + 4 * hy * hy),
             )
             ob = self.objects[w]
             if ob.ycb_id not in geometry_cache:
@@ -268,12 +274,16 @@ class World:
         root0[:, 6] = 1.0
         self.spawn_root = wp.array(root0, dtype=float, device=dev)
         """Robot base pose used by :meth:`reset` (N, 7); the task may rewrite it before a reset."""
-        self.spawn_platform = wp.array(np.tile(np.array(cfg.platform_pos, np.float32), (n, 1)), dtype=wp.vec3, device=dev)
+        self.spawn_platform = wp.array(
+            np.tile(np.array(cfg.platform_pos, np.float32), (n, 1)), dtype=wp.vec3, device=dev
+        )
         """Platform centre used by :meth:`reset` (N,) vec3 [m]."""
         obj_z = np.array(
             [pz + 0.5 * cfg.platform_size[2] + 0.5 * o.dims_m[2] + 0.002 for o in self.objects] or [0.0] * n, np.float32
         )
-        self.spawn_object = wp.array(np.stack([np.full(n, px), np.full(n, py), obj_z], 1).astype(np.float32), dtype=wp.vec3, device=dev)
+        self.spawn_object = wp.array(
+            np.stack([np.full(n, px), np.full(n, py), obj_z], 1).astype(np.float32), dtype=wp.vec3, device=dev
+        )
         """Object centre used by :meth:`reset` (N,) vec3 [m]."""
         self.platform_ref_pos = wp.array(self.spawn_platform.numpy(), dtype=wp.vec3, device=dev)
         """Platform reference position (N,) vec3 [m], tracked by the PD wrench each physics step."""
@@ -439,5 +449,3 @@ class World:
             f"World(num_worlds={self.num_worlds}, device={self.device}, terrain={self.cfg.terrain.mode}, "
             f"dt={self.cfg.dt}, substeps={self.cfg.substeps}, captured={self._graph is not None})"
         )
-
-

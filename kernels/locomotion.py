@@ -79,9 +79,7 @@ def _rot_err(q: wp.quat, q_ref: wp.quat) -> wp.vec3:
 @wp.func
 def sphere_to_cart(s: wp.vec3) -> wp.vec3:
     """(length, pitch, yaw) [m, rad, rad] to a Cartesian offset [m]."""
-    return wp.vec3(
-        s[0] * wp.cos(s[1]) * wp.cos(s[2]), s[0] * wp.cos(s[1]) * wp.sin(s[2]), s[0] * wp.sin(s[1])
-    )
+    return wp.vec3(s[0] * wp.cos(s[1]) * wp.cos(s[2]), s[0] * wp.cos(s[1]) * wp.sin(s[2]), s[0] * wp.sin(s[1]))
 
 
 @wp.func
@@ -150,29 +148,29 @@ def apply_leg_actions_kernel(
 @wp.func
 def _solve_spd6(a: wp.spatial_matrix, b: wp.spatial_vector):
     """Solve A x = b for a symmetric positive-definite 6x6 A (Cholesky)."""
-    l = wp.spatial_matrix()
+    chol = wp.spatial_matrix()
     for i in range(6):
         for j in range(i + 1):
             s = a[i, j]
             for k in range(j):
-                s -= l[i, k] * l[j, k]
+                s -= chol[i, k] * chol[j, k]
             if i == j:
-                l[i, i] = wp.sqrt(wp.max(s, 1.0e-12))
+                chol[i, i] = wp.sqrt(wp.max(s, 1.0e-12))
             else:
-                l[i, j] = s / l[j, j]
+                chol[i, j] = s / chol[j, j]
     y = wp.spatial_vector()
     for i in range(6):
         s = b[i]
         for k in range(i):
-            s -= l[i, k] * y[k]
-        y[i] = s / l[i, i]
+            s -= chol[i, k] * y[k]
+        y[i] = s / chol[i, i]
     x = wp.spatial_vector()
     for ii in range(6):
         i = 5 - ii
         s = y[i]
         for k in range(i + 1, 6):
-            s -= l[k, i] * x[k]
-        x[i] = s / l[i, i]
+            s -= chol[k, i] * x[k]
+        x[i] = s / chol[i, i]
     return x
 
 
@@ -190,6 +188,7 @@ def arm_ik_kernel(
     ee_goal_pos: wp.array[wp.vec3],
     ee_goal_quat: wp.array[wp.quat],
     damping: float,
+    orn_weight: float,
     max_step: float,
     # output
     joint_target: wp.array[float],
@@ -197,7 +196,8 @@ def arm_ik_kernel(
     """Damped least squares IK step: target = q + J^T (J J^T + lambda^2 I)^-1 e for the 6 arm joints.
 
     ``J`` (6 x 6) is the geometric Jacobian of the end-effector point (rows: linear, angular, world frame);
-    ``e`` = (position error [m], rotation-vector error [rad]). ``arm_bodies[i]`` is the child body of arm joint
+    ``e`` = (position error [m], rotation-vector error [rad]); the angular rows of ``J`` and ``e`` are scaled by
+    ``orn_weight`` [m/rad] (1 = the original's unweighted error). ``arm_bodies[i]`` is the child body of arm joint
     ``i`` (its origin is the joint origin), ``arm_axes[i]`` the joint axis in that body's frame,
     ``arm_coords[i]`` the joint's coordinate index inside a world.
     """
@@ -206,7 +206,7 @@ def arm_ik_kernel(
     xe = body_q[b0 + ee_body]
     pe = wp.transform_point(xe, ee_offset)
     e_lin = ee_goal_pos[env_id] - pe
-    e_ang = _rot_err(wp.transform_get_rotation(xe), ee_goal_quat[env_id])
+    e_ang = orn_weight * _rot_err(wp.transform_get_rotation(xe), ee_goal_quat[env_id])
     jac = wp.spatial_matrix()
     for i in range(N_ARM):
         xb = body_q[b0 + arm_bodies[i]]
@@ -214,7 +214,7 @@ def arm_ik_kernel(
         lin = wp.cross(axis, pe - wp.transform_get_translation(xb))
         for r in range(3):
             jac[r, i] = lin[r]
-            jac[3 + r, i] = axis[r]
+            jac[3 + r, i] = orn_weight * axis[r]
     a = jac * wp.transpose(jac)
     for i in range(6):
         a[i, i] = a[i, i] + damping * damping
@@ -222,7 +222,7 @@ def arm_ik_kernel(
     y = _solve_spd6(a, e)
     c0 = env_id * coords_per_world
     for i in range(N_ARM):
-        dq = float(0.0)
+        dq = 0.0
         for r in range(6):
             dq += jac[r, i] * y[r]
         c = c0 + arm_coords[i]
@@ -274,7 +274,7 @@ def update_commands_kernel(
     reset = reset_mask[env_id]
     t = cmd_timer[env_id] + dt
     if reset or t >= cmd_period:
-        t = float(0.0)
+        t = 0.0
         vx = wp.randf(state, vx_range[0], vx_range[1])
         yaw = wp.randf(state, yaw_range[0], yaw_range[1])
         if wp.abs(vx) <= 0.2 and wp.abs(yaw) <= 0.5:
@@ -291,7 +291,7 @@ def update_commands_kernel(
         ee_rpy_delta[env_id] = wp.vec3(0.0, 0.0, 0.0)
         ee_traj_T[env_id] = wp.randf(state, ee_traj_time[0], ee_traj_time[1])
         ee_hold_T[env_id] = wp.randf(state, ee_hold_time[0], ee_hold_time[1])
-        tt = float(0.0)
+        tt = 0.0
     elif tt >= ee_traj_T[env_id] + ee_hold_T[env_id]:
         ee_sph_start[env_id] = ee_sph_end[env_id]
         ee_sph_end[env_id] = wp.vec3(
@@ -306,7 +306,7 @@ def update_commands_kernel(
         )
         ee_traj_T[env_id] = wp.randf(state, ee_traj_time[0], ee_traj_time[1])
         ee_hold_T[env_id] = wp.randf(state, ee_hold_time[0], ee_hold_time[1])
-        tt = float(0.0)
+        tt = 0.0
     ee_traj_t[env_id] = tt
     rng[env_id] = state
 
@@ -395,15 +395,15 @@ def compute_locomotion_step_kernel(
 
     # feet: FR, FL, RR, RL; trot = diagonal pairs (FR, RL) and (FL, RR) half a period apart
     b0 = env_id * bodies_per_world
-    air_reward = float(0.0)
-    swing = float(0.0)
-    stance = float(0.0)
-    n_coll = float(0.0)
+    air_reward = 0.0
+    swing = 0.0
+    stance = 0.0
+    n_coll = 0.0
     for f in range(4):
-        offset = float(0.0)
+        offset = 0.0
         if f == 1 or f == 2:
             offset = 0.5
-        c_des = float(1.0)
+        c_des = 1.0
         if walking:
             c_des = desired_contact(phase + offset, gait_duration, gait_kappa)
         cb = b0 + calf_bodies[f]
@@ -413,7 +413,7 @@ def compute_locomotion_step_kernel(
         com_w = wp.transform_point(xc, body_com[cb])
         vf = wp.vec3(vc[0], vc[1], vc[2]) + wp.cross(wp.vec3(vc[3], vc[4], vc[5]), pf - com_w)
         gap = pf[2] - 0.04 - terrain_height(heights, env_id, half_x, half_y, pf[0], pf[1])
-        contact = float(0.0)
+        contact = 0.0
         if gap < 0.015:
             contact = 1.0
         first = contact > 0.5 and foot_contact[env_id, f] < 0.5 and foot_air_time[env_id, f] > 0.0
@@ -435,9 +435,9 @@ def compute_locomotion_step_kernel(
     if h < 0.25:
         n_coll += 1.0
 
-    tau2 = float(0.0)
-    rate = float(0.0)
-    dev = float(0.0)
+    tau2 = 0.0
+    rate = 0.0
+    dev = 0.0
     for i in range(N_LEG):
         j = policy_to_newton[i]
         tau = leg_kp * (joint_target[env_id, j] - dof_pos[env_id, j]) - leg_kd * dof_vel[env_id, j]
@@ -462,7 +462,7 @@ def compute_locomotion_step_kernel(
     r[SWING_FORCE] = swing
     r[STANCE_VEL] = stance
     r[TRACK_EE] = reward_track_ee(pe, ee_goal_pos[env_id])
-    total = float(0.0)
+    total = 0.0
     for k in range(N_TERMS):
         v = r[k] * weights[k] * dt
         reward_terms[env_id, k] = v
@@ -573,7 +573,7 @@ def compute_locomotion_obs_kernel(
     rp = _roll_pitch(bq)
     w_body = wp.quat_rotate_inv(bq, wp.vec3(root_vel[env_id, 3], root_vel[env_id, 4], root_vel[env_id, 5]))
     v_body = wp.quat_rotate_inv(bq, wp.vec3(root_vel[env_id, 0], root_vel[env_id, 1], root_vel[env_id, 2]))
-    k = int(0)
+    k = 0
     proprio[env_id, 0] = rp[0]
     proprio[env_id, 1] = rp[1]
     for i in range(3):
@@ -601,7 +601,7 @@ def compute_locomotion_obs_kernel(
     k += 3
     walking = wp.abs(commands[env_id, 0]) > 0.2 or wp.abs(commands[env_id, 1]) > 0.5
     for f in range(4):
-        offset = float(0.0)
+        offset = 0.0
         if f == 1 or f == 2:
             offset = 0.5
         proprio[env_id, k + f] = wp.sin(2.0 * wp.pi * (gait_phase[env_id] + offset))

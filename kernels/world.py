@@ -89,7 +89,7 @@ def gather_world_state_kernel(
     w = wp.tid()
     c0 = w * coords_per_world
     d0 = w * dofs_per_world
-    bad = bool(False)
+    bad = False
     for i in range(7):
         root_pose[w, i] = joint_q[c0 + i]
         bad = bad or not wp.isfinite(joint_q[c0 + i])

@@ -81,18 +81,59 @@ def test_reward_terms_match_numpy_reference():
     d = "cpu"
     A = lambda a, dt_=None: wp.array(a, dtype=dt_ or wp.float32, device=d)  # noqa: E731
     out = dict(
-        gait=A(phase0), contact=A(contact0), air=A(air0), ep=A(ep0, wp.int32), terms=wp.zeros((n, kl.N_TERMS), dtype=float, device=d),
-        rew=wp.zeros(n, dtype=float, device=d), term=wp.zeros(n, dtype=wp.bool, device=d),
-        tout=wp.zeros(n, dtype=wp.bool, device=d), done=wp.zeros(n, dtype=wp.bool, device=d),
+        gait=A(phase0),
+        contact=A(contact0),
+        air=A(air0),
+        ep=A(ep0, wp.int32),
+        terms=wp.zeros((n, kl.N_TERMS), dtype=float, device=d),
+        rew=wp.zeros(n, dtype=float, device=d),
+        term=wp.zeros(n, dtype=wp.bool, device=d),
+        tout=wp.zeros(n, dtype=wp.bool, device=d),
+        done=wp.zeros(n, dtype=wp.bool, device=d),
         sums=wp.zeros((n, kl.N_TERMS), dtype=float, device=d),
     )
-    wp.launch(kl.compute_locomotion_step_kernel, dim=n, device=d, inputs=[
-        A(root), A(root_vel), A(dof_pos), A(dof_vel), A(ee), wp.array(body_q, dtype=wp.transform, device=d),
-        wp.array(body_qd, dtype=wp.spatial_vector, device=d), wp.array(body_com, dtype=wp.vec3, device=d), bpw,
-        A(calf, wp.int32), A(thigh, wp.int32), A(heights), 1.0, 1.0, A(target), A(default), A(p2n, wp.int32), kp, kd,
-        A(effort), A(acts), A(last), A(cmd), wp.array(goal, dtype=wp.vec3, device=d), A(weights), dt, h_target, freq,
-        dur, kappa, 500, 0.8, 0.2, wp.array(nonfinite, dtype=wp.bool, device=d),
-    ], outputs=list(out.values()))
+    wp.launch(
+        kl.compute_locomotion_step_kernel,
+        dim=n,
+        device=d,
+        inputs=[
+            A(root),
+            A(root_vel),
+            A(dof_pos),
+            A(dof_vel),
+            A(ee),
+            wp.array(body_q, dtype=wp.transform, device=d),
+            wp.array(body_qd, dtype=wp.spatial_vector, device=d),
+            wp.array(body_com, dtype=wp.vec3, device=d),
+            bpw,
+            A(calf, wp.int32),
+            A(thigh, wp.int32),
+            A(heights),
+            1.0,
+            1.0,
+            A(target),
+            A(default),
+            A(p2n, wp.int32),
+            kp,
+            kd,
+            A(effort),
+            A(acts),
+            A(last),
+            A(cmd),
+            wp.array(goal, dtype=wp.vec3, device=d),
+            A(weights),
+            dt,
+            h_target,
+            freq,
+            dur,
+            kappa,
+            500,
+            0.8,
+            0.2,
+            wp.array(nonfinite, dtype=wp.bool, device=d),
+        ],
+        outputs=list(out.values()),
+    )
     got = out["terms"].numpy()
 
     for e in range(n):
@@ -115,27 +156,33 @@ def test_reward_terms_match_numpy_reference():
             if first and walking:
                 air_r += air0[e, f] - 0.5
             swing += (1 - c_des) * contact
-            stance += c_des * (1 - math.exp(-vf[2] ** 2 / 0.5))
+            stance += c_des * (1 - math.exp(-(vf[2] ** 2) / 0.5))
             ncoll += float(body_q[b, 2] - ground[e] < 0.06)
             ncoll += float(body_q[e * bpw + thigh[f], 2] - ground[e] < 0.06)
         ncoll += float(h < 0.25)
         j = p2n[:12]
         tau = np.clip(kp * (target[e, j] - dof_pos[e, j]) - kd * dof_vel[e, j], -effort[j], effort[j])
-        ref = np.array([
-            math.exp(-((cmd[e, 0] - v_b[0]) ** 2 + v_b[1] ** 2) / 0.25),
-            math.exp(-((cmd[e, 1] - w_b[2]) ** 2) / 0.25),
-            -(w_b[0] ** 2 + w_b[1] ** 2),
-            -np.sum(tau**2),
-            -np.sum((acts[e] - last[e]) ** 2),
-            -ncoll,
-            air_r,
-            math.exp(-0.05 * np.sum(np.abs(dof_pos[e, j] - default[j]))),
-            v_b[2] ** 2,
-            abs(h - h_target),
-            swing,
-            stance,
-            math.exp(-2 * np.sum(np.abs(ee[e, :3] - goal[e]))),
-        ]) * weights * dt
+        ref = (
+            np.array(
+                [
+                    math.exp(-((cmd[e, 0] - v_b[0]) ** 2 + v_b[1] ** 2) / 0.25),
+                    math.exp(-((cmd[e, 1] - w_b[2]) ** 2) / 0.25),
+                    -(w_b[0] ** 2 + w_b[1] ** 2),
+                    -np.sum(tau**2),
+                    -np.sum((acts[e] - last[e]) ** 2),
+                    -ncoll,
+                    air_r,
+                    math.exp(-0.05 * np.sum(np.abs(dof_pos[e, j] - default[j]))),
+                    v_b[2] ** 2,
+                    abs(h - h_target),
+                    swing,
+                    stance,
+                    math.exp(-2 * np.sum(np.abs(ee[e, :3] - goal[e]))),
+                ]
+            )
+            * weights
+            * dt
+        )
         np.testing.assert_allclose(got[e], ref, rtol=2e-4, atol=1e-5, err_msg=f"env {e}")
         np.testing.assert_allclose(out["rew"].numpy()[e], ref.sum(), rtol=2e-4, atol=1e-5)
     assert (out["ep"].numpy() == ep0 + 1).all()
@@ -150,9 +197,13 @@ def _arm_chain():
 
 def _qmat(q):  # (w, x, y, z) -> matrix
     w, x, y, z = q
-    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-                     [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-                     [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
 
 
 def _axis_rot(axis, a):
@@ -202,12 +253,27 @@ def _run_ik(q, goal_p, goal_R, damping=0.05, max_step=10.0):
     joint_q[:] = q
     d = "cpu"
     target = wp.zeros(6, dtype=float, device=d)
-    wp.launch(kl.arm_ik_kernel, dim=1, device=d, inputs=[
-        wp.array(body_q, dtype=wp.transform, device=d), wp.array(joint_q, dtype=float, device=d), n_b, 6,
-        wp.array(np.arange(1, 7), dtype=int, device=d), wp.array(np.array(axes, np.float32), dtype=wp.vec3, device=d),
-        wp.array(np.arange(6), dtype=int, device=d), 6, wp.vec3(*ee), wp.array([goal_p], dtype=wp.vec3, device=d),
-        wp.array([_mat_to_xyzw(goal_R)], dtype=wp.quat, device=d), damping, max_step,
-    ], outputs=[target])
+    wp.launch(
+        kl.arm_ik_kernel,
+        dim=1,
+        device=d,
+        inputs=[
+            wp.array(body_q, dtype=wp.transform, device=d),
+            wp.array(joint_q, dtype=float, device=d),
+            n_b,
+            6,
+            wp.array(np.arange(1, 7), dtype=int, device=d),
+            wp.array(np.array(axes, np.float32), dtype=wp.vec3, device=d),
+            wp.array(np.arange(6), dtype=int, device=d),
+            6,
+            wp.vec3(*ee),
+            wp.array([goal_p], dtype=wp.vec3, device=d),
+            wp.array([_mat_to_xyzw(goal_R)], dtype=wp.quat, device=d),
+            damping,
+            max_step,
+        ],
+        outputs=[target],
+    )
     return target.numpy()
 
 
@@ -233,8 +299,16 @@ def test_ik_step_matches_numpy_dls_with_finite_difference_jacobian():
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_ik_converges_to_reachable_targets(seed):
     rng = np.random.default_rng(seed)
-    q_goal = np.array([rng.uniform(-1, 1), rng.uniform(0.6, 2.0), rng.uniform(-2.0, -0.6), rng.uniform(-0.8, 0.8),
-                       rng.uniform(-0.8, 0.8), rng.uniform(-1, 1)])
+    q_goal = np.array(
+        [
+            rng.uniform(-1, 1),
+            rng.uniform(0.6, 2.0),
+            rng.uniform(-2.0, -0.6),
+            rng.uniform(-0.8, 0.8),
+            rng.uniform(-0.8, 0.8),
+            rng.uniform(-1, 1),
+        ]
+    )
     _, goal_p, goal_R = _fk(q_goal)
     q = np.array([0.0, 1.48, -0.63, -0.84, 0.0, 1.57])
     for _ in range(60):

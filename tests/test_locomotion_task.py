@@ -61,8 +61,18 @@ def test_step_allocates_nothing_after_warmup(task):
 
 def test_smoke_training_through_the_runner_and_resume(tmp_path):
     run = tmp_path / "llp"
-    cmd = [sys.executable, "-m", "dqwarp.train", "--stage", "llp", "--preset", "smoke", "--run-dir", str(run),
-           "--no-progress"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "dqwarp.train",
+        "--stage",
+        "llp",
+        "--preset",
+        "smoke",
+        "--run-dir",
+        str(run),
+        "--no-progress",
+    ]
     r = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
     assert (run / "config.json").is_file() and (run / "model_2.pt").is_file()

@@ -1,7 +1,8 @@
 """The package layout: ``kernels/`` ships only as ``dqwarp.kernels``."""
 
-import tomllib
 from pathlib import Path
+
+import tomllib
 
 REPO = Path(__file__).resolve().parents[1]
 

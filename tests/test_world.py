@@ -16,8 +16,13 @@ STEPS_2S = 100  # 100 control steps x 20 ms
 
 def _stand_cfg(mode: str, capture: bool = True, with_objects: bool = False):
     return make_world_cfg(
-        num_worlds=8, leg_kp=250.0, leg_kd=6.0, terrain=make_terrain_cfg(mode=mode), capture=capture,
-        with_objects=with_objects, seed=3,
+        num_worlds=8,
+        leg_kp=250.0,
+        leg_kd=6.0,
+        terrain=make_terrain_cfg(mode=mode),
+        capture=capture,
+        with_objects=with_objects,
+        seed=3,
     )
 
 

@@ -8,6 +8,7 @@ The stage is authored with ``pxr.UsdPhysics`` only (plus ``newton:`` joint/artic
 * ``/b1z1/joints/<name>``: ``RevoluteJoint`` with limits in **degrees**, an angular ``DriveAPI`` whose stiffness and
   damping are per degree (USD convention: Newton multiplies them back by 180/pi), ``maxForce`` = effort limit [N m],
   target = default angle [deg], and ``newton:armature``;
+* ``mjc:gravcomp = 1`` on the arm bodies (gravity compensation of the Z1 controller);
 * ``ArticulationRootAPI`` on the trunk (no joint to the world: Newton adds the free base), self-collision off;
 * frames: ``/b1z1/link06/ee`` (end-effector point) and two ``Camera`` prims (``/b1z1/trunk/base_camera``,
   ``/b1z1/link06/wrist_camera``) that look along their local -Z with +Y up (USD camera convention), converted from
@@ -35,6 +36,11 @@ from derive_robot_spec import matrix_to_quat_wxyz, rpy_to_matrix  # noqa: E402
 
 DEFAULT_SPEC = REPO / "dqwarp" / "data" / "b1z1_spec.json"
 DEFAULT_OUT = REPO / "assets_usd" / "b1z1.usda"
+
+# Bodies whose weight the Z1's joint controller compensates (its SDK runs gravity compensation); without it the
+# IK's position-only targets sag by about 2 cm under the arm's own weight at Kp 400. MuJoCo applies it as
+# ``body_gravcomp`` (``mjc:gravcomp``).
+_GRAVCOMP_BODIES = ("link01", "link02", "link03", "link04", "link05", "link06", "gripperMover")
 
 # USD camera axes (right, up, back) expressed in the facts' camera frame (forward +x, left +y, up +z).
 _CAM_USD_FROM_FORWARD_X = np.array([[0.0, 0.0, -1.0], [-1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
@@ -71,9 +77,8 @@ def _r(v, nd: int = 9) -> list[float]:
 
 def build_stage(spec: dict, out_path: Path) -> None:
     """Author the robot stage at ``out_path``."""
-    from pxr import Gf, Sdf, Usd, UsdGeom, UsdPhysics
-
     import newton_usd_schemas  # noqa: F401  registers the newton: API schemas
+    from pxr import Gf, Sdf, Usd, UsdGeom, UsdPhysics
 
     stage = Usd.Stage.CreateNew(str(out_path))
     UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.z)
@@ -102,6 +107,8 @@ def build_stage(spec: dict, out_path: Path) -> None:
         pq = matrix_to_quat_wxyz(evecs)
         mass.CreateDiagonalInertiaAttr(Gf.Vec3f(*[max(float(e), 1e-7) for e in _r(evals, 10)]))
         mass.CreatePrincipalAxesAttr(Gf.Quatf(pq[0], pq[1], pq[2], pq[3]))
+        if name in _GRAVCOMP_BODIES:
+            prim.CreateAttribute("mjc:gravcomp", Sdf.ValueTypeNames.Float, custom=True).Set(1.0)
         if name == "trunk":
             UsdPhysics.ArticulationRootAPI.Apply(prim)
             prim.ApplyAPI("NewtonArticulationRootAPI")

@@ -115,8 +115,7 @@ def _shape(c: dict, rot: np.ndarray, pos: np.ndarray) -> dict | None:
 
 
 def derive(facts: dict) -> dict:
-    links = {l["name"]: l for l in facts["links"]}
-    joints = {j["name"]: j for j in facts["joints"]}
+    links = {lk["name"]: lk for lk in facts["links"]}
     by_child = {j["child"]: j for j in facts["joints"]}
 
     merged_into = dict(_MERGE)

@@ -76,6 +76,8 @@ class LocomotionConfig:
     ee_hold_time_s: tuple[float, float] = (0.5, 2.0)
     ee_rpy_noise: float = 0.5
     ik_damping: float = 0.05
+    ik_orn_weight: float = 1.0
+    """Weight [m/rad] of the orientation error against the position error in the IK."""
     ik_max_step: float = 0.2
     """Largest IK joint step per physics step [rad]."""
     gait_freq_hz: float = 2.0
@@ -116,8 +118,13 @@ class LocomotionTask:
         self.control_dt = 0.02
         self.max_episode_length = int(round(cfg.episode_s / self.control_dt))
         wcfg = make_world_cfg(
-            num_worlds=n, device=cfg.device, seed=cfg.seed, terrain=cfg.terrain, with_objects=False,
-            base_height=cfg.base_height, capture=False,
+            num_worlds=n,
+            device=cfg.device,
+            seed=cfg.seed,
+            terrain=cfg.terrain,
+            with_objects=False,
+            base_height=cfg.base_height,
+            capture=False,
         )
         self._ik_ready = False
         self.world = world = World(wcfg, substep_hook=self._ik_hook)
@@ -138,16 +145,28 @@ class LocomotionTask:
         self.reward_names = tuple(names)
         self._weights = wp.array([t[1] for t in cfg.reward_terms], dtype=float, device=dev)
 
-        arm_axes = {"z1_waist": (0, 0, 1), "z1_shoulder": (0, 1, 0), "z1_elbow": (0, 1, 0),
-                    "z1_wrist_angle": (0, 1, 0), "z1_forearm_roll": (0, 0, 1), "z1_wrist_rotate": (1, 0, 0)}
+        arm_axes = {
+            "z1_waist": (0, 0, 1),
+            "z1_shoulder": (0, 1, 0),
+            "z1_elbow": (0, 1, 0),
+            "z1_wrist_angle": (0, 1, 0),
+            "z1_forearm_roll": (0, 0, 1),
+            "z1_wrist_rotate": (1, 0, 0),
+        }
         for j in spec["joints"]:
             if j["name"] in arm_axes:
                 arm_axes[j["name"]] = tuple(float(j["axis"] == a) for a in "XYZ")
-        self._arm_bodies = wp.array([world.body_index[jspec[nm]["child"]] for nm in rc.ARM_JOINTS], dtype=int, device=dev)
+        self._arm_bodies = wp.array(
+            [world.body_index[jspec[nm]["child"]] for nm in rc.ARM_JOINTS], dtype=int, device=dev
+        )
         self._arm_axes = wp.array([arm_axes[nm] for nm in rc.ARM_JOINTS], dtype=wp.vec3, device=dev)
         self._arm_coords = wp.array([7 + world.joint_index[nm] for nm in rc.ARM_JOINTS], dtype=int, device=dev)
-        self._calf_bodies = wp.array([world.body_index[f"{leg}_calf"] for leg in ("FR", "FL", "RR", "RL")], dtype=int, device=dev)
-        self._thigh_bodies = wp.array([world.body_index[f"{leg}_thigh"] for leg in ("FR", "FL", "RR", "RL")], dtype=int, device=dev)
+        self._calf_bodies = wp.array(
+            [world.body_index[f"{leg}_calf"] for leg in ("FR", "FL", "RR", "RL")], dtype=int, device=dev
+        )
+        self._thigh_bodies = wp.array(
+            [world.body_index[f"{leg}_thigh"] for leg in ("FR", "FL", "RR", "RL")], dtype=int, device=dev
+        )
         self._arm_base_offset = wp.vec3(0.3, 0.0, 0.09)
 
         if world.terrain is not None:
@@ -159,7 +178,9 @@ class LocomotionTask:
 
         # task state (owners allocate, kernels write)
         z = lambda *shape, dtype=float: wp.zeros(shape, dtype=dtype, device=dev)  # noqa: E731
-        self._rng = wp.array(np.random.default_rng(cfg.seed).integers(1, 2**31, n).astype(np.uint32), dtype=wp.uint32, device=dev)
+        self._rng = wp.array(
+            np.random.default_rng(cfg.seed).integers(1, 2**31, n).astype(np.uint32), dtype=wp.uint32, device=dev
+        )
         self._actions = z(n, kl.N_LEG)
         self._leg_actions = z(n, kl.N_LEG)
         self._last_leg_actions = z(n, kl.N_LEG)
@@ -279,9 +300,20 @@ class LocomotionTask:
             kl.arm_ik_kernel,
             dim=self.num_envs,
             inputs=[
-                state.body_q, state.joint_q, w.bodies_per_world, w.coords_per_world, self._arm_bodies,
-                self._arm_axes, self._arm_coords, w.ee_body, w.ee_offset, self._ee_goal_pos, self._ee_goal_quat,
-                self.cfg.ik_damping, self.cfg.ik_max_step,
+                state.body_q,
+                state.joint_q,
+                w.bodies_per_world,
+                w.coords_per_world,
+                self._arm_bodies,
+                self._arm_axes,
+                self._arm_coords,
+                w.ee_body,
+                w.ee_offset,
+                self._ee_goal_pos,
+                self._ee_goal_quat,
+                self.cfg.ik_damping,
+                self.cfg.ik_orn_weight,
+                self.cfg.ik_max_step,
             ],
             outputs=[w.control.joint_target_q],
             device=w.device,
@@ -293,14 +325,34 @@ class LocomotionTask:
             kl.update_commands_kernel,
             dim=self.num_envs,
             inputs=[
-                mask, self.world._root_pose, self._heights, self._half[0], self._half[1], self.control_dt,
-                c.cmd_period_s, wp.vec2(*c.vx_range), wp.vec2(*c.yaw_range), wp.vec3(*c.ee_center),
-                wp.vec2(*c.ee_l_range), wp.vec2(*c.ee_pitch_range), wp.vec2(*c.ee_yaw_range),
-                wp.vec2(*c.ee_traj_time_s), wp.vec2(*c.ee_hold_time_s), c.ee_rpy_noise,
+                mask,
+                self.world._root_pose,
+                self._heights,
+                self._half[0],
+                self._half[1],
+                self.control_dt,
+                c.cmd_period_s,
+                wp.vec2(*c.vx_range),
+                wp.vec2(*c.yaw_range),
+                wp.vec3(*c.ee_center),
+                wp.vec2(*c.ee_l_range),
+                wp.vec2(*c.ee_pitch_range),
+                wp.vec2(*c.ee_yaw_range),
+                wp.vec2(*c.ee_traj_time_s),
+                wp.vec2(*c.ee_hold_time_s),
+                c.ee_rpy_noise,
             ],
             outputs=[
-                self._rng, self._commands, self._cmd_timer, self._ee_sph_start, self._ee_sph_end,
-                self._ee_rpy_delta, self._ee_traj_t, self._ee_traj_T, self._ee_hold_T, self._ee_goal_pos,
+                self._rng,
+                self._commands,
+                self._cmd_timer,
+                self._ee_sph_start,
+                self._ee_sph_end,
+                self._ee_rpy_delta,
+                self._ee_traj_t,
+                self._ee_traj_T,
+                self._ee_hold_T,
+                self._ee_goal_pos,
                 self._ee_goal_quat,
             ],
             device=self.device_wp,
@@ -311,10 +363,28 @@ class LocomotionTask:
         wp.launch(
             kl.reset_locomotion_kernel,
             dim=self.num_envs,
-            inputs=[mask, self._heights, self._half[0], self._half[1], c.spawn_xy, c.spawn_yaw, c.base_height,
-                    wp.vec2(*c.motor_strength)],
-            outputs=[self._rng, w.spawn_root, self._motor, self._leg_actions, self._last_leg_actions,
-                     self._gait_phase, self._foot_air, self._foot_contact, self._episode_length, self._episode_sums],
+            inputs=[
+                mask,
+                self._heights,
+                self._half[0],
+                self._half[1],
+                c.spawn_xy,
+                c.spawn_yaw,
+                c.base_height,
+                wp.vec2(*c.motor_strength),
+            ],
+            outputs=[
+                self._rng,
+                w.spawn_root,
+                self._motor,
+                self._leg_actions,
+                self._last_leg_actions,
+                self._gait_phase,
+                self._foot_air,
+                self._foot_contact,
+                self._episode_length,
+                self._episode_sums,
+            ],
             device=self.device_wp,
         )
         w.reset(mask)
@@ -326,9 +396,24 @@ class LocomotionTask:
             kl.compute_locomotion_obs_kernel,
             dim=self.num_envs,
             inputs=[
-                w._root_pose, w._root_vel, w._dof_pos, w._dof_vel, self._default, self._policy_to_newton,
-                self._leg_actions, self._foot_contact, self._commands, self._ee_goal_pos, self._arm_base_offset,
-                self._gait_phase, self._heights, self._half[0], self._half[1], self._priv_params, self._motor, mask,
+                w._root_pose,
+                w._root_vel,
+                w._dof_pos,
+                w._dof_vel,
+                self._default,
+                self._policy_to_newton,
+                self._leg_actions,
+                self._foot_contact,
+                self._commands,
+                self._ee_goal_pos,
+                self._arm_base_offset,
+                self._gait_phase,
+                self._heights,
+                self._half[0],
+                self._half[1],
+                self._priv_params,
+                self._motor,
+                mask,
             ],
             outputs=[self._last_leg_actions, self._proprio, self._history, self._privileged],
             device=self.device_wp,
@@ -346,8 +431,14 @@ class LocomotionTask:
         wp.launch(
             kl.apply_leg_actions_kernel,
             dim=self.num_envs,
-            inputs=[self._actions, self._default, self._action_scale, self._motor, self._policy_to_newton,
-                    c.action_clip],
+            inputs=[
+                self._actions,
+                self._default,
+                self._action_scale,
+                self._motor,
+                self._policy_to_newton,
+                c.action_clip,
+            ],
             outputs=[self._leg_actions, self._target_wp],
             device=self.device_wp,
         )
@@ -356,17 +447,52 @@ class LocomotionTask:
             kl.compute_locomotion_step_kernel,
             dim=self.num_envs,
             inputs=[
-                w._root_pose, w._root_vel, w._dof_pos, w._dof_vel, w._ee_pose, w.state_0.body_q, w.state_0.body_qd,
-                w.model.body_com, w.bodies_per_world, self._calf_bodies, self._thigh_bodies, self._heights,
-                self._half[0], self._half[1], self._target_wp, self._default, self._policy_to_newton,
-                self._leg_kp, self._leg_kd, self._effort, self._leg_actions, self._last_leg_actions, self._commands,
-                self._ee_goal_pos, self._weights, self.control_dt, c.base_height_target, c.gait_freq_hz,
-                c.gait_duration, c.gait_kappa, self.max_episode_length, c.term_roll_pitch, c.term_height,
+                w._root_pose,
+                w._root_vel,
+                w._dof_pos,
+                w._dof_vel,
+                w._ee_pose,
+                w.state_0.body_q,
+                w.state_0.body_qd,
+                w.model.body_com,
+                w.bodies_per_world,
+                self._calf_bodies,
+                self._thigh_bodies,
+                self._heights,
+                self._half[0],
+                self._half[1],
+                self._target_wp,
+                self._default,
+                self._policy_to_newton,
+                self._leg_kp,
+                self._leg_kd,
+                self._effort,
+                self._leg_actions,
+                self._last_leg_actions,
+                self._commands,
+                self._ee_goal_pos,
+                self._weights,
+                self.control_dt,
+                c.base_height_target,
+                c.gait_freq_hz,
+                c.gait_duration,
+                c.gait_kappa,
+                self.max_episode_length,
+                c.term_roll_pitch,
+                c.term_height,
                 w._nonfinite,
             ],
             outputs=[
-                self._gait_phase, self._foot_contact, self._foot_air, self._episode_length, self._reward_terms,
-                self._reward, self._terminated, self._time_out, self._done, self._episode_sums,
+                self._gait_phase,
+                self._foot_contact,
+                self._foot_air,
+                self._episode_length,
+                self._reward_terms,
+                self._reward,
+                self._terminated,
+                self._time_out,
+                self._done,
+                self._episode_sums,
             ],
             device=self.device_wp,
         )
