@@ -270,6 +270,7 @@ def _run_ik(q, goal_p, goal_R, damping=0.05, max_step=10.0):
             wp.array([goal_p], dtype=wp.vec3, device=d),
             wp.array([_mat_to_xyzw(goal_R)], dtype=wp.quat, device=d),
             damping,
+            1.0,
             max_step,
         ],
         outputs=[target],
