@@ -188,6 +188,7 @@ class World:
             from dqwarp.objects import load_object_geometry
 
         geometry_cache = {}
+        self._object_lift: dict[str, float] = {}
         px, py, pz = cfg.platform_pos
         for w in range(n):
             main.begin_world()
@@ -223,9 +224,11 @@ class World:
                 geo = load_object_geometry(ob)
                 meshes = [newton.Mesh(v, f.reshape(-1), compute_inertia=False) for v, f in geo.collision_parts]
                 geometry_cache[ob.ycb_id] = (geo, meshes)
+                # object origin height above the platform top so that its lowest point rests 2 mm above it
+                self._object_lift[ob.ycb_id] = 0.002 - min(float(v[:, 2].min()) for v, _ in geo.collision_parts)
             geo, meshes = geometry_cache[ob.ycb_id]
             obj = main.add_body(
-                xform=wp.transform((px, py, pz + hz + 0.5 * ob.dims_m[2] + 0.002), wp.quat_identity()),
+                xform=wp.transform((px, py, pz + hz + self._object_lift[ob.ycb_id]), wp.quat_identity()),
                 mass=geo.mass_kg,
                 com=wp.vec3(*geo.com_m),
                 inertia=wp.mat33(*np.asarray(geo.inertia_kgm2, dtype=float).ravel()),
@@ -279,7 +282,7 @@ class World:
         )
         """Platform centre used by :meth:`reset` (N,) vec3 [m]."""
         obj_z = np.array(
-            [pz + 0.5 * cfg.platform_size[2] + 0.5 * o.dims_m[2] + 0.002 for o in self.objects] or [0.0] * n, np.float32
+            [pz + 0.5 * cfg.platform_size[2] + self._object_lift[o.ycb_id] for o in self.objects] or [0.0] * n, np.float32
         )
         self.spawn_object = wp.array(
             np.stack([np.full(n, px), np.full(n, py), obj_z], 1).astype(np.float32), dtype=wp.vec3, device=dev

@@ -357,6 +357,7 @@ def compute_locomotion_step_kernel(
     max_episode_steps: int,
     term_roll_pitch: float,
     term_height: float,
+    only_positive: int,
     nonfinite: wp.array[wp.bool],
     # output
     gait_phase: wp.array[float],
@@ -371,6 +372,9 @@ def compute_locomotion_step_kernel(
     episode_sums: wp.array2d[float],
 ):
     """Gait clock, foot contacts and air time, the 13 reward terms (weighted, times ``dt``), terminations.
+
+    With ``only_positive`` the total (not the logged terms) is clipped at 0, as legged_gym does, so that ending an
+    episode early never pays.
 
     Foot contact: the foot sphere (radius 0.04 m) within 1.5 cm of the terrain surface. Collisions: knees
     (calf origins) within 6 cm of the terrain, and the trunk below 0.25 m above the terrain.
@@ -474,6 +478,8 @@ def compute_locomotion_step_kernel(
     bad = nonfinite[env_id] or not wp.isfinite(total)
     term = bad or wp.abs(rp[0]) > term_roll_pitch or wp.abs(rp[1]) > term_roll_pitch or h < term_height
     tout = steps >= max_episode_steps
+    if only_positive != 0:
+        total = wp.max(total, 0.0)
     if bad:
         total = 0.0
     reward[env_id] = total

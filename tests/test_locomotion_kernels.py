@@ -130,6 +130,7 @@ def test_reward_terms_match_numpy_reference():
             500,
             0.8,
             0.2,
+            0,
             wp.array(nonfinite, dtype=wp.bool, device=d),
         ],
         outputs=list(out.values()),

@@ -62,6 +62,9 @@ class LocomotionConfig:
     """Scale of the (hip, thigh, calf) actions [rad]."""
     action_clip: float = 10.0
     reward_terms: tuple[tuple[str, float], ...] = LOCO_REWARD_TERMS
+    only_positive_rewards: bool = True
+    """Clip the summed reward at 0 (legged_gym's default): with the paper's weights the costs outweigh the rewards
+    early in training, and an unclipped total teaches the policy to fall as fast as possible."""
     base_height_target: float = 0.55
     """Target trunk height above the terrain [m]."""
     cmd_period_s: float = 3.0
@@ -480,6 +483,7 @@ class LocomotionTask:
                 self.max_episode_length,
                 c.term_roll_pitch,
                 c.term_height,
+                int(c.only_positive_rewards),
                 w._nonfinite,
             ],
             outputs=[

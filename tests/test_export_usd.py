@@ -1,0 +1,31 @@
+"""The exported USD stage opens with pxr, carries time samples, and its trunk follows the simulation."""
+
+import numpy as np
+from pxr import Usd, UsdGeom
+
+from dqwarp.export_usd import export_episode
+from dqwarp.terrain import make_terrain_cfg
+from dqwarp.world import World, make_world_cfg
+
+STEPS = 10
+
+
+def test_export_animates_the_simulated_trunk(tmp_path):
+    out = export_episode(tmp_path / "scene.usda", worlds=2, steps=STEPS, objects=("025_mug",), seed=4, terrain="rough")
+    stage = Usd.Stage.Open(str(out))
+    assert stage.GetEndTimeCode() == STEPS
+    trunk = stage.GetPrimAtPath("/World/world_1/robot/trunk")
+    assert trunk.IsValid()
+    translate = UsdGeom.Xformable(trunk).GetOrderedXformOps()[0]
+    assert len(translate.GetTimeSamples()) == STEPS + 1
+    assert stage.GetPrimAtPath("/World/world_0/object").IsValid()
+    assert stage.GetPrimAtPath("/World/world_0/terrain").IsValid()
+    # same configuration, simulated again: the exported trunk height is the simulated one
+    w = World(make_world_cfg(num_worlds=2, seed=4, objects=("025_mug",), leg_kp=250.0, leg_kd=6.0,
+                             terrain=make_terrain_cfg(mode="rough")))
+    heights = [w.root_pose.numpy()[1, 2]]
+    for _ in range(STEPS):
+        w.step()
+        heights.append(w.root_pose.numpy()[1, 2])
+    exported = [translate.Get(t)[2] for t in range(STEPS + 1)]
+    np.testing.assert_allclose(exported, heights, atol=1e-5)
