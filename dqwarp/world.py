@@ -37,6 +37,9 @@ class WorldConfig:
     """Warp device: ``"cpu"`` (default) or a CUDA device."""
     seed: int = 0
     """Seed of object assignment, terrain and resets."""
+    world_offset: int = 0
+    """Global index of the first world (a shard of a larger set of worlds): the object assignment and the terrain
+    RNG of a world depend on the seed and its global index only."""
     dt: float = 0.005
     """Physics step [s]."""
     substeps: int = 4
@@ -64,12 +67,20 @@ class WorldConfig:
     """Bound on the platform's PD force [N]."""
     friction: float = 1.0
     """Coulomb friction of robot, platform and object shapes."""
-    contact_gap: float = 0.01
-    """Contact detection gap [m] (Newton's default 0.1 creates many useless far contacts)."""
-    nconmax: int = 64
-    """Contacts per world."""
-    njmax: int = 320
-    """Constraint rows per world."""
+    contact_gap: float = 0.0
+    """Contact detection band [m] beyond touching. MuJoCo-Warp only reports the contacts inside the band (they exert
+    no force), so a positive gap costs contact slots and narrow-phase work without changing the dynamics."""
+    nconmax: int = 16
+    """Contact slots per world. mujoco_warp pools them over all worlds (``nconmax * num_worlds``) and launches every
+    narrow-phase kernel over the whole pool, so this is a speed setting: standing uses about 5 per world, a robot
+    collapsed on the ground about 10."""
+    njmax: int = 128
+    """Constraint rows per world; most solver kernels run over ``num_worlds * njmax``. Standing uses 20-40 rows, a
+    robot collapsed on rough terrain about 55 (rows beyond ``njmax`` are dropped in that world)."""
+    full_ground_contacts: bool = False
+    """Let every robot shape collide with the ground. ``False`` (default): only the foot spheres and the trunk do;
+    thigh, calf and arm shapes against a heightfield cost about 30 % of a rough-terrain step and touch the ground only
+    after a fall (the task counts knee/thigh collisions kinematically, not from solver contacts)."""
     solver_iterations: int = 50
     """MuJoCo Newton-solver iterations."""
     ls_iterations: int = 10
@@ -88,6 +99,8 @@ def make_world_cfg(**overrides) -> WorldConfig:
 def _validate(cfg: WorldConfig) -> None:
     if cfg.num_worlds < 1:
         raise ValueError(f"num_worlds must be >= 1, got {cfg.num_worlds}")
+    if cfg.world_offset < 0:
+        raise ValueError(f"world_offset must be >= 0, got {cfg.world_offset}")
     if cfg.substeps < 2 or cfg.substeps % 2:
         raise ValueError(f"substeps must be even and >= 2, got {cfg.substeps}")
     if cfg.dt <= 0:
@@ -110,7 +123,7 @@ def _object_assignment(cfg: WorldConfig):
         specs = [get_object(o) for o in cfg.objects]
     rng = np.random.default_rng(cfg.seed)
     order = rng.permutation(len(specs))
-    return [specs[order[w % len(specs)]] for w in range(cfg.num_worlds)]
+    return [specs[order[(cfg.world_offset + w) % len(specs)]] for w in range(cfg.num_worlds)]
 
 
 class World:
@@ -184,6 +197,25 @@ class World:
         newton.solvers.SolverMuJoCo.register_custom_attributes(main)
         from dqwarp.terrain import add_terrain
 
+        # robot shapes that do not collide with the ground (terrain or plane): all but the foot spheres and the trunk
+        feet = set(rc.FEET_BODIES)
+
+        def _touches_ground(shape: int) -> bool:
+            body = robot.body_label[robot.shape_body[shape]].rsplit("/", 1)[-1]
+            return body == "trunk" or (body in feet and robot.shape_type[shape] == newton.GeoType.SPHERE)
+
+        robot_off_ground = (
+            [] if cfg.full_ground_contacts else [s for s in range(robot.shape_count) if not _touches_ground(s)]
+        )
+        plane_filtered: list[int] = []  # shapes kept off the shared ground plane (flat terrain)
+
+        def _filter_ground(ground: int | None, shapes: list[int]) -> None:
+            if ground is None:
+                plane_filtered.extend(shapes)
+            else:
+                for shape in shapes:
+                    main.add_shape_collision_filter_pair(ground, shape)
+
         if cfg.with_objects:
             from dqwarp.objects import load_object_geometry
 
@@ -192,10 +224,14 @@ class World:
         px, py, pz = cfg.platform_pos
         for w in range(n):
             main.begin_world()
+            shape0 = main.shape_count
             main.add_builder(robot)
+            off_ground = [shape0 + s for s in robot_off_ground]
             if not cfg.with_objects:
                 if cfg.terrain.mode != "flat":
-                    add_terrain(main, cfg.terrain)
+                    _filter_ground(add_terrain(main, cfg.terrain), off_ground)
+                else:
+                    _filter_ground(None, off_ground)
                 main.end_world()
                 continue
             plat = main.add_body(
@@ -239,10 +275,14 @@ class World:
             for mesh in meshes:
                 main.add_shape_convex_hull(obj, mesh=mesh, cfg=ocfg)
             if cfg.terrain.mode != "flat":
-                add_terrain(main, cfg.terrain)
+                _filter_ground(add_terrain(main, cfg.terrain), off_ground)
+            else:
+                _filter_ground(None, off_ground)
             main.end_world()
         if cfg.terrain.mode == "flat":
-            main.add_ground_plane(cfg=newton.ModelBuilder.ShapeConfig(mu=cfg.friction, gap=cfg.contact_gap))
+            plane = main.add_ground_plane(cfg=newton.ModelBuilder.ShapeConfig(mu=cfg.friction, gap=cfg.contact_gap))
+            for shape in plane_filtered:
+                main.add_shape_collision_filter_pair(plane, shape)
         self.model = model = main.finalize(device=self.device)
         if model.world_count != n:
             raise RuntimeError(f"expected {n} worlds, model has {model.world_count}")
@@ -267,7 +307,7 @@ class World:
         if cfg.terrain.mode != "flat":
             from dqwarp.terrain import Terrain
 
-            self.terrain = Terrain(model, self.solver, cfg.terrain, seed=cfg.seed)
+            self.terrain = Terrain(model, self.solver, cfg.terrain, seed=cfg.seed, world_offset=cfg.world_offset)
 
         # buffers (owners allocate, kernels write)
         dev = self.device
