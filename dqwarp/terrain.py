@@ -160,7 +160,14 @@ class Terrain:
         rng_state: Per-world RNG state, shape (num_worlds,).
     """
 
-    def __init__(self, model: newton.Model, solver: newton.solvers.SolverMuJoCo, cfg: TerrainConfig, seed: int = 0):
+    def __init__(
+        self,
+        model: newton.Model,
+        solver: newton.solvers.SolverMuJoCo,
+        cfg: TerrainConfig,
+        seed: int = 0,
+        world_offset: int = 0,
+    ):
         """Bind the terrain to a finalized model and its MuJoCo solver and sample the initial terrain.
 
         Args:
@@ -168,6 +175,8 @@ class Terrain:
             solver: ``SolverMuJoCo`` built on ``model`` with ``use_mujoco_cpu=False``.
             cfg: The configuration the heightfields were built with.
             seed: RNG seed; equal seeds give equal terrains.
+            world_offset: Global index of the model's first world: world ``w`` is seeded with
+                ``wp.rand_init(seed, world_offset + w)``, so a shard of a larger set of worlds draws the same terrain.
         """
         if not isinstance(solver, newton.solvers.SolverMuJoCo) or solver.use_mujoco_cpu:
             raise TypeError("Terrain needs a SolverMuJoCo running mujoco_warp (use_mujoco_cpu=False)")
@@ -188,9 +197,13 @@ class Terrain:
         self._elevation_adr = wp.array(elevation_adr, dtype=wp.int32, device=self.device)
         self._all_worlds = wp.full(self.num_worlds, True, dtype=wp.bool, device=self.device)
 
-        wp.launch(
-            seed_terrain_rng_kernel, dim=self.num_worlds, inputs=[seed], outputs=[self.rng_state], device=self.device
-        )
+        # seed the global worlds [0, offset + N) and keep this model's [offset, offset + N)
+        states = self.rng_state
+        if world_offset:
+            states = wp.zeros(world_offset + self.num_worlds, dtype=wp.uint32, device=self.device)
+        wp.launch(seed_terrain_rng_kernel, dim=states.shape[0], inputs=[seed], outputs=[states], device=self.device)
+        if world_offset:
+            wp.copy(self.rng_state, states, src_offset=world_offset, count=self.num_worlds)
         self.resample()
 
     @property

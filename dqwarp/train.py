@@ -77,9 +77,11 @@ def train_llp(args: argparse.Namespace) -> Path:
     from rsl_rl.runners import OnPolicyRunner
     from tqdm import tqdm
 
+    from dqwarp.sharded import resolve_workers
     from dqwarp.tasks.locomotion import LocomotionTask, make_locomotion_cfg
     from dqwarp.terrain import make_terrain_cfg
 
+    workers = resolve_workers(args.workers)
     preset = dict(PRESETS[args.preset])
     if args.num_envs:
         preset["num_envs"] = args.num_envs
@@ -98,6 +100,7 @@ def train_llp(args: argparse.Namespace) -> Path:
         "stage": "llp",
         "preset": args.preset,
         "iterations": preset["iterations"],
+        "workers": workers,
         "task": dataclasses.asdict(task_cfg),
         "train": train_cfg,
         "command": " ".join(sys.argv),
@@ -105,7 +108,13 @@ def train_llp(args: argparse.Namespace) -> Path:
     (run_dir / "config.json").write_text(json.dumps(resolved, indent=1, default=str))
     print(f"[dqwarp.train] llp: {preset['num_envs']} envs on {args.device}, run dir {run_dir}", flush=True)
     t0 = time.time()
-    env = LocomotionTask(task_cfg)
+    if workers > 1:
+        from dqwarp.sharded import ShardedTask
+
+        env = ShardedTask(task_cfg, workers=workers)
+        print(f"[dqwarp.train] worlds sharded over {workers} worker processes: {env.shards}", flush=True)
+    else:
+        env = LocomotionTask(task_cfg)
     print(f"[dqwarp.train] task ready in {time.time() - t0:.1f} s", flush=True)
     runner = OnPolicyRunner(env, train_cfg, log_dir=str(run_dir), device="cpu" if args.device == "cpu" else args.device)
     start = 0
@@ -129,6 +138,8 @@ def train_llp(args: argparse.Namespace) -> Path:
         runner.current_learning_iteration = it
         bar.update(n)
     bar.close()
+    if workers > 1:
+        env.close()  # (on an error the task's finalizer stops the workers at exit)
     last = _latest_checkpoint(run_dir)
     steps = (total - start) * preset["num_steps_per_env"] * preset["num_envs"]
     wall = time.time() - t0
@@ -155,6 +166,12 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument("--iterations", type=int, default=None, help="override the preset's PPO iterations")
     ap.add_argument("--terrain", choices=("rough", "flat"), default="rough", help="terrain of the LLP task")
     ap.add_argument("--seed", type=int, default=0, help="random seed")
+    ap.add_argument(
+        "--workers",
+        type=int,
+        default=1,
+        help="processes that step the worlds (0: one per CPU core); more than 1 shards them (dqwarp.sharded)",
+    )
     ap.add_argument("--no-progress", action="store_true", help="no progress bar")
     return ap
 

@@ -34,7 +34,7 @@ LOCO_REWARD_TERMS: tuple[tuple[str, float], ...] = (
     ("track_yaw", 0.5),
     ("ang_vel_xy", 0.05),
     ("torques", 2.0e-5),
-    ("action_rate", 0.25),
+    ("action_rate", 0.015),
     ("collision", 0.001),
     ("feet_air_time", 2.0),
     ("default_pose", 1.0),
@@ -44,8 +44,10 @@ LOCO_REWARD_TERMS: tuple[tuple[str, float], ...] = (
     ("stance_vel", -0.2),
     ("track_ee", 1.0),
 )
-"""(name, weight) of each reward term, in kernel column order. Weights as in the paper's table; a term's sign
-is in its definition (costs are negative) unless the table puts it on the weight."""
+"""(name, weight) of each reward term, in kernel column order. Weights as in the paper's table (a term's sign is
+in its definition, costs negative, unless the table puts it on the weight), except ``action_rate``: the table's
+0.25 makes the exploration noise alone (std 0.8) cost about 4x the largest tracking reward, so the clipped total
+carried no signal (measured, docs/llp_rewards.md); dqwarp uses the original code's 0.015 (ANCHORS.md 2.4)."""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -55,6 +57,10 @@ class LocomotionConfig:
     num_envs: int = 64
     device: str = "cpu"
     seed: int = 0
+    world_offset: int = 0
+    """Global index of this task's first world. Every per-world random stream (resets, commands, terrain, domain
+    randomisation, pushes) depends on the seed and the global world index only, so a task split over processes
+    (:class:`dqwarp.sharded.ShardedTask`) evolves each world exactly as one task holding all worlds."""
     terrain: TerrainConfig = field(default_factory=make_terrain_cfg)
     episode_s: float = 10.0
     """Episode length [s] (500 control steps)."""
@@ -124,6 +130,7 @@ class LocomotionTask:
             num_worlds=n,
             device=cfg.device,
             seed=cfg.seed,
+            world_offset=cfg.world_offset,
             terrain=cfg.terrain,
             with_objects=False,
             base_height=cfg.base_height,
@@ -181,8 +188,11 @@ class LocomotionTask:
 
         # task state (owners allocate, kernels write)
         z = lambda *shape, dtype=float: wp.zeros(shape, dtype=dtype, device=dev)  # noqa: E731
+        off = cfg.world_offset  # the seeds of worlds [off, off + n) of one stream over the global world index
         self._rng = wp.array(
-            np.random.default_rng(cfg.seed).integers(1, 2**31, n).astype(np.uint32), dtype=wp.uint32, device=dev
+            np.random.default_rng(cfg.seed).integers(1, 2**31, off + n)[off:].astype(np.uint32),
+            dtype=wp.uint32,
+            device=dev,
         )
         self._actions = z(n, kl.N_LEG)
         self._leg_actions = z(n, kl.N_LEG)
@@ -267,15 +277,19 @@ class LocomotionTask:
         import newton
 
         cfg, w, n = self.cfg, self.world, self.num_envs
-        rng = np.random.default_rng(cfg.seed + 1)
         m = w.model
         bpw = w.bodies_per_world
         trunk = w.body_index["trunk"]
         mass = m.body_mass.numpy()
         inv_mass = m.body_inv_mass.numpy()
         com = m.body_com.numpy()
-        added = rng.uniform(*cfg.added_mass_kg, n)
-        dcom = rng.uniform(-cfg.com_offset_m, cfg.com_offset_m, (n, 3))
+        # one generator per world, seeded by (seed, global world index): a world's draws do not depend on N
+        added, dcom, mu = np.empty(n), np.empty((n, 3)), np.empty(n)
+        for i in range(n):
+            rng = np.random.default_rng([cfg.seed + 1, cfg.world_offset + i])
+            added[i] = rng.uniform(*cfg.added_mass_kg)
+            dcom[i] = rng.uniform(-cfg.com_offset_m, cfg.com_offset_m, 3)
+            mu[i] = rng.uniform(*cfg.friction_range)
         dcom[:, 2] *= 0.3  # keep the COM inside the trunk's height
         idx = np.arange(n) * bpw + trunk
         mass[idx] += added
@@ -284,7 +298,6 @@ class LocomotionTask:
         m.body_mass.assign(mass)
         m.body_inv_mass.assign(inv_mass)
         m.body_com.assign(com)
-        mu = rng.uniform(*cfg.friction_range, n)
         shape_mu = m.shape_material_mu.numpy()
         shape_world = m.shape_world.numpy()
         for s in range(m.shape_count):
@@ -511,8 +524,28 @@ class LocomotionTask:
         return self.obs, self.rewards_t, self.dones_t, self.extras
 
     def _push(self) -> None:
-        """Random horizontal push of every base [m/s] (every ``push_interval_s``)."""
+        """Random horizontal push of every base [m/s] (every ``push_interval_s``).
+
+        The kick of a world is a hash of (seed, global world index, push count), so it does not depend on how many
+        worlds this task holds nor on torch's global RNG."""
         import torch
 
-        kick = (torch.rand(self.num_envs, 2, device=self._qd_t.device) * 2 - 1) * self.cfg.push_vel
-        self._qd_t[:, 0:2] += kick
+        dev = self._qd_t.device
+        k = self.common_step_counter // self._push_steps
+        ids = torch.arange(self.cfg.world_offset, self.cfg.world_offset + self.num_envs, device=dev, dtype=torch.int64)
+        key = _hash32(torch.full_like(ids, (self.cfg.seed * 0x9E3779B1 + k) & 0xFFFFFFFF))
+        h0 = _hash32(key ^ _hash32(ids * 2))
+        h1 = _hash32(key ^ _hash32(ids * 2 + 1))
+        u = (torch.stack([h0, h1], 1) >> 8).to(torch.float32) * (1.0 / 2**24)  # 24 bits: exact, in [0, 1)
+        self._qd_t[:, 0:2] += (u * 2 - 1) * self.cfg.push_vel
+
+
+def _hash32(x):
+    """32-bit integer mix (xorshift-multiply, constants below 2**31 so int64 products cannot overflow) of an int64
+    tensor holding values in [0, 2**32)."""
+    x = x & 0xFFFFFFFF
+    x = x ^ (x >> 16)
+    x = (x * 0x21F0AAAD) & 0xFFFFFFFF
+    x = x ^ (x >> 15)
+    x = (x * 0x735A2D97) & 0xFFFFFFFF
+    return x ^ (x >> 15)
