@@ -61,8 +61,10 @@ class WorldConfig:
     """Platform mass [kg]."""
     platform_pos: tuple[float, float, float] = (2.0, 0.0, 0.4)
     """Platform centre relative to the robot's start [m] (z: above the terrain)."""
-    platform_gains: tuple[float, float, float, float] = (4000.0, 300.0, 200.0, 20.0)
-    """Platform PD wrench gains: (kp_lin [N/m], kd_lin [N s/m], kp_ang [N m/rad], kd_ang [N m s/rad])."""
+    platform_gains: tuple[float, float, float, float] = (4000.0, 300.0, 20.0, 1.2)
+    """Platform PD wrench gains: (kp_lin [N/m], kd_lin [N s/m], kp_ang [N m/rad], kd_ang [N m s/rad]). The wrench
+    is explicit (applied before each physics step), so ``kd * dt / inertia`` must stay well below 1: the 5 kg
+    platform has about 0.02 kg m^2 of inertia, hence the small angular gains (about 30 rad/s, critically damped)."""
     platform_max_force: float = 800.0
     """Bound on the platform's PD force [N]."""
     friction: float = 1.0
@@ -85,6 +87,10 @@ class WorldConfig:
     """MuJoCo Newton-solver iterations."""
     ls_iterations: int = 10
     """MuJoCo line-search iterations."""
+    multiccd: bool = True
+    """MuJoCo multi-point convex collision: several contacts per convex-convex pair instead of one. Without it a
+    convex object hull rests on the platform on a single contact point and jitters (measured: up to 4 cm/s after
+    1 s on 24 of the 43 objects); with it the objects come to rest."""
     capture: bool = True
     """Record the control step as a Warp graph and replay it (else: eager launches)."""
     with_objects: bool = True
@@ -300,6 +306,7 @@ class World:
             njmax=cfg.njmax,
             iterations=cfg.solver_iterations,
             ls_iterations=cfg.ls_iterations,
+            enable_multiccd=cfg.multiccd,
         )
         self.state_0, self.state_1 = model.state(), model.state()
         self.control = model.control()

@@ -1,4 +1,8 @@
-"""Every YCB object rests on the static platform for 1 s: no drift, no jitter, no sinking."""
+"""Every YCB object rests on the static platform for 1 s: no drift, no jitter, no sinking.
+
+Objects are spawned 2 mm above the platform in their canonical pose; they get 0.5 s to settle into their stable
+pose (a fruit rolls onto its flat side, a tool tips onto its handle), then must rest for 1 s.
+"""
 
 import numpy as np
 import pytest
@@ -8,9 +12,9 @@ from dqwarp.terrain import make_terrain_cfg
 from dqwarp.world import World, make_world_cfg
 
 DRIFT_XY_M = 0.01
-SINK_M = 0.004
+SINK_M = 0.002
 FINAL_SPEED_M_S = 0.02
-TILT_RAD = 0.08
+TILT_RAD = 0.05
 
 
 @pytest.fixture(scope="module")
@@ -21,6 +25,8 @@ def world():
 
 
 def test_each_object_rests_on_the_platform(world):
+    for _ in range(25):  # 0.5 s to settle
+        world.step()
     start = world.object_pose.numpy().copy()
     top = world.platform_pose.numpy()[:, 2] + 0.5 * world.cfg.platform_size[2]
     for _ in range(50):  # 1 s
@@ -28,8 +34,7 @@ def test_each_object_rests_on_the_platform(world):
     end = world.object_pose.numpy()
     speed = np.linalg.norm(world.body_qd.numpy()[:, world.object_body, :3], axis=1)
     drift = np.linalg.norm(end[:, :2] - start[:, :2], axis=1)
-    # the object settles from 2 mm above the platform: it may fall 2 mm, never more than SINK_M
-    sink = (start[:, 2] - 0.002) - end[:, 2]
+    sink = start[:, 2] - end[:, 2]
     tilt = 2 * np.arccos(np.clip(np.abs(np.sum(end[:, 3:] * start[:, 3:], axis=1)), 0, 1))
     bad = []
     for w, ob in enumerate(world.objects):
