@@ -118,7 +118,7 @@ def export_episode(
     for t in tqdm(range(1, steps + 1), desc="export", unit="step"):
         world.step()
         record(t)
-    stage.GetRootLayer().SetCustomLayerData({"dqwarp:worlds": worlds, "dqwarp:seed": seed, "dqwarp:steps": steps})
+    stage.GetRootLayer().customLayerData = {"dqwarp:worlds": worlds, "dqwarp:seed": seed, "dqwarp:steps": steps}
     stage.GetRootLayer().Save()
     del Sdf
     return out
