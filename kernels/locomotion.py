@@ -13,7 +13,7 @@ wp.set_module_options({"enable_backward": False})
 
 N_LEG = 12
 N_ARM = 6
-N_TERMS = 13
+N_TERMS = 14
 PROPRIO_DIM = 67
 PRIV_DIM = 21
 
@@ -33,6 +33,7 @@ BASE_HEIGHT = 9
 SWING_FORCE = 10
 STANCE_VEL = 11
 TRACK_EE = 12
+ALIVE = 13
 
 
 @wp.func
@@ -371,7 +372,7 @@ def compute_locomotion_step_kernel(
     done: wp.array[wp.bool],
     episode_sums: wp.array2d[float],
 ):
-    """Gait clock, foot contacts and air time, the 13 reward terms (weighted, times ``dt``), terminations.
+    """Gait clock, foot contacts and air time, the 14 reward terms (weighted, times ``dt``), terminations.
 
     With ``only_positive`` the total (not the logged terms) is clipped at 0, as legged_gym does, so that ending an
     episode early never pays.
@@ -466,6 +467,7 @@ def compute_locomotion_step_kernel(
     r[SWING_FORCE] = swing
     r[STANCE_VEL] = stance
     r[TRACK_EE] = reward_track_ee(pe, ee_goal_pos[env_id])
+    r[ALIVE] = 1.0
     total = 0.0
     for k in range(N_TERMS):
         v = r[k] * weights[k] * dt

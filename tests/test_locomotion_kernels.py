@@ -179,6 +179,7 @@ def test_reward_terms_match_numpy_reference():
                     swing,
                     stance,
                     math.exp(-2 * np.sum(np.abs(ee[e, :3] - goal[e]))),
+                    1.0,
                 ]
             )
             * weights

@@ -43,11 +43,14 @@ LOCO_REWARD_TERMS: tuple[tuple[str, float], ...] = (
     ("swing_force", -0.2),
     ("stance_vel", -0.2),
     ("track_ee", 1.0),
+    ("alive", 1.0),
 )
 """(name, weight) of each reward term, in kernel column order. Weights as in the paper's table (a term's sign is
 in its definition, costs negative, unless the table puts it on the weight), except ``action_rate``: the table's
 0.25 makes the exploration noise alone (std 0.8) cost about 4x the largest tracking reward, so the clipped total
-carried no signal (measured, docs/llp_rewards.md); dqwarp uses the original code's 0.015 (ANCHORS.md 2.4)."""
+carried no signal (measured, docs/llp_rewards.md); dqwarp uses the original code's 0.015 (ANCHORS.md 2.4).
+``alive`` is the original code's survival term (VBC leg stream ``alive 1.0``), not in the paper's table: without
+it a 0.55 M-step CPU run learned to fall ever faster (episode length 45 -> 17 steps)."""
 
 
 @dataclass(frozen=True, kw_only=True)
