@@ -8,6 +8,7 @@ Quaternions are (x, y, z, w). Reward terms are documented in ``docs/llp_rewards.
 import warp as wp
 
 from dqwarp.kernels.terrain import terrain_height
+from dqwarp.kernels.world import rotation_error
 
 wp.set_module_options({"enable_backward": False})
 
@@ -62,19 +63,6 @@ def _quat_from_rpy(r: float, p: float, y: float) -> wp.quat:
     qy = wp.quat_from_axis_angle(wp.vec3(0.0, 1.0, 0.0), p)
     qz = wp.quat_from_axis_angle(wp.vec3(0.0, 0.0, 1.0), y)
     return qz * qy * qx
-
-
-@wp.func
-def _rot_err(q: wp.quat, q_ref: wp.quat) -> wp.vec3:
-    """Rotation vector [rad] (world frame) that takes ``q`` to ``q_ref``."""
-    dq = q_ref * wp.quat_inverse(q)
-    if dq[3] < 0.0:
-        dq = wp.quat(-dq[0], -dq[1], -dq[2], -dq[3])
-    axis = wp.vec3(dq[0], dq[1], dq[2])
-    s = wp.length(axis)
-    if s < 1.0e-9:
-        return 2.0 * axis
-    return axis * (2.0 * wp.atan2(s, dq[3]) / s)
 
 
 @wp.func
@@ -207,7 +195,7 @@ def arm_ik_kernel(
     xe = body_q[b0 + ee_body]
     pe = wp.transform_point(xe, ee_offset)
     e_lin = ee_goal_pos[env_id] - pe
-    e_ang = orn_weight * _rot_err(wp.transform_get_rotation(xe), ee_goal_quat[env_id])
+    e_ang = orn_weight * rotation_error(wp.transform_get_rotation(xe), ee_goal_quat[env_id])
     jac = wp.spatial_matrix()
     for i in range(N_ARM):
         xb = body_q[b0 + arm_bodies[i]]

@@ -10,7 +10,7 @@ wp.set_module_options({"enable_backward": False})
 
 
 @wp.func
-def _quat_err(q: wp.quat, q_ref: wp.quat) -> wp.vec3:
+def rotation_error(q: wp.quat, q_ref: wp.quat) -> wp.vec3:
     """Rotation vector [rad] that takes ``q`` to ``q_ref`` (world frame)."""
     dq = q_ref * wp.quat_inverse(q)
     if dq[3] < 0.0:
@@ -54,7 +54,7 @@ def apply_platform_wrench_kernel(
     fn = wp.length(f)
     if fn > max_force:
         f = f * (max_force / fn)
-    t = kp_ang * _quat_err(q, ref_quat[world_id]) - kd_ang * ang_v
+    t = kp_ang * rotation_error(q, ref_quat[world_id]) - kd_ang * ang_v
     body_f[b] = wp.spatial_vector(f, t)
 
 
