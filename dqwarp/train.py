@@ -87,7 +87,8 @@ def train_llp(args: argparse.Namespace) -> Path:
         preset["num_envs"] = args.num_envs
     if args.iterations:
         preset["iterations"] = args.iterations
-    run_dir = Path(args.run_dir or f"runs/llp_{args.preset}").resolve()
+    # without --run-dir every run gets a fresh folder, so that the quickstart can be run again
+    run_dir = Path(args.run_dir or f"runs/llp_{args.preset}_{time.strftime('%Y%m%d-%H%M%S')}").resolve()
     if run_dir.exists() and any(run_dir.glob("model_*.pt")) and not args.resume:
         raise SystemExit(f"{run_dir} already holds checkpoints: pass --resume to continue, or another --run-dir")
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -160,7 +161,7 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument("--stage", choices=STAGES, default="all", help="stage to train")
     ap.add_argument("--preset", choices=tuple(PRESETS), default="smoke", help="scale of the run")
     ap.add_argument("--device", default="cpu", help="'cpu' or a CUDA device such as 'cuda:0'")
-    ap.add_argument("--run-dir", default=None, help="run folder (default runs/<stage>_<preset>)")
+    ap.add_argument("--run-dir", default=None, help="run folder (default: a new runs/<stage>_<preset>_<time>)")
     ap.add_argument("--resume", action="store_true", help="continue from the newest checkpoint in --run-dir")
     ap.add_argument("--num-envs", type=int, default=None, help="override the preset's number of worlds")
     ap.add_argument("--iterations", type=int, default=None, help="override the preset's PPO iterations")
