@@ -1,10 +1,7 @@
-import os
-
 import pytest
 import warp as wp
 
-wp.config.quiet = True
-os.environ.setdefault("PYTHONHASHSEED", "0")
+wp.config.log_level = wp.LOG_WARNING  # no per-module load lines in the test output
 
 
 @pytest.fixture(scope="session", autouse=True)

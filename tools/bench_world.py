@@ -359,7 +359,7 @@ def main(argv=None) -> int:
 
     import warp as wp
 
-    wp.config.quiet = True
+    wp.config.log_level = wp.LOG_WARNING
     wp.init()
     import mujoco
     import newton
