@@ -49,8 +49,15 @@ def load_llp_policy(task, checkpoint: Path):
     return runner.get_inference_policy(device="cpu")
 
 
-def evaluate_llp(checkpoint: Path, *, episodes: int = 256, num_envs: int = 64, seed: int = 0,
-                 terrain: str = "rough", progress: bool = True) -> dict:
+def evaluate_llp(
+    checkpoint: Path,
+    *,
+    episodes: int = 256,
+    num_envs: int = 64,
+    seed: int = 0,
+    terrain: str = "rough",
+    progress: bool = True,
+) -> dict:
     """Run ``episodes`` 10 s episodes and return the tracking metrics (see the module docstring)."""
     import numpy as np
     import torch
@@ -60,6 +67,8 @@ def evaluate_llp(checkpoint: Path, *, episodes: int = 256, num_envs: int = 64, s
     from dqwarp.terrain import make_terrain_cfg
 
     checkpoint = Path(checkpoint)
+    if not checkpoint.is_file():
+        raise FileNotFoundError(f"checkpoint not found: {checkpoint}")
     num_envs = min(num_envs, episodes)
     cfg = make_locomotion_cfg(num_envs=num_envs, seed=seed, terrain=make_terrain_cfg(mode=terrain), push_interval_s=0.0)
     task = LocomotionTask(cfg)
@@ -131,8 +140,11 @@ def _rotate_inv(q, v):
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m dqwarp.eval", description=__doc__.splitlines()[0],
-                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    ap = argparse.ArgumentParser(
+        prog="python -m dqwarp.eval",
+        description=__doc__.splitlines()[0],
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
     ap.add_argument("--stage", choices=("llp", "bench"), default="bench", help="what to evaluate")
     ap.add_argument("--checkpoint", type=Path, default=None, help=f"LLP checkpoint (default {DEFAULT_LLP_CHECKPOINT})")
     ap.add_argument("--episodes", type=int, default=256, help="episodes (10 s each)")
@@ -147,8 +159,14 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     if args.episodes < 1:
         raise SystemExit("--episodes must be >= 1")
-    report = evaluate_llp(args.checkpoint or DEFAULT_LLP_CHECKPOINT, episodes=args.episodes, num_envs=args.num_envs,
-                          seed=args.seed, terrain=args.terrain, progress=not args.no_progress)
+    report = evaluate_llp(
+        args.checkpoint or DEFAULT_LLP_CHECKPOINT,
+        episodes=args.episodes,
+        num_envs=args.num_envs,
+        seed=args.seed,
+        terrain=args.terrain,
+        progress=not args.no_progress,
+    )
     text = json.dumps(report, indent=1, default=str)
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)

@@ -1,0 +1,75 @@
+"""The LLP evaluation CLI on the committed default checkpoint: the report's fields, ranges and provenance."""
+
+import hashlib
+import json
+import subprocess
+import sys
+
+import pytest
+
+from dqwarp.eval import DEFAULT_LLP_CHECKPOINT
+
+KEYS = (
+    "vx_rms_error",
+    "yaw_rate_rms_error",
+    "ee_pos_error_median_stand",
+    "ee_pos_error_median_walk",
+    "ee_orn_error_median",
+    "fall_rate",
+    "episodes",
+    "checkpoint",
+    "checkpoint_sha256",
+)
+
+
+@pytest.mark.skipif(not DEFAULT_LLP_CHECKPOINT.is_file(), reason="no committed LLP checkpoint")
+def test_llp_eval_of_the_default_checkpoint(tmp_path):
+    out = tmp_path / "eval.json"
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "dqwarp.eval",
+            "--stage",
+            "llp",
+            "--episodes",
+            "2",
+            "--num-envs",
+            "2",
+            "--json",
+            str(out),
+            "--no-progress",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
+    rep = json.loads(out.read_text())
+    assert all(k in rep for k in KEYS)
+    assert rep["episodes"] == 2 and 0.0 <= rep["fall_rate"] <= 1.0
+    assert rep["checkpoint_sha256"] == hashlib.sha256(DEFAULT_LLP_CHECKPOINT.read_bytes()).hexdigest()
+
+
+def test_missing_checkpoint_is_named(tmp_path):
+    missing = tmp_path / "nope.pt"
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "dqwarp.eval",
+            "--stage",
+            "llp",
+            "--checkpoint",
+            str(missing),
+            "--episodes",
+            "1",
+            "--num-envs",
+            "1",
+            "--no-progress",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert r.returncode != 0 and str(missing) in r.stderr
