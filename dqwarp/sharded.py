@@ -233,7 +233,7 @@ class ShardedTask:
         if cfg.world_offset < 0:
             raise ValueError(f"world_offset must be >= 0, got {cfg.world_offset}")
         if start_method not in ("spawn", "forkserver"):
-            raise ValueError(f"start_method must be 'spawn' or 'forkserver' (not fork: Warp state), got {start_method!r}")
+            raise ValueError(f"start_method must be 'spawn' or 'forkserver' (not fork), got {start_method!r}")
         self._procs: list = []
         self._conns: list = []
         self._closed = False
@@ -241,7 +241,7 @@ class ShardedTask:
         self.workers = resolve_workers(workers)
         sizes = shard_sizes(cfg.num_envs, self.workers)
         firsts = [sum(sizes[:k]) for k in range(self.workers)]
-        self.shards: tuple[tuple[int, int], ...] = tuple(zip(firsts, sizes))
+        self.shards: tuple[tuple[int, int], ...] = tuple(zip(firsts, sizes, strict=True))
         """``(first global world, count)`` of each worker (global = relative to ``cfg.world_offset``)."""
 
         self.cfg = cfg

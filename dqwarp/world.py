@@ -329,7 +329,8 @@ class World:
         )
         """Platform centre used by :meth:`reset` (N,) vec3 [m]."""
         obj_z = np.array(
-            [pz + 0.5 * cfg.platform_size[2] + self._object_lift[o.ycb_id] for o in self.objects] or [0.0] * n, np.float32
+            [pz + 0.5 * cfg.platform_size[2] + self._object_lift[o.ycb_id] for o in self.objects] or [0.0] * n,
+            np.float32,
         )
         self.spawn_object = wp.array(
             np.stack([np.full(n, px), np.full(n, py), obj_z], 1).astype(np.float32), dtype=wp.vec3, device=dev

@@ -121,7 +121,7 @@ def test_sharded_matches_one_process(sharded):
     want = _rollout(ref_task)
     for world in (1, 3):  # time-outs (and so resets, new terrain and commands) were exercised
         assert any(f["time_outs"][world] for f in want[1:])
-    for t, (g, w) in enumerate(zip(got, want)):
+    for t, (g, w) in enumerate(zip(got, want, strict=True)):
         assert g.keys() == w.keys()
         for k in w:
             assert g[k].dtype == w[k].dtype and g[k].shape == w[k].shape, (t, k)

@@ -7,8 +7,8 @@ import newton
 import numpy as np
 import pytest
 import warp as wp
-from dqwarp.kernels.terrain import sample_terrain_height_kernel
 
+from dqwarp.kernels.terrain import sample_terrain_height_kernel
 from dqwarp.terrain import Terrain, TerrainConfig, add_terrain, make_terrain_cfg
 
 DEVICE = "cpu"

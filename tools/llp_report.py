@@ -1,4 +1,4 @@
-"""Publish an LLP training run as the default checkpoint: ``checkpoints/llp/{model.pt, REPORT.md, curves.png, eval.json}``.
+"""Publish an LLP training run as the default checkpoint in ``checkpoints/llp/`` (model, report, curves, eval).
 
 ``python tools/llp_report.py --run-dir runs/llp_cpu [--episodes 256] [--skip-eval]`` copies the newest checkpoint,
 plots the curves, evaluates it with ``dqwarp.eval --stage llp`` (unless skipped) and writes the report: command,
