@@ -431,7 +431,6 @@ class World:
                 self.dofs_per_world,
                 self.bodies_per_world,
                 self.robot_coords,
-                self.robot_dofs,
                 self.ee_body,
                 self.ee_offset,
                 self.platform_body,

@@ -358,7 +358,6 @@ def compute_locomotion_step_kernel(
     terminated: wp.array[wp.bool],
     time_out: wp.array[wp.bool],
     done: wp.array[wp.bool],
-    episode_sums: wp.array2d[float],
 ):
     """Gait clock, foot contacts and air time, the 14 reward terms (weighted, times ``dt``), terminations.
 
@@ -460,7 +459,6 @@ def compute_locomotion_step_kernel(
     for k in range(N_TERMS):
         v = r[k] * weights[k] * dt
         reward_terms[env_id, k] = v
-        episode_sums[env_id, k] = episode_sums[env_id, k] + v
         total += v
     steps = episode_length[env_id] + 1
     episode_length[env_id] = steps
@@ -498,7 +496,6 @@ def reset_locomotion_kernel(
     foot_air_time: wp.array2d[float],
     foot_contact: wp.array2d[float],
     episode_length: wp.array[wp.int32],
-    episode_sums: wp.array2d[float],
 ):
     """Per-episode task state of the finished worlds: spawn pose on the terrain, motor strength, clocks."""
     env_id = wp.tid()
@@ -523,8 +520,6 @@ def reset_locomotion_kernel(
         foot_contact[env_id, f] = 1.0
     gait_phase[env_id] = 0.0
     episode_length[env_id] = 0
-    for k in range(N_TERMS):
-        episode_sums[env_id, k] = 0.0
     rng[env_id] = state
 
 

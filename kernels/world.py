@@ -67,7 +67,6 @@ def gather_world_state_kernel(
     dofs_per_world: int,
     bodies_per_world: int,
     robot_coords: int,
-    robot_dofs: int,
     ee_body: int,
     ee_offset: wp.vec3,
     platform_body: int,

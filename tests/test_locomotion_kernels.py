@@ -90,7 +90,6 @@ def test_reward_terms_match_numpy_reference():
         term=wp.zeros(n, dtype=wp.bool, device=d),
         tout=wp.zeros(n, dtype=wp.bool, device=d),
         done=wp.zeros(n, dtype=wp.bool, device=d),
-        sums=wp.zeros((n, kl.N_TERMS), dtype=float, device=d),
     )
     wp.launch(
         kl.compute_locomotion_step_kernel,

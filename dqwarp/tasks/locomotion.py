@@ -158,17 +158,7 @@ class LocomotionTask:
         self.reward_names = tuple(names)
         self._weights = wp.array([t[1] for t in cfg.reward_terms], dtype=float, device=dev)
 
-        arm_axes = {
-            "z1_waist": (0, 0, 1),
-            "z1_shoulder": (0, 1, 0),
-            "z1_elbow": (0, 1, 0),
-            "z1_wrist_angle": (0, 1, 0),
-            "z1_forearm_roll": (0, 0, 1),
-            "z1_wrist_rotate": (1, 0, 0),
-        }
-        for j in spec["joints"]:
-            if j["name"] in arm_axes:
-                arm_axes[j["name"]] = tuple(float(j["axis"] == a) for a in "XYZ")
+        arm_axes = {nm: tuple(float(jspec[nm]["axis"] == a) for a in "XYZ") for nm in rc.ARM_JOINTS}
         self._arm_bodies = wp.array(
             [world.body_index[jspec[nm]["child"]] for nm in rc.ARM_JOINTS], dtype=int, device=dev
         )
@@ -216,7 +206,6 @@ class LocomotionTask:
         self._foot_air = z(n, 4)
         self._episode_length = z(n, dtype=wp.int32)
         self._reward_terms = z(n, kl.N_TERMS)
-        self._episode_sums = z(n, kl.N_TERMS)
         self._reward = z(n)
         self._terminated = z(n, dtype=wp.bool)
         self._time_out = z(n, dtype=wp.bool)
@@ -234,7 +223,6 @@ class LocomotionTask:
         self.time_outs_t = t(self._time_out)
         self._episode_length_t = t(self._episode_length)
         self.reward_terms_t = t(self._reward_terms)
-        self.episode_sums_t = t(self._episode_sums)
         self.commands_t = t(self._commands)
         self.ee_goal_t = t(self._ee_goal_pos)
         self.obs = TensorDict(
@@ -402,7 +390,6 @@ class LocomotionTask:
                 self._foot_air,
                 self._foot_contact,
                 self._episode_length,
-                self._episode_sums,
             ],
             device=self.device_wp,
         )
@@ -512,7 +499,6 @@ class LocomotionTask:
                 self._terminated,
                 self._time_out,
                 self._done,
-                self._episode_sums,
             ],
             device=self.device_wp,
         )
