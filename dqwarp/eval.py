@@ -23,7 +23,7 @@ import json
 import sys
 from pathlib import Path
 
-__all__ = ["DEFAULT_LLP_CHECKPOINT", "evaluate_llp", "main"]
+__all__ = ["DEFAULT_LLP_CHECKPOINT", "evaluate_llp", "main", "trained_task_overrides"]
 
 REPO = Path(__file__).resolve().parents[1]
 DEFAULT_LLP_CHECKPOINT = REPO / "checkpoints" / "llp" / "model.pt"
@@ -31,6 +31,31 @@ DEFAULT_LLP_CHECKPOINT = REPO / "checkpoints" / "llp" / "model.pt"
 
 def _sha256(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+_PER_EVAL_FIELDS = ("num_envs", "device", "seed", "world_offset", "terrain", "push_interval_s", "terrain_curriculum")
+
+
+def trained_task_overrides(checkpoint: Path) -> dict:
+    """Task fields a checkpoint was trained with (leg gains, action scale, ...), from the ``config.json`` beside it.
+
+    Fields that belong to the evaluation (worlds, seed, terrain, pushes, curriculum) are left out; a checkpoint
+    without a ``config.json`` gets the defaults.
+    """
+    from dqwarp.tasks.locomotion import LocomotionConfig
+
+    path = Path(checkpoint).with_name("config.json")
+    if not path.is_file():
+        return {}
+    task = json.loads(path.read_text()).get("task", {})
+    known = {f.name for f in dataclasses.fields(LocomotionConfig)}
+    out = {}
+    for key, val in task.items():
+        if key in known and key not in _PER_EVAL_FIELDS:
+            if isinstance(val, list):
+                val = tuple(tuple(v) if isinstance(v, list) else v for v in val)
+            out[key] = val
+    return out
 
 
 def load_llp_policy(task, checkpoint: Path):
@@ -70,7 +95,14 @@ def evaluate_llp(
     if not checkpoint.is_file():
         raise FileNotFoundError(f"checkpoint not found: {checkpoint}")
     num_envs = min(num_envs, episodes)
-    cfg = make_locomotion_cfg(num_envs=num_envs, seed=seed, terrain=make_terrain_cfg(mode=terrain), push_interval_s=0.0)
+    cfg = make_locomotion_cfg(
+        **trained_task_overrides(checkpoint),
+        num_envs=num_envs,
+        seed=seed,
+        terrain=make_terrain_cfg(mode=terrain),
+        push_interval_s=0.0,
+        terrain_curriculum=False,
+    )
     task = LocomotionTask(cfg)
     policy = load_llp_policy(task, checkpoint)
     rounds = -(-episodes // num_envs)

@@ -36,7 +36,7 @@ import time
 import traceback
 import weakref
 
-from dqwarp.tasks.locomotion import LocomotionConfig
+from dqwarp.tasks.locomotion import LocomotionConfig, step_log
 
 __all__ = ["ShardedTask", "WorkerError", "resolve_workers", "shard_sizes"]
 
@@ -118,6 +118,7 @@ def _worker_main(rank: int, cfg: LocomotionConfig, first: int, bufs: dict, conn,
             (mine["reward_terms"], task.reward_terms_t),
             (mine["commands"], task.commands_t),
             (mine["ee_goal"], task.ee_goal_t),
+            (mine["terrain_level"], task.terrain_level_t),
         )
 
         def publish() -> None:
@@ -268,6 +269,7 @@ class ShardedTask:
             "reward_terms": ((n, len(self.reward_names)), f32),
             "commands": ((n, 2), f32),
             "ee_goal": ((n, 3), f32),
+            "terrain_level": ((n,), torch.int32),
         }
         self._bufs = bufs = {name: torch.zeros(shape, dtype=dt).share_memory_() for name, (shape, dt) in shapes.items()}
         self.actions_t = bufs["actions"]
@@ -277,6 +279,7 @@ class ShardedTask:
         self.reward_terms_t = bufs["reward_terms"]
         self.commands_t = bufs["commands"]
         self.ee_goal_t = bufs["ee_goal"]
+        self.terrain_level_t = bufs["terrain_level"]
         self._episode_length_t = bufs["episode_length"]
         self.obs = TensorDict(
             {"policy": bufs["policy"], "history": bufs["history"], "privileged": bufs["privileged"]},
@@ -344,8 +347,7 @@ class ShardedTask:
         except BaseException:  # a failed or interrupted step leaves the pipes out of step: shut down
             self.close()
             raise
-        means = self.reward_terms_t.mean(0)  # a new tensor per step: rsl-rl's logger keeps these
-        self.extras["log"] = {f"reward/{nm}": means[k] for k, nm in enumerate(self.reward_names)}
+        self.extras["log"] = step_log(self.reward_names, self.reward_terms_t, self.terrain_level_t)
         self.common_step_counter += 1
         return self.obs, self.rewards_t, self.dones_t, self.extras
 

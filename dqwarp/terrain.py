@@ -158,6 +158,8 @@ class Terrain:
             treat as read-only (``wp.to_torch(terrain.heights)`` is a zero-copy torch view). Pass it, with
             :attr:`half_extent_m`, to ``dqwarp.kernels.terrain.terrain_height`` in other kernels.
         rng_state: Per-world RNG state, shape (num_worlds,).
+        scale: Per-world roughness in [0, 1], shape (num_worlds,), 1 at construction: the next :meth:`resample`
+            of world ``w`` draws heights in [0, scale[w] * max_height_m]. Written by a terrain curriculum.
     """
 
     def __init__(
@@ -192,6 +194,7 @@ class Terrain:
         nrow, ncol = cfg.grid_shape
         self.heights = wp.zeros((self.num_worlds, nrow, ncol), dtype=wp.float32, device=self.device)
         self.rng_state = wp.zeros(self.num_worlds, dtype=wp.uint32, device=self.device)
+        self.scale = wp.ones(self.num_worlds, dtype=wp.float32, device=self.device)
         self._nodes = wp.zeros((self.num_worlds, *cfg.lattice_shape), dtype=wp.float32, device=self.device)
         self._hfield_adr = wp.array(hfield_adr, dtype=wp.int32, device=self.device)
         self._elevation_adr = wp.array(elevation_adr, dtype=wp.int32, device=self.device)
@@ -229,7 +232,7 @@ class Terrain:
             wp.launch(
                 sample_terrain_nodes_kernel,
                 dim=self.num_worlds,
-                inputs=[mask, cfg.max_height_m, cfg.height_step_m],
+                inputs=[mask, cfg.max_height_m, cfg.height_step_m, self.scale],
                 outputs=[self.rng_state, self._nodes],
                 device=self.device,
             )

@@ -17,7 +17,7 @@ import sys
 import time
 from pathlib import Path
 
-__all__ = ["PRESETS", "llp_train_cfg", "main"]
+__all__ = ["PRESETS", "llp_train_cfg", "main", "parse_overrides"]
 
 PRESETS = {
     "smoke": {"num_envs": 8, "iterations": 3, "num_steps_per_env": 8, "save_interval": 2},
@@ -66,6 +66,28 @@ def llp_train_cfg(num_steps_per_env: int, save_interval: int) -> dict:
     }
 
 
+def parse_overrides(items: list[str] | None, cfg_cls) -> dict:
+    """``["key=value", ...]`` -> keyword overrides of the frozen config dataclass ``cfg_cls``.
+
+    Values are read as JSON (``leg_kp=150``, ``vx_range=[0,0.8]``, ``capture=false``); lists become tuples.
+
+    Raises:
+        SystemExit: on a malformed item or a field that ``cfg_cls`` does not have (the message lists the fields).
+    """
+    fields = {f.name for f in dataclasses.fields(cfg_cls)} - {"num_envs", "device", "seed", "terrain"}
+    out = {}
+    for item in items or ():
+        key, sep, raw = item.partition("=")
+        if not sep or key not in fields:
+            raise SystemExit(f"--set {item!r}: expected key=value with key one of {sorted(fields)}")
+        try:
+            val = json.loads(raw)
+        except json.JSONDecodeError:
+            val = raw
+        out[key] = tuple(val) if isinstance(val, list) else val
+    return out
+
+
 def _latest_checkpoint(run_dir: Path) -> Path | None:
     ckpts = sorted(run_dir.glob("model_*.pt"), key=lambda p: int(re.findall(r"\d+", p.stem)[-1]))
     return ckpts[-1] if ckpts else None
@@ -78,7 +100,7 @@ def train_llp(args: argparse.Namespace) -> Path:
     from tqdm import tqdm
 
     from dqwarp.sharded import resolve_workers
-    from dqwarp.tasks.locomotion import LocomotionTask, make_locomotion_cfg
+    from dqwarp.tasks.locomotion import LocomotionConfig, LocomotionTask, make_locomotion_cfg
     from dqwarp.terrain import make_terrain_cfg
 
     workers = resolve_workers(args.workers)
@@ -94,7 +116,11 @@ def train_llp(args: argparse.Namespace) -> Path:
     run_dir.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(args.seed)
     task_cfg = make_locomotion_cfg(
-        num_envs=preset["num_envs"], device=args.device, seed=args.seed, terrain=make_terrain_cfg(mode=args.terrain)
+        num_envs=preset["num_envs"],
+        device=args.device,
+        seed=args.seed,
+        terrain=make_terrain_cfg(mode=args.terrain),
+        **parse_overrides(args.set, LocomotionConfig),
     )
     train_cfg = llp_train_cfg(preset["num_steps_per_env"], preset["save_interval"])
     resolved = {
@@ -167,6 +193,12 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument("--iterations", type=int, default=None, help="override the preset's PPO iterations")
     ap.add_argument("--terrain", choices=("rough", "flat"), default="rough", help="terrain of the LLP task")
     ap.add_argument("--seed", type=int, default=0, help="random seed")
+    ap.add_argument(
+        "--set",
+        action="append",
+        metavar="KEY=VALUE",
+        help="override a field of the task config (JSON value), e.g. --set leg_kp=150; repeatable",
+    )
     ap.add_argument(
         "--workers",
         type=int,

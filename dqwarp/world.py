@@ -457,12 +457,16 @@ class World:
             self._simulate()
         self.step_count += 1
 
-    def reset(self, mask: wp.array) -> None:
+    def reset(self, mask: wp.array, resample_terrain: bool = True) -> None:
         """Reset the worlds selected by ``mask`` (N,) ``wp.bool``: default pose at the spawn poses, at rest.
 
-        The terrain of those worlds is resampled when it is rough. Other worlds are untouched.
+        Args:
+            mask: Worlds to reset.
+            resample_terrain: Draw new terrain for those worlds (when it is rough). A caller that places the
+                spawn poses on the new terrain resamples it first (``world.terrain.resample(mask)``) and passes
+                False. Other worlds are untouched.
         """
-        if self.terrain is not None:
+        if resample_terrain and self.terrain is not None:
             self.terrain.resample(mask)
         wp.launch(
             kw.reset_worlds_kernel,

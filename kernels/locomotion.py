@@ -497,7 +497,9 @@ def reset_locomotion_kernel(
     foot_contact: wp.array2d[float],
     episode_length: wp.array[wp.int32],
 ):
-    """Per-episode task state of the finished worlds: spawn pose on the terrain, motor strength, clocks."""
+    """Per-episode task state of the finished worlds: spawn pose on the terrain, motor strength, clocks.
+
+    The trunk spawns ``base_height`` above the highest terrain point under it and under the default feet."""
     env_id = wp.tid()
     if not done[env_id]:
         return
@@ -508,7 +510,15 @@ def reset_locomotion_kernel(
     q = wp.quat_from_axis_angle(wp.vec3(0.0, 0.0, 1.0), yaw)
     spawn_root[env_id, 0] = x
     spawn_root[env_id, 1] = y
-    spawn_root[env_id, 2] = base_height + terrain_height(heights, env_id, half_x, half_y, x, y)
+    # on the highest ground under the trunk and the four feet (default stance about (+-0.35, +-0.2) m), so
+    # that no foot starts inside a bump
+    ground = terrain_height(heights, env_id, half_x, half_y, x, y)
+    for f in range(4):
+        fx = 0.35 * (1.0 - 2.0 * wp.float32(f / 2))
+        fy = 0.2 * (1.0 - 2.0 * wp.float32(f % 2))
+        p = wp.quat_rotate(q, wp.vec3(fx, fy, 0.0))
+        ground = wp.max(ground, terrain_height(heights, env_id, half_x, half_y, x + p[0], y + p[1]))
+    spawn_root[env_id, 2] = base_height + ground
     for i in range(4):
         spawn_root[env_id, 3 + i] = q[i]
     for i in range(N_LEG):
@@ -616,3 +626,39 @@ def compute_locomotion_obs_kernel(
         privileged[env_id, 4 + i] = priv_params[env_id, i]
     for i in range(N_LEG):
         privileged[env_id, 9 + i] = motor_strength[env_id, i] - 1.0
+
+
+@wp.kernel
+def update_terrain_level_kernel(
+    done: wp.array[wp.bool],
+    time_out: wp.array[wp.bool],
+    episode_length: wp.array[wp.int32],
+    max_episode_length: wp.int32,
+    num_levels: wp.int32,
+    # output
+    level: wp.array[wp.int32],
+    terrain_scale: wp.array[float],
+):
+    """Terrain curriculum (legged_gym's idea, promotion by survival): a world whose episode ran to its time-out
+    moves one level up, one that fell in the first half of its episode one level down; the next terrain of the
+    world has roughness ``level / (num_levels - 1)`` of the full height.
+
+    Args:
+        done: Worlds whose episode ended this step, shape (N,).
+        time_out: Worlds that reached the time-out, shape (N,).
+        episode_length: Control steps of the ended episode, shape (N,).
+        max_episode_length: Control steps of a full episode.
+        num_levels: Number of levels (>= 2).
+        level: Per-world level in [0, num_levels), shape (N,); updated in place.
+        terrain_scale: Per-world roughness in [0, 1] read by the terrain sampler, shape (N,).
+    """
+    env_id = wp.tid()
+    if not done[env_id]:
+        return
+    lv = level[env_id]
+    if time_out[env_id]:
+        lv = wp.min(lv + 1, num_levels - 1)
+    elif episode_length[env_id] * 2 < max_episode_length:
+        lv = wp.max(lv - 1, 0)
+    level[env_id] = lv
+    terrain_scale[env_id] = wp.float32(lv) / wp.float32(num_levels - 1)

@@ -70,19 +70,21 @@ def sample_terrain_nodes_kernel(
     env_mask: wp.array[wp.bool],
     max_height: wp.float32,
     height_step: wp.float32,
+    scale: wp.array[wp.float32],
     # output
     rng_state: wp.array[wp.uint32],
     nodes: wp.array3d[wp.float32],
 ):
     """Draw new random-uniform heights on the sampling lattice of every masked world.
 
-    Heights are uniform in [0, max_height]. With ``height_step > 0`` they are drawn from the levels
-    ``0, height_step, 2 height_step, ...`` up to ``max_height`` (legged_gym's random uniform terrain).
+    Heights are uniform in [0, scale * max_height]. With ``height_step > 0`` they are drawn from the levels
+    ``0, height_step, 2 height_step, ...`` up to ``scale * max_height`` (legged_gym's random uniform terrain).
 
     Args:
         env_mask: Worlds to resample, shape (num_worlds,).
         max_height: Largest height [m].
         height_step: Height quantum [m]; 0 samples continuously.
+        scale: Per-world roughness in [0, 1] (a terrain curriculum's level), shape (num_worlds,).
         rng_state: Per-world RNG state, shape (num_worlds,); advanced in place.
         nodes: Lattice heights [m], shape (num_worlds, rows, cols).
     """
@@ -90,15 +92,16 @@ def sample_terrain_nodes_kernel(
     if not env_mask[world]:
         return
     state = rng_state[world]
+    top = wp.clamp(scale[world], 0.0, 1.0) * max_height
     levels = wp.int32(0)
     if height_step > 0.0:
-        levels = wp.int32(wp.floor(max_height / height_step + 1.0e-4)) + 1
+        levels = wp.int32(wp.floor(top / height_step + 1.0e-4)) + 1
     for r in range(nodes.shape[1]):
         for c in range(nodes.shape[2]):
             if levels > 0:
-                nodes[world, r, c] = wp.min(wp.float32(wp.randi(state, 0, levels)) * height_step, max_height)
+                nodes[world, r, c] = wp.min(wp.float32(wp.randi(state, 0, levels)) * height_step, top)
             else:
-                nodes[world, r, c] = wp.randf(state, 0.0, max_height)
+                nodes[world, r, c] = wp.randf(state, 0.0, top)
     rng_state[world] = state
 
 

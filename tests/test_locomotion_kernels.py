@@ -318,3 +318,22 @@ def test_ik_converges_to_reachable_targets(seed):
     _, p, R = _fk(q)
     assert np.linalg.norm(p - goal_p) < 2e-3
     assert np.linalg.norm(_rotvec(goal_R @ R.T)) < 1e-2
+
+
+def test_terrain_level_curriculum_rule():
+    """Up one level after a time-out, down one after a fall in the first half, unchanged otherwise; clamped."""
+    done = np.array([1, 1, 1, 0, 1, 1], bool)
+    time_out = np.array([1, 0, 0, 0, 1, 0], bool)
+    length = np.array([500, 100, 300, 10, 500, 10], np.int32)
+    level = np.array([3, 3, 3, 3, 9, 0], np.int32)
+    lv = wp.array(level, dtype=wp.int32)
+    scale = wp.zeros(6, dtype=float)
+    wp.launch(
+        kl.update_terrain_level_kernel,
+        dim=6,
+        inputs=[wp.array(done), wp.array(time_out), wp.array(length, dtype=wp.int32), 500, 10],
+        outputs=[lv, scale],
+    )
+    np.testing.assert_array_equal(lv.numpy(), [4, 2, 3, 3, 9, 0])
+    np.testing.assert_allclose(scale.numpy()[[0, 1, 2, 4, 5]], np.array([4, 2, 3, 9, 0]) / 9.0, rtol=1e-6)
+    assert scale.numpy()[3] == 0.0  # not done: not written

@@ -28,7 +28,7 @@ def test_create_step_shapes_and_finite(task):
         obs, rew, dones, extras = task.step(torch.zeros(N, task.num_actions))
     assert rew.shape == (N,) and dones.shape == (N,)
     assert extras["time_outs"].shape == (N,)
-    assert set(extras["log"]) == {f"reward/{name}" for name in task.reward_names}
+    assert set(extras["log"]) == {f"reward/{name}" for name in task.reward_names} | {"curriculum/terrain_level"}
     for v in obs.values():
         assert torch.isfinite(v).all()
     assert obs is task.get_observations()  # the same views every step
@@ -83,3 +83,49 @@ def test_smoke_training_through_the_runner_and_resume(tmp_path):
     assert "resumed from" in r.stdout
     ckpt = torch.load(run / "model_4.pt", weights_only=False)
     assert ckpt["iter"] == 4
+
+
+def test_spawn_on_the_new_terrain_feet_clear_of_it():
+    """A reset draws the terrain first and spawns above its highest point under the feet: no foot sphere (radius
+    0.04 m at 0.35 m below the knee) starts inside the terrain, however rough."""
+    from dqwarp.kernels.terrain import sample_terrain_height_kernel
+
+    t = LocomotionTask(make_locomotion_cfg(num_envs=N, seed=3, terrain_curriculum=False, capture=False))
+    legs = ("FR", "FL", "RR", "RL")
+    for _ in range(3):
+        t._reset(t._all)
+        bq = t.world.state_0.body_q.numpy().reshape(N, t.world.bodies_per_world, 7)
+        feet = np.zeros((N, 4, 3))
+        for k, leg in enumerate(legs):
+            pose = bq[:, t.world.body_index[f"{leg}_calf"]]
+            for i in range(N):
+                x, y, z, w = pose[i, 3:]
+                u = np.array([x, y, z])
+                v = np.array([0.0, 0.0, -0.35])
+                feet[i, k] = pose[i, :3] + v * (2 * w * w - 1) + np.cross(u, v) * 2 * w + u * 2 * np.dot(u, v)
+        ground = wp.zeros(N * 4, dtype=float)
+        wp.launch(
+            sample_terrain_height_kernel,
+            dim=N * 4,
+            inputs=[
+                t._heights,
+                t._half[0],
+                t._half[1],
+                wp.array(np.repeat(np.arange(N), 4).astype(np.int32), dtype=wp.int32),
+                wp.array(feet[..., :2].reshape(-1, 2).astype(np.float32), dtype=wp.vec2),
+            ],
+            outputs=[ground],
+        )
+        clearance = feet[..., 2].reshape(-1) - 0.04 - ground.numpy()
+        assert clearance.min() > 0.0, clearance
+        assert clearance.max() < 0.03 + t.cfg.terrain.max_height_m + 0.02, clearance  # 3 cm over the highest bump
+
+
+def test_curriculum_levels_start_low_and_are_logged():
+    t = LocomotionTask(make_locomotion_cfg(num_envs=N, seed=4, capture=False, terrain_curriculum=True))
+    lv = t.terrain_level_t.numpy()
+    assert lv.min() >= 0 and lv.max() <= t.cfg.terrain_init_level_max
+    np.testing.assert_allclose(t.world.terrain.scale.numpy(), lv / (t.cfg.terrain_levels - 1), rtol=1e-6)
+    assert t._heights.numpy().max(axis=(1, 2)).max() <= t.cfg.terrain_init_level_max / 9 * 0.1 + 1e-6
+    _, _, _, extras = t.step(torch.zeros(N, t.num_actions))
+    assert float(extras["log"]["curriculum/terrain_level"]) == pytest.approx(lv.mean())

@@ -276,3 +276,18 @@ def test_resample_replays_in_a_captured_graph(scene):
     for name in before:
         np.testing.assert_array_equal(after[name][:2], before[name][:2], err_msg=name)
         assert not np.array_equal(after[name][2], before[name][2]), name
+
+
+def test_scale_bounds_heights_per_world(scene):
+    """``Terrain.scale`` (the curriculum level) caps each world's next terrain; scale 0 is flat."""
+    terrain = scene["terrain"]
+    terrain.scale.assign(np.array([0.0, 0.3, 1.0], np.float32))
+    try:
+        terrain.resample()
+        h = terrain.heights.numpy()
+        assert np.all(h[0] == 0.0)
+        assert h[1].max() <= 0.3 * CFG.max_height_m + 1e-6 and h[1].max() > 0.0
+        assert h[2].max() > 0.3 * CFG.max_height_m
+    finally:
+        terrain.scale.fill_(1.0)
+        terrain.resample()

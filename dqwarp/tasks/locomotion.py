@@ -27,7 +27,7 @@ from dqwarp.kernels import locomotion as kl
 from dqwarp.terrain import TerrainConfig, make_terrain_cfg
 from dqwarp.world import World, make_world_cfg
 
-__all__ = ["LOCO_REWARD_TERMS", "LocomotionConfig", "LocomotionTask", "make_locomotion_cfg"]
+__all__ = ["LOCO_REWARD_TERMS", "LocomotionConfig", "LocomotionTask", "make_locomotion_cfg", "step_log"]
 
 LOCO_REWARD_TERMS: tuple[tuple[str, float], ...] = (
     ("track_lin_vel", 1.0),
@@ -70,6 +70,13 @@ class LocomotionConfig:
     action_scale: tuple[float, float, float] = (0.4, 0.45, 0.45)
     """Scale of the (hip, thigh, calf) actions [rad]."""
     action_clip: float = 10.0
+    leg_kp: float | None = 200.0
+    """Leg PD stiffness [N m/rad]; None: the robot spec's 80 (the original's). With 80 (damping 2) the robot, spawned
+    in its default stance at zero action, sinks to the termination height within 1 s on flat ground even without
+    domain randomisation; at 200/5 it stands. A/B of 75 PPO iterations (64 worlds, flat): mean episode length 50
+    (80/2) against 105 (200/5) steps (docs/llp_rewards.md)."""
+    leg_kd: float | None = 5.0
+    """Leg PD damping [N m s/rad]; None: the robot spec's 2."""
     reward_terms: tuple[tuple[str, float], ...] = LOCO_REWARD_TERMS
     only_positive_rewards: bool = True
     """Clip the summed reward at 0 (legged_gym's default): with the paper's weights the costs outweigh the rewards
@@ -101,12 +108,23 @@ class LocomotionConfig:
     """Terminate below this trunk height above the terrain [m]."""
     spawn_xy: float = 0.5
     spawn_yaw: float = math.pi / 2
-    base_height: float = 0.6
-    """Spawn trunk height above the terrain [m]."""
+    base_height: float = 0.58
+    """Spawn trunk height above the highest terrain under the trunk and feet [m] (the default stance stands
+    0.55 m tall: the feet start 3 cm in the air)."""
+    terrain_curriculum: bool = False
+    """Per-world terrain levels (see ``update_terrain_level_kernel``): up after a full episode, down after a fall
+    in its first half; level l draws heights in [0, l / (terrain_levels - 1) * max_height_m]. Off: every world on
+    the full roughness (what the evaluation uses)."""
+    terrain_levels: int = 10
+    terrain_init_level_max: int = 3
+    """Initial levels are uniform in [0, terrain_init_level_max]."""
     motor_strength: tuple[float, float] = (0.7, 1.3)
     added_mass_kg: tuple[float, float] = (0.0, 15.0)
     com_offset_m: float = 0.15
-    friction_range: tuple[float, float] = (0.3, 3.0)
+    friction_range: tuple[float, float] = (0.65, 2.0)
+    """Robot-terrain friction per world, written to every shape of the world (MuJoCo takes the larger of two
+    geoms' coefficients). The original drew the robot's shapes from U[0.3, 3.0] against terrain of friction 1.0,
+    combined by PhysX's default average: an effective U[0.65, 2.0]."""
     push_interval_s: float = 8.0
     push_vel: float = 0.5
     capture: bool = True
@@ -137,6 +155,8 @@ class LocomotionTask:
             terrain=cfg.terrain,
             with_objects=False,
             base_height=cfg.base_height,
+            leg_kp=cfg.leg_kp,
+            leg_kd=cfg.leg_kd,
             capture=False,
         )
         self._ik_ready = False
@@ -150,8 +170,8 @@ class LocomotionTask:
         self._default = wp.array(world.default_dof_pos.numpy(), dtype=float, device=dev)
         self._effort = wp.array([jspec[nm]["effort_Nm"] for nm in world.joint_names], dtype=float, device=dev)
         self._action_scale = wp.array(list(cfg.action_scale) * 4, dtype=float, device=dev)
-        self._leg_kp = jspec["FR_hip_joint"]["kp_Nm_per_rad"]
-        self._leg_kd = jspec["FR_hip_joint"]["kd_Nms_per_rad"]
+        self._leg_kp = cfg.leg_kp if cfg.leg_kp is not None else jspec["FR_hip_joint"]["kp_Nm_per_rad"]
+        self._leg_kd = cfg.leg_kd if cfg.leg_kd is not None else jspec["FR_hip_joint"]["kd_Nms_per_rad"]
         names = [t[0] for t in cfg.reward_terms]
         if len(names) != kl.N_TERMS:
             raise ValueError(f"reward_terms must list {kl.N_TERMS} terms, got {len(names)}")
@@ -215,6 +235,20 @@ class LocomotionTask:
         self._history = z(n, cfg.history_len, kl.PROPRIO_DIM)
         self._privileged = z(n, kl.PRIV_DIM)
         self._priv_params = self._randomize_physics()
+        self._terrain_level = z(n, dtype=wp.int32)
+        self._curriculum = cfg.terrain_curriculum and world.terrain is not None and cfg.terrain.mode == "rough"
+        if self._curriculum:
+            if not 0 <= cfg.terrain_init_level_max < cfg.terrain_levels or cfg.terrain_levels < 2:
+                raise ValueError("terrain levels: need 2 <= terrain_levels and 0 <= terrain_init_level_max < it")
+            lv = np.array(
+                [
+                    np.random.default_rng([cfg.seed + 2, off + i]).integers(0, cfg.terrain_init_level_max + 1)
+                    for i in range(n)
+                ],
+                np.int32,
+            )
+            self._terrain_level.assign(lv)
+            world.terrain.scale.assign((lv / (cfg.terrain_levels - 1)).astype(np.float32))
 
         t = wp.to_torch
         self.actions_t = t(self._actions)
@@ -225,6 +259,7 @@ class LocomotionTask:
         self.reward_terms_t = t(self._reward_terms)
         self.commands_t = t(self._commands)
         self.ee_goal_t = t(self._ee_goal_pos)
+        self.terrain_level_t = t(self._terrain_level)
         self.obs = TensorDict(
             {
                 "policy": t(self._proprio),
@@ -367,6 +402,8 @@ class LocomotionTask:
 
     def _reset(self, mask: wp.array) -> None:
         c, w = self.cfg, self.world
+        if w.terrain is not None:
+            w.terrain.resample(mask)  # first: the spawn height is taken from the new terrain
         wp.launch(
             kl.reset_locomotion_kernel,
             dim=self.num_envs,
@@ -393,7 +430,7 @@ class LocomotionTask:
             ],
             device=self.device_wp,
         )
-        w.reset(mask)
+        w.reset(mask, resample_terrain=False)
         self._update_commands(mask)
 
     def _compute_obs(self, mask: wp.array) -> None:
@@ -502,11 +539,18 @@ class LocomotionTask:
             ],
             device=self.device_wp,
         )
+        if self._curriculum:
+            wp.launch(
+                kl.update_terrain_level_kernel,
+                dim=self.num_envs,
+                inputs=[self._done, self._time_out, self._episode_length, self.max_episode_length, c.terrain_levels],
+                outputs=[self._terrain_level, w.terrain.scale],
+                device=self.device_wp,
+            )
         self._reset(self._done)
         self._update_commands(self._none)
         self._compute_obs(self._done)
-        means = self.reward_terms_t.mean(0)  # on device; rsl-rl's logger reads these once per iteration
-        self.extras["log"] = {f"reward/{nm}": means[k] for k, nm in enumerate(self.reward_names)}
+        self.extras["log"] = step_log(self.reward_names, self.reward_terms_t, self.terrain_level_t)
         self.common_step_counter += 1
         if self._push_steps > 0 and self.common_step_counter % self._push_steps == 0:
             self._push()
@@ -527,6 +571,20 @@ class LocomotionTask:
         h1 = _hash32(key ^ _hash32(ids * 2 + 1))
         u = (torch.stack([h0, h1], 1) >> 8).to(torch.float32) * (1.0 / 2**24)  # 24 bits: exact, in [0, 1)
         self._qd_t[:, 0:2] += (u * 2 - 1) * self.cfg.push_vel
+
+
+def step_log(reward_names, reward_terms, terrain_level) -> dict:
+    """Per-step scalars for rsl-rl's logger (new tensors: the logger keeps them until the iteration ends).
+
+    Args:
+        reward_names: Names of the reward columns.
+        reward_terms: Weighted per-term rewards of the step, (N, n_terms).
+        terrain_level: Terrain curriculum level per world, (N,) int.
+    """
+    means = reward_terms.mean(0)
+    log = {f"reward/{nm}": means[k] for k, nm in enumerate(reward_names)}
+    log["curriculum/terrain_level"] = terrain_level.float().mean()
+    return log
 
 
 def _hash32(x):
