@@ -1,8 +1,10 @@
 """``python -m dqwarp.eval``: evaluation CLIs.
 
-``--stage llp`` evaluates the low-level policy's tracking on fixed seeds: base forward velocity and yaw rate
-against their commands, the end-effector against its goal (standing and walking), falls. Writes a JSON report.
-The DQ-Bench evaluation of a high-level policy (``--stage bench``) comes with the benchmark task.
+``--stage bench`` (default) runs DQ-Bench episodes of a high-level policy (``--policy scripted``) at the given
+levels, splits and seeds and writes ``results.json``, ``results.md``, ``results.csv`` and plots
+(``dqwarp.metrics``). ``--stage llp`` evaluates the low-level policy's tracking on fixed seeds: base forward
+velocity and yaw rate against their commands, the end-effector against its goal (standing and walking), falls.
+Writes a JSON report.
 
 Metrics (all over control steps before each world's first termination in an episode):
 
@@ -23,7 +25,7 @@ import json
 import sys
 from pathlib import Path
 
-__all__ = ["DEFAULT_LLP_CHECKPOINT", "evaluate_llp", "main", "trained_task_overrides"]
+__all__ = ["DEFAULT_LLP_CHECKPOINT", "evaluate_bench", "evaluate_llp", "main", "trained_task_overrides"]
 
 REPO = Path(__file__).resolve().parents[1]
 DEFAULT_LLP_CHECKPOINT = REPO / "checkpoints" / "llp" / "model.pt"
@@ -113,7 +115,7 @@ def evaluate_llp(
     all_mask = task._all
     for _ in range(rounds):
         task._reset(all_mask)
-        task._compute_obs(all_mask)
+        task.compute_obs(all_mask)
         alive = torch.ones(num_envs, dtype=torch.bool)
         fell = torch.zeros(num_envs, dtype=torch.bool)
         obs = task.get_observations()
@@ -165,6 +167,101 @@ def evaluate_llp(
     }
 
 
+def evaluate_bench(
+    policy: str,
+    *,
+    levels: tuple[int, ...] = (1, 2, 3, 4),
+    objects: str = "seen",
+    episodes: int = 32,
+    seeds: tuple[int, ...] = (0,),
+    num_envs: int = 32,
+    llp_checkpoint: Path | None = None,
+    progress: bool = True,
+):
+    """Run DQ-Bench episodes and return their records (:class:`dqwarp.metrics.EpisodeRecord`).
+
+    For every seed and split one :class:`~dqwarp.tasks.dqbench.BenchTask` holds ``num_envs`` worlds, the levels
+    cycled over them and the split's objects assigned from the seed; worlds run episodes until every level has
+    ``episodes`` finished ones (the first ``episodes`` per level, in order of finishing, are kept).
+
+    Args:
+        policy: ``"scripted"`` (the privileged expert). Learned high-level policies come with the teacher issue.
+        levels: Platform levels (0-4).
+        objects: ``"seen"``, ``"unseen"`` or ``"all"`` (both splits, evaluated separately).
+        episodes: Episodes per (level, split, seed).
+        seeds: Seeds; metrics are averaged over them.
+        num_envs: Parallel worlds per task (at least the number of levels).
+    """
+    import torch
+    from tqdm import tqdm
+
+    from dqwarp.metrics import EpisodeRecord
+    from dqwarp.policies.scripted import ScriptedExpert
+    from dqwarp.tasks.dqbench import EPISODE_FIELDS, BenchTask, make_bench_cfg
+
+    if policy != "scripted":
+        raise SystemExit(
+            f"--policy {policy!r}: only 'scripted' exists; learned high-level policies (a checkpoint PATH) come "
+            "with the teacher issue"
+        )
+    if episodes < 1 or num_envs < len(levels):
+        raise SystemExit("--episodes must be >= 1 and --num-envs at least the number of levels")
+    splits = ("seen", "unseen") if objects == "all" else (objects,)
+    col = {name: i for i, name in enumerate(EPISODE_FIELDS)}
+    records = []
+    total = len(seeds) * len(splits) * len(levels) * episodes
+    bar = tqdm(total=total, desc="dq-bench", unit="ep", disable=not progress)
+    for seed in seeds:
+        for split in splits:
+            cfg = make_bench_cfg(
+                num_envs=num_envs,
+                seed=seed,
+                levels=tuple(levels),
+                objects=split,
+                llp_checkpoint=str(llp_checkpoint) if llp_checkpoint else None,
+            )
+            task = BenchTask(cfg)
+            expert = ScriptedExpert(task.num_envs, task.num_grasps)
+            from dqwarp.objects import get_object
+
+            cats = [get_object(o).category for o in task.object_ids]
+            got = {lv: 0 for lv in levels}
+            obs = task.get_observations()
+            while min(got.values()) < episodes:
+                with torch.inference_mode():
+                    actions = expert(obs)
+                obs, _, dones, _ = task.step(actions)
+                expert.reset(dones)
+                for i in torch.nonzero(dones).flatten().tolist():
+                    lv = int(task.levels[i])
+                    if got[lv] >= episodes:
+                        continue
+                    got[lv] += 1
+                    bar.update(1)
+                    r = task.last_episode[i].tolist()
+                    records.append(
+                        EpisodeRecord(
+                            level=lv,
+                            split=split,
+                            object_id=task.object_ids[i],
+                            category=cats[i],
+                            seed=seed,
+                            success=bool(r[col["success"]]),
+                            one_shot=bool(r[col["one_shot"]]),
+                            steps_to_success=int(r[col["steps_to_success"]]),
+                            attempts=int(r[col["attempts"]]),
+                            dropped=bool(r[col["dropped"]]),
+                            fell_off=bool(r[col["fell_off"]]),
+                            robot_fell=bool(r[col["robot_fell"]]),
+                            time_out=bool(r[col["time_out"]]),
+                            steps=int(r[col["steps"]]),
+                        )
+                    )
+            del task
+    bar.close()
+    return records
+
+
 def _rotate_inv(q, v):
     """Rotate vectors v (N, 3) by the inverse of quaternions q (N, 4) = (x, y, z, w)."""
     u, w = q[:, :3], q[:, 3:4]
@@ -179,22 +276,29 @@ def main(argv: list[str] | None = None) -> int:
     )
     ap.add_argument("--stage", choices=("llp", "bench"), default="bench", help="what to evaluate")
     ap.add_argument("--checkpoint", type=Path, default=None, help=f"LLP checkpoint (default {DEFAULT_LLP_CHECKPOINT})")
-    ap.add_argument("--episodes", type=int, default=256, help="episodes (10 s each)")
-    ap.add_argument("--num-envs", type=int, default=64, help="parallel worlds")
-    ap.add_argument("--seed", type=int, default=0, help="seed of terrain, commands and resets")
+    ap.add_argument(
+        "--episodes", type=int, default=None, help="llp: episodes of 10 s (256); bench: per level, split and seed (32)"
+    )
+    ap.add_argument("--num-envs", type=int, default=None, help="parallel worlds (llp 64, bench 32)")
+    ap.add_argument("--seed", type=int, default=0, help="llp: seed of terrain, commands and resets")
+    ap.add_argument("--policy", default="scripted", help="bench: 'scripted' (the privileged expert)")
+    ap.add_argument("--levels", type=int, nargs="+", default=[1, 2, 3, 4], help="bench: platform levels (0-4)")
+    ap.add_argument("--objects", choices=("seen", "unseen", "all"), default="seen", help="bench: object split")
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0], help="bench: seeds (mean and std over them)")
+    ap.add_argument("--out", type=Path, default=None, help="bench: output folder for results.{json,md,csv} and plots")
     ap.add_argument("--terrain", choices=("flat", "rough"), default="rough", help="terrain")
     ap.add_argument("--json", type=Path, default=None, help="write the report here")
     ap.add_argument("--no-progress", action="store_true", help="no progress bar")
     args = ap.parse_args(argv)
     if args.stage == "bench":
-        print("[dqwarp.eval] the DQ-Bench evaluation (--stage bench) is not built yet; use --stage llp", flush=True)
-        return 2
-    if args.episodes < 1:
+        return _main_bench(args)
+    episodes = 256 if args.episodes is None else args.episodes
+    if episodes < 1:
         raise SystemExit("--episodes must be >= 1")
     report = evaluate_llp(
         args.checkpoint or DEFAULT_LLP_CHECKPOINT,
-        episodes=args.episodes,
-        num_envs=args.num_envs,
+        episodes=episodes,
+        num_envs=args.num_envs or 64,
         seed=args.seed,
         terrain=args.terrain,
         progress=not args.no_progress,
@@ -204,6 +308,43 @@ def main(argv: list[str] | None = None) -> int:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(text + "\n")
     print(text)
+    return 0
+
+
+def _main_bench(args) -> int:
+    import subprocess
+    import time
+
+    from dqwarp.metrics import summarize, write_reports
+
+    bad = [lv for lv in args.levels if lv not in (0, 1, 2, 3, 4)]
+    if bad:
+        raise SystemExit(f"--levels: unknown level(s) {bad}; valid are 0 (static), 1, 2, 3, 4")
+    if args.out is None:
+        raise SystemExit("--out DIR is required for the benchmark")
+    t0 = time.time()
+    records = evaluate_bench(
+        args.policy,
+        levels=tuple(args.levels),
+        objects=args.objects,
+        episodes=32 if args.episodes is None else args.episodes,
+        seeds=tuple(args.seeds),
+        num_envs=args.num_envs or 32,
+        llp_checkpoint=args.checkpoint,
+        progress=not args.no_progress,
+    )
+    summary = summarize(records)
+    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=REPO)
+    meta = {
+        "command": "python -m dqwarp.eval " + " ".join(sys.argv[1:]),
+        "commit": commit.stdout.strip() or "unknown",
+        "policy": args.policy,
+        "llp_checkpoint": str(args.checkpoint or DEFAULT_LLP_CHECKPOINT),
+        "wall_s": round(time.time() - t0, 1),
+        "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
+    }
+    paths = write_reports(summary, args.out, title=f"DQ-Bench, policy {args.policy}", meta=meta)
+    print(json.dumps({k: str(v) for k, v in paths.items()}))
     return 0
 
 

@@ -128,6 +128,19 @@ class LocomotionConfig:
     push_interval_s: float = 8.0
     push_vel: float = 0.5
     capture: bool = True
+    with_objects: bool = False
+    """Add the platform and an object to every world (the benchmark task); their shapes keep the world's own
+    friction, only the robot's and the terrain's are randomised."""
+    objects: tuple[str, ...] | str = "seen"
+    """Objects of the worlds when ``with_objects`` (see :attr:`dqwarp.world.WorldConfig.objects`)."""
+    platform_distance: float = 2.0
+    """Distance [m] of the platform's start ahead of the robot's spawn when ``with_objects``."""
+    external_commands: bool = False
+    """The owner writes the base commands (``commands_t``) and the world-frame EE goal (``set_ee_goal``) before each
+    step; the task's own command sampling is off (the benchmark task, whose high level commands the LLP)."""
+    auto_reset: bool = True
+    """Reset finished worlds inside :meth:`step`. ``False``: ``dones_t`` / ``terminated_t`` report them and the
+    owner calls :meth:`reset` (the benchmark task, whose episodes outlast the LLP's)."""
 
 
 def make_locomotion_cfg(**overrides) -> LocomotionConfig:
@@ -138,7 +151,14 @@ def make_locomotion_cfg(**overrides) -> LocomotionConfig:
 class LocomotionTask:
     """The low-level task as an rsl-rl ``VecEnv``; see the module docstring."""
 
-    def __init__(self, cfg: LocomotionConfig):
+    def __init__(self, cfg: LocomotionConfig, substep_hook=None):
+        """Build the worlds and the task state.
+
+        Args:
+            cfg: Task configuration.
+            substep_hook: Optional ``fn(state)`` run before every physics step after the arm IK (kernel launches
+                only, it is captured with the step): the benchmark task moves its platform reference here.
+        """
         import torch
         from tensordict import TensorDict
 
@@ -153,13 +173,16 @@ class LocomotionTask:
             seed=cfg.seed,
             world_offset=cfg.world_offset,
             terrain=cfg.terrain,
-            with_objects=False,
+            with_objects=cfg.with_objects,
+            objects=cfg.objects,
+            platform_pos=(cfg.platform_distance, 0.0, 0.4),
             base_height=cfg.base_height,
             leg_kp=cfg.leg_kp,
             leg_kd=cfg.leg_kd,
             capture=False,
         )
         self._ik_ready = False
+        self._extra_hook = substep_hook
         self.world = world = World(wcfg, substep_hook=self._ik_hook)
         self.device_wp = world.device
         dev = self.device_wp
@@ -260,6 +283,7 @@ class LocomotionTask:
         self.commands_t = t(self._commands)
         self.ee_goal_t = t(self._ee_goal_pos)
         self.terrain_level_t = t(self._terrain_level)
+        self.terminated_t = t(self._terminated)
         self.obs = TensorDict(
             {
                 "policy": t(self._proprio),
@@ -275,17 +299,24 @@ class LocomotionTask:
         self._reset(self._all)
         self._ik_ready = True
         if cfg.capture:
-            world._simulate()  # warm-up with the IK hook, then record the control step
-            self._reset(self._all)
-            with wp.ScopedCapture(device=dev) as cap:
-                world._simulate()
-            world._graph = cap.graph
+            self.capture()
         self._push_steps = int(round(cfg.push_interval_s / self.control_dt))
         self.common_step_counter = 0
         self._target_wp = wp.from_torch(world.joint_target)
         self._none = wp.zeros(n, dtype=wp.bool, device=dev)
         self._qd_t = wp.to_torch(world.state_0.joint_qd).view(n, -1)
         del torch
+
+    def capture(self) -> None:
+        """Warm up the control step (IK and substep hooks included), reset, and record it as a Warp graph that
+        :meth:`World.step` replays. An owner whose substep hook needs state built after the task builds it with
+        ``capture=False`` and calls this when ready."""
+        self.world._simulate()
+        self._reset(self._all)
+        with wp.ScopedCapture(device=self.device_wp) as cap:
+            self.world._simulate()
+        self.world._graph = cap.graph
+        self.compute_obs(self._all)
 
     @property
     def episode_length_buf(self):
@@ -326,9 +357,12 @@ class LocomotionTask:
         m.body_com.assign(com)
         shape_mu = m.shape_material_mu.numpy()
         shape_world = m.shape_world.numpy()
+        shape_body = m.shape_body.numpy()
         for s in range(m.shape_count):
-            if shape_world[s] >= 0:
-                shape_mu[s] = mu[shape_world[s]]
+            wid = shape_world[s]
+            # robot shapes and the world's terrain (static, body -1); platform and object keep their friction
+            if wid >= 0 and (shape_body[s] < 0 or shape_body[s] - wid * bpw < w.robot_bodies):
+                shape_mu[s] = mu[wid]
         m.shape_material_mu.assign(shape_mu)
         w.solver.notify_model_changed(newton.ModelFlags.BODY_INERTIAL_PROPERTIES | newton.ModelFlags.SHAPE_PROPERTIES)
         params = np.concatenate([added[:, None], dcom, mu[:, None]], 1).astype(np.float32)
@@ -337,6 +371,11 @@ class LocomotionTask:
     def _ik_hook(self, state) -> None:
         if not self._ik_ready:
             return
+        self._launch_ik(state)
+        if self._extra_hook is not None:
+            self._extra_hook(state)
+
+    def _launch_ik(self, state) -> None:
         w = self.world
         wp.launch(
             kl.arm_ik_kernel,
@@ -431,9 +470,10 @@ class LocomotionTask:
             device=self.device_wp,
         )
         w.reset(mask, resample_terrain=False)
-        self._update_commands(mask)
+        if not c.external_commands:
+            self._update_commands(mask)
 
-    def _compute_obs(self, mask: wp.array) -> None:
+    def compute_obs(self, mask: wp.array) -> None:
         w = self.world
         wp.launch(
             kl.compute_locomotion_obs_kernel,
@@ -539,6 +579,11 @@ class LocomotionTask:
             ],
             device=self.device_wp,
         )
+        if not c.auto_reset:
+            self.compute_obs(self._none)
+            self.extras["log"] = step_log(self.reward_names, self.reward_terms_t, self.terrain_level_t)
+            self.common_step_counter += 1
+            return self.obs, self.rewards_t, self.dones_t, self.extras
         if self._curriculum:
             wp.launch(
                 kl.update_terrain_level_kernel,
@@ -548,13 +593,27 @@ class LocomotionTask:
                 device=self.device_wp,
             )
         self._reset(self._done)
-        self._update_commands(self._none)
-        self._compute_obs(self._done)
+        if not c.external_commands:
+            self._update_commands(self._none)
+        self.compute_obs(self._done)
         self.extras["log"] = step_log(self.reward_names, self.reward_terms_t, self.terrain_level_t)
         self.common_step_counter += 1
         if self._push_steps > 0 and self.common_step_counter % self._push_steps == 0:
             self._push()
         return self.obs, self.rewards_t, self.dones_t, self.extras
+
+    def reset(self, mask: wp.array) -> None:
+        """Reset the masked worlds (N,) ``wp.bool`` and refresh their observations (for owners with
+        ``auto_reset=False``; write their commands and EE goal afterwards when ``external_commands``)."""
+        self._reset(mask)
+        self.compute_obs(mask)
+
+    @property
+    def command_arrays(self) -> tuple[wp.array, wp.array, wp.array]:
+        """``(commands (N, 2) [vx m/s, yaw rate rad/s], ee_goal_pos (N,) vec3 world [m], ee_goal_quat (N,) quat
+        (x, y, z, w) world)``: the arrays the LLP observations and the IK read; an owner with
+        ``external_commands`` writes them (kernels) before each step."""
+        return self._commands, self._ee_goal_pos, self._ee_goal_quat
 
     def _push(self) -> None:
         """Random horizontal push of every base [m/s] (every ``push_interval_s``).

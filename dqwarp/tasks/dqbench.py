@@ -1,0 +1,397 @@
+"""DQ-Bench: grasp the object riding a moving platform (rsl-rl ``VecEnv`` of the high level).
+
+The task reuses the low-level task (:class:`~dqwarp.tasks.locomotion.LocomotionTask`: world, arm IK, LLP
+observations) with the platform and objects in the worlds, the LLP's commands written by this task
+(``external_commands``) and its resets driven from here (``auto_reset=False``). One high-level step decodes the
+action (EE-goal increments in the goal frame, gripper, base commands), runs ``ll_steps`` low-level steps with the
+frozen low-level policy, then evaluates the episode outcomes and the observations in kernels
+(``dqwarp/kernels/dqbench.py``; definitions in ``docs/dqbench.md``).
+
+Observation groups (``TensorDict``, batch ``num_envs``; all in the robot frame: arm base, trunk heading):
+
+* ``"teacher"`` (N, 86): object pose and velocity, platform position, base velocity, then ``"proprio"``.
+* ``"proprio"`` (N, 67): what the student may see besides images (EE pose, EE goal, gripper, commands, attitude,
+  joints, last action).
+* ``"grasps"`` (N, K * 10): the object's K bank grasps (``assets_usd/grasps``) re-posed with its current pose.
+* ``"object_feature"`` (N, F): slot for the object's point-cloud feature (zeros until the teacher fills it).
+* ``"images"`` (N, 12, 54, 96): depth + mask of the two cameras, 3 frames, 4-frame delay (when ``render``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import warp as wp
+
+from dqwarp import b1z1_constants as rc
+from dqwarp.kernels import dqbench as kb
+from dqwarp.tasks.locomotion import LocomotionConfig, LocomotionTask, make_locomotion_cfg
+
+__all__ = ["BenchConfig", "BenchTask", "EPISODE_FIELDS", "make_bench_cfg"]
+
+EPISODE_FIELDS = (
+    "success",
+    "one_shot",
+    "dropped",
+    "fell_off",
+    "robot_fell",
+    "time_out",
+    "attempts",
+    "steps_to_success",
+    "steps",
+)
+"""Per-episode results in :attr:`BenchTask.last_episode` (columns, in this order)."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class BenchConfig:
+    """High-level task configuration. Units: m, s, rad."""
+
+    num_envs: int = 32
+    device: str = "cpu"
+    seed: int = 0
+    world_offset: int = 0
+    levels: tuple[int, ...] = (1,)
+    """Platform level of each world, cycled over the worlds (0 static, 1-4 the benchmark's)."""
+    objects: tuple[str, ...] | str = "seen"
+    """Objects (``"seen"``, ``"unseen"``, ``"all"`` or YCB ids), assigned to worlds from the seed."""
+    max_steps: int = 100
+    """High-level steps per episode (15 s)."""
+    ll_steps: tuple[int, ...] = (7, 8)
+    """Low-level steps per high-level step, cycled over the steps (the original: 7 or 8 at random, mean 0.15 s)."""
+    pos_clip: float = 0.05
+    """Largest EE-goal position increment per high-level step [m] (VBC's static table: 0.02; the platform moves up
+    to 0.3 m/s, 0.045 m per step, so 0.02 could not follow it)."""
+    rot_clip: float = 0.1
+    """Largest EE-goal rpy increment per step [rad]."""
+    goal_lo: tuple[float, float, float] = (0.0, -0.7, -0.6)
+    goal_hi: tuple[float, float, float] = (0.8, 0.7, 0.6)
+    """Workspace box of the EE goal in the goal frame [m] (the original's, x up to 0.8)."""
+    init_goal_pos: tuple[float, float, float] = (0.46, 0.0, 0.25)
+    init_goal_rpy: tuple[float, float, float] = (1.5708, 0.0, 0.0)
+    vx_max: float = 0.45
+    yaw_max: float = 0.6
+    lift_margin: float = 0.08
+    """Success: the object's origin this high [m] above its resting height on the platform top."""
+    hold_radius: float = 0.1
+    """Success: object origin within this distance [m] of the EE point (the original's 0.1)."""
+    closed_eps: float = 0.02
+    """The gripper holds something when its joint stays this far [rad] from fully closed."""
+    hold_steps: int = 5
+    """Consecutive held high-level steps (0.75 s) for a success."""
+    attempt_radius: float = 0.12
+    near_radius: float = 0.3
+    far_radius: float = 0.5
+    """Re-approach: the EE came within ``near_radius`` and later went beyond ``far_radius`` (the original's OSSR)."""
+    fall_margin: float = 0.015
+    """The object fell off when its origin is this far [m] below the platform top (the original's 0.015)."""
+    object_feature_dim: int = 1024
+    render: bool = False
+    """Render the ``"images"`` group (dqwarp.render) after every high-level step."""
+    llp_checkpoint: str | None = None
+    """Frozen low-level policy; ``None``: the committed default (``checkpoints/llp/model.pt``)."""
+    low: LocomotionConfig = field(
+        default_factory=lambda: make_locomotion_cfg(spawn_xy=0.0, spawn_yaw=0.16, push_interval_s=0.0)
+    )
+    """Low-level task settings (worlds, seed, objects, commands and resets are set by this task)."""
+    platform_distance: float = 2.0
+    """Platform start ahead of the robot [m] (the original: 2 m). Closer starts test grasping without walking."""
+    capture: bool = True
+
+
+def make_bench_cfg(**overrides) -> BenchConfig:
+    """Default benchmark configuration with keyword overrides."""
+    cfg = dataclasses.replace(BenchConfig(), **overrides)
+    if cfg.num_envs < 1:
+        raise ValueError(f"num_envs must be >= 1, got {cfg.num_envs}")
+    bad = [lv for lv in cfg.levels if lv not in (0, 1, 2, 3, 4)]
+    if bad or not cfg.levels:
+        raise ValueError(f"levels must be a non-empty tuple of 0..4, got {cfg.levels}")
+    if not cfg.ll_steps or min(cfg.ll_steps) < 1:
+        raise ValueError(f"ll_steps must be positive, got {cfg.ll_steps}")
+    return cfg
+
+
+class BenchTask:
+    """The DQ-Bench high-level task; see the module docstring."""
+
+    def __init__(self, cfg: BenchConfig):
+        import torch
+        from tensordict import TensorDict
+
+        from dqwarp.eval import DEFAULT_LLP_CHECKPOINT, load_llp_policy, trained_task_overrides
+        from dqwarp.grasps import stack_grasp_banks
+        from dqwarp.platform import PlatformTrajectory, make_platform_cfg
+
+        self.cfg = cfg
+        self.num_envs = n = cfg.num_envs
+        self.num_actions = kb.N_HL_ACTIONS
+        self.max_episode_length = cfg.max_steps
+        ckpt = cfg.llp_checkpoint or str(DEFAULT_LLP_CHECKPOINT)
+        low_cfg = dataclasses.replace(
+            cfg.low,
+            **trained_task_overrides(ckpt),
+        )
+        low_cfg = dataclasses.replace(
+            low_cfg,
+            num_envs=n,
+            device=cfg.device,
+            seed=cfg.seed,
+            world_offset=cfg.world_offset,
+            with_objects=True,
+            objects=cfg.objects,
+            external_commands=True,
+            auto_reset=False,
+            terrain_curriculum=False,
+            push_interval_s=0.0,
+            spawn_xy=cfg.low.spawn_xy,
+            spawn_yaw=cfg.low.spawn_yaw,
+            episode_s=1.0e6,
+            platform_distance=cfg.platform_distance,
+            capture=False,
+        )
+        self._platform = None
+        self.low = low = LocomotionTask(low_cfg, substep_hook=self._substep)
+        self.world = world = low.world
+        dev = self.device_wp = world.device
+        self.device = low.device
+        levels = np.array([cfg.levels[(cfg.world_offset + i) % len(cfg.levels)] for i in range(n)], np.int32)
+        self.levels = levels
+        d = cfg.platform_distance
+        pcfg = make_platform_cfg(workspace_x=(min(0.8, d - 0.3), d + 1.0))
+        self._platform = PlatformTrajectory(world, pcfg, levels, seed=cfg.seed)
+        self.llp = load_llp_policy(low, Path(ckpt))
+        self.llp_checkpoint = ckpt
+
+        z = lambda *shape, dtype=float: wp.zeros(shape, dtype=dtype, device=dev)  # noqa: E731
+        self._actions = z(n, kb.N_HL_ACTIONS)
+        self._goal_pos = z(n, dtype=wp.vec3)
+        self._goal_rpy = z(n, dtype=wp.vec3)
+        self._last_action = z(n, kb.N_HL_ACTIONS)
+        self._flags = z(n, kb.N_FLAGS, dtype=wp.int32)
+        self._counts = z(n, kb.N_COUNTS, dtype=wp.int32)
+        self._done = z(n, dtype=wp.bool)
+        self._robot_fell = z(n, dtype=wp.bool)
+        self._teacher = z(n, kb.TEACHER_DIM)
+        self._proprio = z(n, kb.PROPRIO_DIM)
+        ids = [o.ycb_id for o in world.objects]
+        poses, valid = stack_grasp_banks(ids)
+        self.num_grasps = k = poses.shape[1]
+        self._grasp_poses = wp.array(poses.reshape(n, k, 7), dtype=wp.transform, device=dev)
+        self._grasp_valid = wp.array(valid.astype(np.float32), dtype=wp.float32, device=dev)
+        self._grasps = z(n, k, kb.GRASP_FEATURES)
+        self._object_feature = z(n, cfg.object_feature_dim)
+        spawn_p = world.spawn_platform.numpy()
+        spawn_o = world.spawn_object.numpy()
+        half_h = 0.5 * world.cfg.platform_size[2]
+        self._rest_height = wp.array((spawn_o[:, 2] - spawn_p[:, 2] - half_h).astype(np.float32), device=dev)
+        self._half_h = half_h
+        self._gripper_coord = 7 + world.joint_index[rc.GRIPPER_JOINT]
+        self._gripper_col = world.joint_index[rc.GRIPPER_JOINT]
+        gj = {j["name"]: j for j in rc.robot_spec()["joints"]}[rc.GRIPPER_JOINT]
+        self._gripper_open, self._gripper_closed = float(gj["lower_rad"]), float(gj["upper_rad"])
+        self._arm_base_offset = low._arm_base_offset
+
+        t = wp.to_torch
+        self.actions_t = t(self._actions)
+        self.dones_t = t(self._done)
+        self.rewards_t = torch.zeros(n)
+        self.time_outs_t = torch.zeros(n, dtype=torch.bool)
+        self.flags_t = t(self._flags)
+        self.counts_t = t(self._counts)
+        self._robot_fell_t = t(self._robot_fell)
+        self.last_episode = torch.zeros(n, len(EPISODE_FIELDS), dtype=torch.int32)
+        """Results of each world's last finished episode (N, len(EPISODE_FIELDS)), written when it ends."""
+        self.episode_count = torch.zeros(n, dtype=torch.int64)
+        groups = {
+            "teacher": t(self._teacher),
+            "proprio": t(self._proprio),
+            "grasps": t(self._grasps).view(n, -1),
+            "object_feature": t(self._object_feature),
+        }
+        self.renderer = None
+        if cfg.render:
+            from dqwarp.render import DepthMaskRenderer
+
+            self.renderer = DepthMaskRenderer(world)
+            groups["images"] = self.renderer.images
+        self.obs = TensorDict(groups, batch_size=[n], device=self.device)
+        self.extras: dict = {"time_outs": self.time_outs_t, "log": {}}
+        self.episode_length_buf = self.counts_t[:, kb.C_STEP]
+        self._hl_step = 0
+        self._all = wp.array(np.ones(n, bool), dtype=wp.bool, device=dev)
+        self._llp_ms = 0.0
+        if cfg.capture:
+            low.capture()  # the platform's substep kernel is in place: record the control step with it
+        self.reset(self._all)
+
+    # ------------------------------------------------------------------ internals
+    def _substep(self, state) -> None:
+        if self._platform is not None:
+            self._platform.substep(state)
+
+    def _goal_to_world(self) -> None:
+        _, gp, gq = self.low.command_arrays
+        wp.launch(
+            kb.goal_to_world_kernel,
+            dim=self.num_envs,
+            inputs=[self.world._root_pose, self._arm_base_offset, self._goal_pos, self._goal_rpy],
+            outputs=[gp, gq],
+            device=self.device_wp,
+        )
+
+    def _compute_obs(self) -> None:
+        w, low = self.world, self.low
+        cmds, _, _ = low.command_arrays
+        wp.launch(
+            kb.compute_bench_obs_kernel,
+            dim=self.num_envs,
+            inputs=[
+                w._root_pose,
+                w._root_vel,
+                w._dof_pos,
+                w._dof_vel,
+                low._default,
+                low._policy_to_newton,
+                w._ee_pose,
+                w._object_pose,
+                w.state_0.body_qd,
+                w.object_body,
+                w.bodies_per_world,
+                w._platform_pose,
+                self._arm_base_offset,
+                self._goal_pos,
+                self._goal_rpy,
+                cmds,
+                self._flags,
+                self._last_action,
+                self._grasp_poses,
+                self._grasp_valid,
+            ],
+            outputs=[self._teacher, self._proprio, self._grasps],
+            device=self.device_wp,
+        )
+        if self.renderer is not None:
+            self.renderer.update()
+
+    def reset(self, mask: wp.array) -> None:
+        """Start new episodes in the masked worlds (N,) ``wp.bool``: platform and object, robot, goal, outcomes."""
+        c = self.cfg
+        self._platform.reset(mask)
+        self.low.reset(mask)
+        wp.launch(
+            kb.reset_bench_episode_kernel,
+            dim=self.num_envs,
+            inputs=[mask, wp.vec3(*c.init_goal_pos), wp.vec3(*c.init_goal_rpy)],
+            outputs=[self._goal_pos, self._goal_rpy, self._last_action, self._flags, self._counts],
+            device=self.device_wp,
+        )
+        # zero action: gripper open, base at rest, goal unchanged
+        cmds, _, _ = self.low.command_arrays
+        wp.to_torch(cmds)[wp.to_torch(mask)] = 0.0
+        self._goal_to_world()
+        self.low.compute_obs(mask)
+        self._compute_obs()
+        if self.renderer is not None:
+            self.renderer.reset(mask)
+
+    # ------------------------------------------------------------------ VecEnv
+    def get_observations(self):
+        """Current observations (the same TensorDict every call)."""
+        return self.obs
+
+    def step(self, actions):
+        """One high-level step (``ll_steps`` low-level steps). Returns ``(obs, rewards (N,), dones (N,), extras)``.
+
+        Rewards are zero: the teacher issue adds its reward terms. Finished worlds are reset; their results are in
+        :attr:`last_episode` and counted in :attr:`episode_count`.
+        """
+        import torch
+
+        c, low, w = self.cfg, self.low, self.world
+        self.actions_t.copy_(actions)
+        cmds, _, _ = low.command_arrays
+        wp.launch(
+            kb.decode_hl_actions_kernel,
+            dim=self.num_envs,
+            inputs=[
+                self._actions,
+                c.pos_clip,
+                c.rot_clip,
+                wp.vec3(*c.goal_lo),
+                wp.vec3(*c.goal_hi),
+                c.vx_max,
+                c.yaw_max,
+                self._gripper_coord,
+                w.coords_per_world,
+                self._gripper_open,
+                self._gripper_closed,
+            ],
+            outputs=[self._goal_pos, self._goal_rpy, cmds, w.control.joint_target_q, self._flags, self._last_action],
+            device=self.device_wp,
+        )
+        self._robot_fell_t.zero_()
+        for _ in range(c.ll_steps[self._hl_step % len(c.ll_steps)]):
+            self._goal_to_world()
+            low.compute_obs(low._none)
+            with torch.inference_mode():
+                a = self.llp(low.obs)
+            low.step(a)
+            self._robot_fell_t |= low.terminated_t
+        self._hl_step += 1
+        wp.launch(
+            kb.compute_outcomes_kernel,
+            dim=self.num_envs,
+            inputs=[
+                w._object_pose,
+                w._platform_pose,
+                w._ee_pose,
+                w._dof_pos,
+                self._gripper_col,
+                self._gripper_closed,
+                self._rest_height,
+                self._half_h,
+                self._robot_fell,
+                c.lift_margin,
+                c.hold_radius,
+                c.closed_eps,
+                c.hold_steps,
+                c.attempt_radius,
+                c.near_radius,
+                c.far_radius,
+                c.fall_margin,
+                c.max_steps,
+            ],
+            outputs=[self._flags, self._counts, self._done],
+            device=self.device_wp,
+        )
+        done = self.dones_t
+        f, k = self.flags_t, self.counts_t
+        result = torch.stack(
+            [
+                f[:, kb.F_SUCCESS],
+                f[:, kb.F_ONE_SHOT],
+                f[:, kb.F_DROPPED],
+                f[:, kb.F_FELL_OFF],
+                f[:, kb.F_ROBOT_FELL],
+                f[:, kb.F_TIME_OUT],
+                k[:, kb.C_ATTEMPTS],
+                k[:, kb.C_SUCCESS_STEP],
+                k[:, kb.C_STEP],
+            ],
+            1,
+        )
+        self.last_episode = torch.where(done[:, None], result, self.last_episode)
+        self.episode_count += done.long()
+        self.time_outs_t.copy_(f[:, kb.F_TIME_OUT].bool() & done)
+        self.extras["log"] = {"bench/success": f[:, kb.F_SUCCESS].float().mean()}
+        self.reset(self._done)
+        return self.obs, self.rewards_t, self.dones_t, self.extras
+
+    @property
+    def object_ids(self) -> list[str]:
+        """YCB id of each world's object."""
+        return [o.ycb_id for o in self.world.objects]

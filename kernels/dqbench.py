@@ -1,0 +1,370 @@
+"""DQ-Bench high-level task kernels: action decoding, the EE goal in the world, episode outcomes, observations.
+
+Frames. The **goal frame** of a world is the arm base (trunk + ``arm_base_offset``) with the trunk's heading only
+(yaw), z up: the high-level EE goal is accumulated there, so it does not tilt with the trunk on rough terrain.
+"Robot frame" observations use the same frame.
+
+Outcome definitions (one evaluation per high-level step, after its low-level steps; ``docs/dqbench.md``):
+
+* ``in_gripper``: the gripper is commanded closed, its joint is held open by more than ``closed_eps`` (something
+  is between the jaws) and the object's origin lies within ``hold_radius`` of the EE point.
+* ``lifted``: the object's origin is more than ``lift_margin`` above its resting height on the platform's top.
+* ``held``: ``in_gripper`` and ``lifted``; **success** after ``hold_steps`` consecutive held steps.
+* **attempt**: the gripper command switches from open to closed while the EE point is within ``attempt_radius``
+  of the object.
+* **re-approach**: the EE point came within ``near_radius`` of the object and later went beyond ``far_radius``.
+* **one-shot**: a success with at most one attempt and no re-approach.
+* **drop**: the object was held, then left the gripper before success (the episode goes on).
+* **fell off**: the object's origin is below the platform's top by more than ``fall_margin`` while not held;
+  ends the episode.
+* **robot fell**: the low-level task's termination (roll, pitch, height); ends the episode.
+* **time-out**: ``max_steps`` high-level steps.
+"""
+
+import warp as wp
+
+from dqwarp.kernels.locomotion import _quat_from_rpy, _roll_pitch, _yaw_quat
+
+wp.set_module_options({"enable_backward": False})
+
+N_HL_ACTIONS = 9
+"""High-level action: EE goal position increment (3) [m], rpy increment (3) [rad], gripper (1: >= 0 open, < 0
+close), base forward velocity (1) [m/s], yaw rate (1) [rad/s]."""
+PROPRIO_DIM = 67
+TEACHER_DIM = 19 + PROPRIO_DIM
+GRASP_FEATURES = 10
+"""Per grasp candidate: position (3), approach axis (3), closing axis (3) in the robot frame, valid flag (1)."""
+
+# per-world outcome flags (columns of ``flags``)
+F_SUCCESS = 0
+F_ONE_SHOT = 1
+F_DROPPED = 2
+F_FELL_OFF = 3
+F_ROBOT_FELL = 4
+F_TIME_OUT = 5
+F_REAPPROACH = 6
+F_NEAR = 7
+F_WAS_HELD = 8
+F_CLOSED = 9
+F_PREV_CLOSED = 10
+N_FLAGS = 11
+# per-world counters (columns of ``counts``)
+C_STEP = 0
+C_HELD = 1
+C_ATTEMPTS = 2
+C_SUCCESS_STEP = 3
+N_COUNTS = 4
+
+
+@wp.func
+def _frame(root_pose: wp.array2d[float], env_id: int, arm_base_offset: wp.vec3) -> wp.transform:
+    """Goal frame of a world: arm base position, trunk heading."""
+    bp = wp.vec3(root_pose[env_id, 0], root_pose[env_id, 1], root_pose[env_id, 2])
+    bq = wp.quat(root_pose[env_id, 3], root_pose[env_id, 4], root_pose[env_id, 5], root_pose[env_id, 6])
+    return wp.transform(bp + wp.quat_rotate(bq, arm_base_offset), _yaw_quat(bq))
+
+
+@wp.func
+def _pose(a: wp.array2d[float], env_id: int) -> wp.transform:
+    p = wp.vec3(a[env_id, 0], a[env_id, 1], a[env_id, 2])
+    return wp.transform(p, wp.quat(a[env_id, 3], a[env_id, 4], a[env_id, 5], a[env_id, 6]))
+
+
+@wp.kernel
+def reset_bench_episode_kernel(
+    mask: wp.array[wp.bool],
+    init_goal_pos: wp.vec3,
+    init_goal_rpy: wp.vec3,
+    # output
+    goal_pos: wp.array[wp.vec3],
+    goal_rpy: wp.array[wp.vec3],
+    last_action: wp.array2d[float],
+    flags: wp.array2d[wp.int32],
+    counts: wp.array2d[wp.int32],
+):
+    """Episode start of the masked worlds: initial EE goal (goal frame), zero last action, cleared outcomes."""
+    env_id = wp.tid()
+    if not mask[env_id]:
+        return
+    goal_pos[env_id] = init_goal_pos
+    goal_rpy[env_id] = init_goal_rpy
+    for i in range(N_HL_ACTIONS):
+        last_action[env_id, i] = 0.0
+    for i in range(N_FLAGS):
+        flags[env_id, i] = 0
+    for i in range(N_COUNTS):
+        counts[env_id, i] = 0
+    counts[env_id, C_SUCCESS_STEP] = -1
+
+
+@wp.kernel
+def decode_hl_actions_kernel(
+    actions: wp.array2d[float],
+    pos_clip: float,
+    rot_clip: float,
+    goal_lo: wp.vec3,
+    goal_hi: wp.vec3,
+    vx_max: float,
+    yaw_max: float,
+    gripper_coord: int,
+    coords_per_world: int,
+    gripper_open: float,
+    gripper_closed: float,
+    # output
+    goal_pos: wp.array[wp.vec3],
+    goal_rpy: wp.array[wp.vec3],
+    commands: wp.array2d[float],
+    joint_target_q: wp.array[float],
+    flags: wp.array2d[wp.int32],
+    last_action: wp.array2d[float],
+):
+    """Apply one high-level action per world (``N_HL_ACTIONS``): accumulate the clipped EE-goal increments in the goal
+    frame and clip the goal to the workspace box, set the gripper's joint target, clip the base commands."""
+    env_id = wp.tid()
+    a0 = wp.clamp(actions[env_id, 0], -pos_clip, pos_clip)
+    a1 = wp.clamp(actions[env_id, 1], -pos_clip, pos_clip)
+    a2 = wp.clamp(actions[env_id, 2], -pos_clip, pos_clip)
+    p = goal_pos[env_id] + wp.vec3(a0, a1, a2)
+    goal_pos[env_id] = wp.vec3(
+        wp.clamp(p[0], goal_lo[0], goal_hi[0]),
+        wp.clamp(p[1], goal_lo[1], goal_hi[1]),
+        wp.clamp(p[2], goal_lo[2], goal_hi[2]),
+    )
+    r = goal_rpy[env_id] + wp.vec3(
+        wp.clamp(actions[env_id, 3], -rot_clip, rot_clip),
+        wp.clamp(actions[env_id, 4], -rot_clip, rot_clip),
+        wp.clamp(actions[env_id, 5], -rot_clip, rot_clip),
+    )
+    goal_rpy[env_id] = r
+    closed = actions[env_id, 6] < 0.0
+    tq = gripper_open
+    if closed:
+        tq = gripper_closed
+    joint_target_q[env_id * coords_per_world + gripper_coord] = tq
+    flags[env_id, F_CLOSED] = wp.where(closed, 1, 0)
+    commands[env_id, 0] = wp.clamp(actions[env_id, 7], -vx_max, vx_max)
+    commands[env_id, 1] = wp.clamp(actions[env_id, 8], -yaw_max, yaw_max)
+    for i in range(N_HL_ACTIONS):
+        last_action[env_id, i] = actions[env_id, i]
+
+
+@wp.kernel
+def goal_to_world_kernel(
+    root_pose: wp.array2d[float],
+    arm_base_offset: wp.vec3,
+    goal_pos: wp.array[wp.vec3],
+    goal_rpy: wp.array[wp.vec3],
+    # output
+    ee_goal_pos: wp.array[wp.vec3],
+    ee_goal_quat: wp.array[wp.quat],
+):
+    """World-frame EE goal from the goal-frame goal and the current trunk pose (before every low-level step)."""
+    env_id = wp.tid()
+    f = _frame(root_pose, env_id, arm_base_offset)
+    r = goal_rpy[env_id]
+    ee_goal_pos[env_id] = wp.transform_point(f, goal_pos[env_id])
+    ee_goal_quat[env_id] = wp.transform_get_rotation(f) * _quat_from_rpy(r[0], r[1], r[2])
+
+
+@wp.kernel
+def compute_outcomes_kernel(
+    object_pose: wp.array2d[float],
+    platform_pose: wp.array2d[float],
+    ee_pose: wp.array2d[float],
+    dof_pos: wp.array2d[float],
+    gripper_col: int,
+    gripper_closed_q: float,
+    rest_height: wp.array[float],
+    platform_half_height: float,
+    robot_terminated: wp.array[wp.bool],
+    lift_margin: float,
+    hold_radius: float,
+    closed_eps: float,
+    hold_steps: int,
+    attempt_radius: float,
+    near_radius: float,
+    far_radius: float,
+    fall_margin: float,
+    max_steps: int,
+    # output
+    flags: wp.array2d[wp.int32],
+    counts: wp.array2d[wp.int32],
+    done: wp.array[wp.bool],
+):
+    """Advance every world's outcome state by one high-level step (definitions in the module docstring).
+
+    Args:
+        object_pose, platform_pose, ee_pose: (N, 7) world poses (position [m], quaternion x, y, z, w).
+        dof_pos: (N, 19) robot joint positions [rad]; column ``gripper_col`` is the gripper (closed at
+            ``gripper_closed_q``).
+        rest_height: (N,) height [m] of the object's origin above the platform's top when resting on it.
+        platform_half_height: Half the platform's height [m].
+        robot_terminated: (N,) the low-level task's fall flag of this step.
+        flags: (N, N_FLAGS) int flags, counts: (N, N_COUNTS) int counters (``F_*``, ``C_*``).
+        done: (N,) episode ended this step.
+    """
+    env_id = wp.tid()
+    step = counts[env_id, C_STEP] + 1
+    counts[env_id, C_STEP] = step
+    po = wp.vec3(object_pose[env_id, 0], object_pose[env_id, 1], object_pose[env_id, 2])
+    top = platform_pose[env_id, 2] + platform_half_height
+    pe = wp.vec3(ee_pose[env_id, 0], ee_pose[env_id, 1], ee_pose[env_id, 2])
+    d = wp.length(po - pe)
+    closed = flags[env_id, F_CLOSED] == 1
+    blocked = wp.abs(dof_pos[env_id, gripper_col] - gripper_closed_q) > closed_eps
+    in_gripper = closed and blocked and d < hold_radius
+    lifted = po[2] - top - rest_height[env_id] > lift_margin
+    held = in_gripper and lifted
+    # F_CLOSED is this step's command (decode kernel), F_PREV_CLOSED the previous step's
+    if closed and flags[env_id, F_PREV_CLOSED] == 0 and d < attempt_radius:
+        counts[env_id, C_ATTEMPTS] = counts[env_id, C_ATTEMPTS] + 1
+    flags[env_id, F_PREV_CLOSED] = wp.where(closed, 1, 0)
+    if d < near_radius:
+        flags[env_id, F_NEAR] = 1
+    if flags[env_id, F_NEAR] == 1 and d > far_radius and counts[env_id, C_SUCCESS_STEP] < 0:
+        flags[env_id, F_REAPPROACH] = 1
+    success = flags[env_id, F_SUCCESS] == 1
+    if held:
+        counts[env_id, C_HELD] = counts[env_id, C_HELD] + 1
+        flags[env_id, F_WAS_HELD] = 1
+    else:
+        if flags[env_id, F_WAS_HELD] == 1 and not success:
+            flags[env_id, F_DROPPED] = 1
+        counts[env_id, C_HELD] = 0
+    if not success and counts[env_id, C_HELD] >= hold_steps:
+        success = True
+        flags[env_id, F_SUCCESS] = 1
+        counts[env_id, C_SUCCESS_STEP] = step
+        if counts[env_id, C_ATTEMPTS] <= 1 and flags[env_id, F_REAPPROACH] == 0:
+            flags[env_id, F_ONE_SHOT] = 1
+    fell_off = (not held) and po[2] < top - fall_margin
+    if fell_off and not success:
+        flags[env_id, F_FELL_OFF] = 1
+    if robot_terminated[env_id] and not success:
+        flags[env_id, F_ROBOT_FELL] = 1
+    end = success or flags[env_id, F_FELL_OFF] == 1 or flags[env_id, F_ROBOT_FELL] == 1
+    if not end and step >= max_steps:
+        flags[env_id, F_TIME_OUT] = 1
+        end = True
+    done[env_id] = end
+
+
+@wp.kernel
+def compute_bench_obs_kernel(
+    root_pose: wp.array2d[float],
+    root_vel: wp.array2d[float],
+    dof_pos: wp.array2d[float],
+    dof_vel: wp.array2d[float],
+    default_pos: wp.array[float],
+    policy_to_newton: wp.array[int],
+    ee_pose: wp.array2d[float],
+    object_pose: wp.array2d[float],
+    body_qd: wp.array[wp.spatial_vector],
+    object_body: int,
+    bodies_per_world: int,
+    platform_pose: wp.array2d[float],
+    arm_base_offset: wp.vec3,
+    goal_pos: wp.array[wp.vec3],
+    goal_rpy: wp.array[wp.vec3],
+    commands: wp.array2d[float],
+    flags: wp.array2d[wp.int32],
+    last_action: wp.array2d[float],
+    grasp_poses: wp.array2d[wp.transform],
+    grasp_valid: wp.array2d[wp.float32],
+    # output
+    teacher: wp.array2d[float],
+    proprio: wp.array2d[float],
+    grasps: wp.array3d[float],
+):
+    """Observation groups of the high-level task, all in the robot (goal) frame.
+
+    ``teacher`` (N, TEACHER_DIM = 86): object position [m] (3), quaternion (4, x y z w, w >= 0), linear [m/s] (3)
+    and angular [rad/s] (3) velocity; platform position (3); base linear velocity (3); then the ``proprio`` block.
+    ``proprio`` (N, PROPRIO_DIM = 67), what the student may see: EE position (3) and quaternion (4), EE goal position
+    (3) and rpy (3), gripper joint [rad] (1) and command (1: closed), base commands (2), roll and pitch (2), base
+    angular velocity (3, base frame), leg and arm joint positions minus default (18, policy order), their velocities
+    x 0.05 (18), last high-level action (9).
+    ``grasps`` (N, K, GRASP_FEATURES): each bank grasp re-posed with the object's current pose.
+    """
+    env_id = wp.tid()
+    f = _frame(root_pose, env_id, arm_base_offset)
+    fi = wp.transform_inverse(f)
+    qf = wp.transform_get_rotation(f)
+    xo = _pose(object_pose, env_id)
+    po = wp.transform_point(fi, wp.transform_get_translation(xo))
+    qo = wp.quat_inverse(qf) * wp.transform_get_rotation(xo)
+    if qo[3] < 0.0:
+        qo = wp.quat(-qo[0], -qo[1], -qo[2], -qo[3])
+    v = body_qd[env_id * bodies_per_world + object_body]
+    vo = wp.quat_rotate_inv(qf, wp.vec3(v[0], v[1], v[2]))
+    wo = wp.quat_rotate_inv(qf, wp.vec3(v[3], v[4], v[5]))
+    pp = wp.transform_point(fi, wp.vec3(platform_pose[env_id, 0], platform_pose[env_id, 1], platform_pose[env_id, 2]))
+    vb = wp.quat_rotate_inv(qf, wp.vec3(root_vel[env_id, 0], root_vel[env_id, 1], root_vel[env_id, 2]))
+    k = 0
+    for i in range(3):
+        teacher[env_id, k + i] = po[i]
+    k += 3
+    for i in range(4):
+        teacher[env_id, k + i] = qo[i]
+    k += 4
+    for i in range(3):
+        teacher[env_id, k + i] = vo[i]
+        teacher[env_id, k + 3 + i] = wo[i]
+        teacher[env_id, k + 6 + i] = pp[i]
+        teacher[env_id, k + 9 + i] = vb[i]
+    k += 12
+    # proprioception (shared by the teacher and the student)
+    xe = _pose(ee_pose, env_id)
+    pe = wp.transform_point(fi, wp.transform_get_translation(xe))
+    qe = wp.quat_inverse(qf) * wp.transform_get_rotation(xe)
+    if qe[3] < 0.0:
+        qe = wp.quat(-qe[0], -qe[1], -qe[2], -qe[3])
+    bq = wp.quat(root_pose[env_id, 3], root_pose[env_id, 4], root_pose[env_id, 5], root_pose[env_id, 6])
+    rp = _roll_pitch(bq)
+    wb = wp.quat_rotate_inv(bq, wp.vec3(root_vel[env_id, 3], root_vel[env_id, 4], root_vel[env_id, 5]))
+    g = goal_pos[env_id]
+    r = goal_rpy[env_id]
+    j = 0
+    for i in range(3):
+        proprio[env_id, j + i] = pe[i]
+    j += 3
+    for i in range(4):
+        proprio[env_id, j + i] = qe[i]
+    j += 4
+    for i in range(3):
+        proprio[env_id, j + i] = g[i]
+        proprio[env_id, j + 3 + i] = r[i]
+    j += 6
+    gcol = policy_to_newton[18]
+    proprio[env_id, j] = dof_pos[env_id, gcol]
+    proprio[env_id, j + 1] = wp.float32(flags[env_id, F_CLOSED])
+    proprio[env_id, j + 2] = commands[env_id, 0]
+    proprio[env_id, j + 3] = commands[env_id, 1]
+    proprio[env_id, j + 4] = rp[0]
+    proprio[env_id, j + 5] = rp[1]
+    j += 6
+    for i in range(3):
+        proprio[env_id, j + i] = wb[i]
+    j += 3
+    for i in range(18):
+        c = policy_to_newton[i]
+        proprio[env_id, j + i] = dof_pos[env_id, c] - default_pos[c]
+        proprio[env_id, j + 18 + i] = 0.05 * dof_vel[env_id, c]
+    j += 36
+    for i in range(N_HL_ACTIONS):
+        proprio[env_id, j + i] = last_action[env_id, i]
+    for i in range(PROPRIO_DIM):
+        teacher[env_id, k + i] = proprio[env_id, i]
+    # grasp candidates re-posed with the object
+    xr = wp.transform_multiply(fi, xo)
+    for c in range(grasp_poses.shape[1]):
+        xg = wp.transform_multiply(xr, grasp_poses[env_id, c])
+        p = wp.transform_get_translation(xg)
+        q = wp.transform_get_rotation(xg)
+        ax = wp.quat_rotate(q, wp.vec3(1.0, 0.0, 0.0))
+        az = wp.quat_rotate(q, wp.vec3(0.0, 0.0, 1.0))
+        for i in range(3):
+            grasps[env_id, c, i] = p[i]
+            grasps[env_id, c, 3 + i] = ax[i]
+            grasps[env_id, c, 6 + i] = az[i]
+        grasps[env_id, c, 9] = grasp_valid[env_id, c]

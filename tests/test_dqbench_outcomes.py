@@ -1,0 +1,206 @@
+"""DQ-Bench episode outcomes and action decoding, on hand-built traces (kernels/dqbench.py)."""
+
+import numpy as np
+import pytest
+import warp as wp
+
+from dqwarp.kernels import dqbench as kb
+
+GRIP_COL = 18
+CLOSED_Q = 0.0
+OPEN_Q = -1.5708
+TOP = 0.5  # platform top [m] (platform centre 0.45, half height 0.05)
+REST = 0.04  # object origin above the top when resting
+PARAMS = dict(
+    lift_margin=0.08,
+    hold_radius=0.1,
+    closed_eps=0.02,
+    hold_steps=5,
+    attempt_radius=0.12,
+    near_radius=0.3,
+    far_radius=0.5,
+    fall_margin=0.015,
+    max_steps=100,
+)
+
+
+def _frame(obj_z, ee_dist=0.02, closed=True, grip_q=-0.3, obj_x=0.0, fell=False):
+    """One high-level step of one world: object at (obj_x, 0, obj_z), EE ``ee_dist`` above it along z."""
+    return dict(obj=(obj_x, 0.0, obj_z), ee=(obj_x, 0.0, obj_z + ee_dist), closed=closed, grip_q=grip_q, fell=fell)
+
+
+def _run(trace, **over):
+    """Feed a trace to compute_outcomes_kernel; returns (flags, counts, done per step)."""
+    p = {**PARAMS, **over}
+    flags = wp.zeros((1, kb.N_FLAGS), dtype=wp.int32)
+    counts = wp.zeros((1, kb.N_COUNTS), dtype=wp.int32)
+    counts.assign(np.array([[0, 0, 0, -1]], np.int32))
+    done = wp.zeros(1, dtype=wp.bool)
+    dones = []
+    for f in trace:
+        fl = flags.numpy()
+        fl[0, kb.F_CLOSED] = int(f["closed"])
+        flags.assign(fl)
+        pose = lambda p3: wp.array(np.array([[*p3, 0, 0, 0, 1]], np.float32), dtype=float)  # noqa: E731
+        dof = np.zeros((1, 19), np.float32)
+        dof[0, GRIP_COL] = f["grip_q"]
+        wp.launch(
+            kb.compute_outcomes_kernel,
+            dim=1,
+            inputs=[
+                pose(f["obj"]),
+                pose((0.0, 0.0, TOP - 0.05)),
+                pose(f["ee"]),
+                wp.array(dof, dtype=float),
+                GRIP_COL,
+                CLOSED_Q,
+                wp.array([REST], dtype=float),
+                0.05,
+                wp.array([f["fell"]], dtype=wp.bool),
+                p["lift_margin"],
+                p["hold_radius"],
+                p["closed_eps"],
+                p["hold_steps"],
+                p["attempt_radius"],
+                p["near_radius"],
+                p["far_radius"],
+                p["fall_margin"],
+                p["max_steps"],
+            ],
+            outputs=[flags, counts, done],
+        )
+        dones.append(bool(done.numpy()[0]))
+        if dones[-1]:
+            break
+    return flags.numpy()[0], counts.numpy()[0], dones
+
+
+REST_Z = TOP + REST
+LIFT_Z = REST_Z + 0.12
+
+
+def _approach(n=3):
+    """Open gripper coming down onto the resting object from 0.4 m away."""
+    return [_frame(REST_Z, ee_dist=0.4 - 0.15 * i, closed=False, grip_q=OPEN_Q) for i in range(n)]
+
+
+def test_real_grasp_succeeds_after_hold_steps_and_is_one_shot():
+    trace = _approach() + [_frame(REST_Z)] * 2 + [_frame(LIFT_Z)] * 6
+    flags, counts, dones = _run(trace)
+    assert flags[kb.F_SUCCESS] == 1 and flags[kb.F_ONE_SHOT] == 1
+    assert counts[kb.C_ATTEMPTS] == 1
+    # held from step 6 (index 5) on; success after 5 consecutive held steps, at step 10
+    assert counts[kb.C_SUCCESS_STEP] == 3 + 2 + 5 and len(dones) == 10 and dones[-1]
+    assert flags[kb.F_DROPPED] == 0 and flags[kb.F_FELL_OFF] == 0
+
+
+def test_held_for_fewer_steps_than_required_is_no_success_and_a_drop():
+    trace = _approach() + [_frame(REST_Z)] + [_frame(LIFT_Z)] * 4 + [_frame(LIFT_Z, ee_dist=0.3, closed=True)] * 3
+    flags, counts, dones = _run(trace)
+    assert flags[kb.F_SUCCESS] == 0 and flags[kb.F_DROPPED] == 1 and not any(dones)
+
+
+def test_knocked_into_the_air_is_not_a_success():
+    """The object flies above the platform but is not between closed jaws (gripper open, or EE far)."""
+    flags, _, _ = _run(_approach() + [_frame(LIFT_Z + 0.2, ee_dist=0.25, closed=False, grip_q=OPEN_Q)] * 8)
+    assert flags[kb.F_SUCCESS] == 0
+    flags, _, _ = _run(_approach() + [_frame(LIFT_Z + 0.2, ee_dist=0.2, closed=True)] * 8)
+    assert flags[kb.F_SUCCESS] == 0
+
+
+def test_pinned_against_the_platform_is_not_a_success():
+    """Closed on the object but the object stays at its resting height (pressed, not lifted)."""
+    flags, _, dones = _run(_approach() + [_frame(REST_Z + 0.01)] * 20)
+    assert flags[kb.F_SUCCESS] == 0 and not any(dones)
+
+
+def test_tipped_over_is_not_a_success():
+    """Tipping lowers the object's origin toward the top: never above the lift margin."""
+    flags, _, _ = _run(_approach() + [_frame(REST_Z - 0.02, closed=True)] * 10)
+    assert flags[kb.F_SUCCESS] == 0
+
+
+def test_fully_closed_gripper_holds_nothing():
+    """Jaws closed to the limit (nothing between them) next to a lifted object: not in the gripper."""
+    flags, _, _ = _run(_approach() + [_frame(LIFT_Z, grip_q=CLOSED_Q - 0.005)] * 8)
+    assert flags[kb.F_SUCCESS] == 0
+
+
+def test_object_falling_off_ends_the_episode():
+    flags, _, dones = _run(_approach() + [_frame(TOP - 0.03, ee_dist=0.3, closed=False, grip_q=OPEN_Q)])
+    assert flags[kb.F_FELL_OFF] == 1 and dones[-1] and flags[kb.F_SUCCESS] == 0
+    # within the fall margin below the top it is still on the platform (a flat object resting low)
+    flags, _, dones = _run([_frame(TOP - 0.01, ee_dist=0.3, closed=False, grip_q=OPEN_Q)])
+    assert flags[kb.F_FELL_OFF] == 0 and not dones[-1]
+
+
+def test_robot_fall_and_time_out_end_the_episode():
+    flags, _, dones = _run(_approach() + [_frame(REST_Z, ee_dist=0.3, closed=False, grip_q=OPEN_Q, fell=True)])
+    assert flags[kb.F_ROBOT_FELL] == 1 and dones[-1]
+    flags, counts, dones = _run([_frame(REST_Z, ee_dist=0.3, closed=False, grip_q=OPEN_Q)] * 7, max_steps=7)
+    assert flags[kb.F_TIME_OUT] == 1 and dones == [False] * 6 + [True] and counts[kb.C_STEP] == 7
+
+
+def test_second_attempt_or_reapproach_is_not_one_shot():
+    # close far from the object (not an attempt), open, close near (attempt 1), open, close near again (attempt 2)
+    regrasp = (
+        _approach()
+        + [_frame(REST_Z)]
+        + [_frame(REST_Z, closed=False, grip_q=OPEN_Q)]
+        + [_frame(REST_Z)]
+        + [_frame(LIFT_Z)] * 5
+    )
+    flags, counts, _ = _run(regrasp)
+    assert flags[kb.F_SUCCESS] == 1 and counts[kb.C_ATTEMPTS] == 2 and flags[kb.F_ONE_SHOT] == 0
+    away = (
+        _approach()
+        + [_frame(REST_Z, ee_dist=0.6, closed=False, grip_q=OPEN_Q)]
+        + [_frame(REST_Z)]
+        + [_frame(LIFT_Z)] * 5
+    )
+    flags, counts, _ = _run(away)
+    assert flags[kb.F_SUCCESS] == 1 and counts[kb.C_ATTEMPTS] == 1 and flags[kb.F_REAPPROACH] == 1
+    assert flags[kb.F_ONE_SHOT] == 0
+    far_close = [_frame(REST_Z, ee_dist=0.4, closed=True)] + _approach() + [_frame(REST_Z)] + [_frame(LIFT_Z)] * 5
+    flags, counts, _ = _run(far_close)
+    assert counts[kb.C_ATTEMPTS] == 1 and flags[kb.F_ONE_SHOT] == 1
+
+
+def test_decode_accumulates_clipped_increments_in_the_workspace():
+    n = 2
+    actions = np.array(
+        [[0.5, -0.01, 0.0, 0.3, 0.0, -0.05, 1.0, 2.0, -3.0], [0.01, 0.0, -0.5, 0.0, 0.0, 0.0, -1.0, -0.1, 0.2]],
+        np.float32,
+    )
+    goal = wp.array(np.array([[0.78, 0.0, 0.0], [0.4, 0.0, -0.58]], np.float32), dtype=wp.vec3)
+    rpy = wp.zeros(n, dtype=wp.vec3)
+    cmds = wp.zeros((n, 2), dtype=float)
+    coords = 10
+    target = wp.zeros(n * coords, dtype=float)
+    flags = wp.zeros((n, kb.N_FLAGS), dtype=wp.int32)
+    last = wp.zeros((n, kb.N_HL_ACTIONS), dtype=float)
+    wp.launch(
+        kb.decode_hl_actions_kernel,
+        dim=n,
+        inputs=[
+            wp.array(actions, dtype=float),
+            0.05,
+            0.1,
+            wp.vec3(0.0, -0.7, -0.6),
+            wp.vec3(0.8, 0.7, 0.6),
+            0.45,
+            0.6,
+            3,
+            coords,
+            OPEN_Q,
+            CLOSED_Q,
+        ],
+        outputs=[goal, rpy, cmds, target, flags, last],
+    )
+    np.testing.assert_allclose(goal.numpy(), [[0.8, -0.01, 0.0], [0.41, 0.0, -0.6]], atol=1e-6)
+    np.testing.assert_allclose(rpy.numpy(), [[0.1, 0.0, -0.05], [0.0, 0.0, 0.0]], atol=1e-6)
+    np.testing.assert_allclose(cmds.numpy(), [[0.45, -0.6], [-0.1, 0.2]], atol=1e-6)
+    t = target.numpy().reshape(n, coords)
+    assert t[0, 3] == pytest.approx(OPEN_Q) and t[1, 3] == pytest.approx(CLOSED_Q)
+    assert flags.numpy()[:, kb.F_CLOSED].tolist() == [0, 1]
+    np.testing.assert_array_equal(last.numpy(), actions)

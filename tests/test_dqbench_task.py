@@ -1,0 +1,81 @@
+"""The DQ-Bench task as a VecEnv: observation groups, the EE goal frame, grasp re-posing, partial resets."""
+
+import numpy as np
+import pytest
+import torch
+import warp as wp
+
+from dqwarp.grasps import quat_xyzw_to_matrix, repose_grasps
+from dqwarp.kernels import dqbench as kb
+from dqwarp.tasks.dqbench import EPISODE_FIELDS, BenchTask, make_bench_cfg
+
+N = 2
+
+
+@pytest.fixture(scope="module")
+def task():
+    return BenchTask(make_bench_cfg(num_envs=N, levels=(0, 1), seed=3))
+
+
+def _yaw_frame(root, offset):
+    x, y, z, w = root[3:7]
+    fwd = quat_xyzw_to_matrix(np.array([x, y, z, w])) @ np.array([1.0, 0.0, 0.0])
+    yaw = np.arctan2(fwd[1], fwd[0])
+    rot = np.array([[np.cos(yaw), -np.sin(yaw), 0], [np.sin(yaw), np.cos(yaw), 0], [0, 0, 1]])
+    origin = root[:3] + quat_xyzw_to_matrix(np.array([x, y, z, w])) @ offset
+    return origin, rot
+
+
+def test_groups_shapes_and_finite(task):
+    obs = task.get_observations()
+    assert obs["teacher"].shape == (N, kb.TEACHER_DIM)
+    assert obs["proprio"].shape == (N, kb.PROPRIO_DIM)
+    assert obs["grasps"].shape == (N, task.num_grasps * kb.GRASP_FEATURES)
+    assert obs["object_feature"].shape == (N, task.cfg.object_feature_dim)
+    for _ in range(2):
+        obs, rew, dones, extras = task.step(torch.zeros(N, task.num_actions))
+    assert rew.shape == (N,) and dones.shape == (N,) and extras["time_outs"].shape == (N,)
+    for v in obs.values():
+        assert torch.isfinite(v).all()
+    # the teacher group ends with the proprioception block
+    torch.testing.assert_close(obs["teacher"][:, 19:], obs["proprio"])
+    assert task.last_episode.shape == (N, len(EPISODE_FIELDS))
+
+
+def test_goal_frame_and_grasps_match_numpy(task):
+    task.step(torch.zeros(N, task.num_actions))
+    w = task.world
+    offset = np.array([0.3, 0.0, 0.09])
+    t = task.obs["teacher"].numpy()
+    g = task.obs["grasps"].numpy().reshape(N, task.num_grasps, kb.GRASP_FEATURES)
+    _, gpos, _ = task.low.command_arrays
+    for i in range(N):
+        origin, rot = _yaw_frame(w.root_pose[i].numpy(), offset)
+        obj = w.object_pose[i].numpy()
+        np.testing.assert_allclose(t[i, 0:3], rot.T @ (obj[:3] - origin), atol=1e-4)
+        # world EE goal = goal frame x goal (written before the last low-level step, base moved since: loose)
+        goal_local = t[i, 26:29]
+        np.testing.assert_allclose(gpos.numpy()[i], origin + rot @ goal_local, atol=0.03)
+        bank = task._grasp_poses.numpy()[i]
+        pw, qw = repose_grasps(bank[:, :3], bank[:, 3:], obj[:3], obj[3:])
+        np.testing.assert_allclose(g[i, :, 0:3], (pw - origin) @ rot, atol=1e-4)
+        ax = np.einsum("kij,j->ki", quat_xyzw_to_matrix(qw), [1.0, 0.0, 0.0])
+        np.testing.assert_allclose(g[i, :, 3:6], ax @ rot, atol=1e-4)
+
+
+def test_partial_reset_leaves_other_worlds_untouched(task):
+    for _ in range(2):
+        task.step(torch.zeros(N, task.num_actions))
+    before = task.world.root_pose.clone()
+    counts = task.counts_t.clone()
+    mask = wp.array(np.array([False, True]), dtype=wp.bool, device=task.device_wp)
+    task.reset(mask)
+    torch.testing.assert_close(task.world.root_pose[0], before[0])
+    assert torch.equal(task.counts_t[0], counts[0])
+    assert task.counts_t[1, kb.C_STEP] == 0 and task.counts_t[1, kb.C_SUCCESS_STEP] == -1
+    assert not torch.equal(task.world.root_pose[1], before[1])
+
+
+def test_config_rejects_bad_levels():
+    with pytest.raises(ValueError, match="levels"):
+        make_bench_cfg(levels=(5,))
