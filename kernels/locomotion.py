@@ -347,6 +347,7 @@ def compute_locomotion_step_kernel(
     term_roll_pitch: float,
     term_height: float,
     only_positive: int,
+    termination_penalty: float,
     nonfinite: wp.array[wp.bool],
     # output
     gait_phase: wp.array[float],
@@ -362,7 +363,9 @@ def compute_locomotion_step_kernel(
     """Gait clock, foot contacts and air time, the 14 reward terms (weighted, times ``dt``), terminations.
 
     With ``only_positive`` the total (not the logged terms) is clipped at 0, as legged_gym does, so that ending an
-    episode early never pays.
+    episode early never pays; ``termination_penalty`` is added after the clip on a termination (legged_gym's
+    ``termination`` term): with the clip alone, steps whose costs outweigh the rewards are worth 0, and so is
+    falling (measured: the mean episode length peaked at 133 steps and fell back to 69 within 60 iterations).
 
     Foot contact: the foot sphere (radius 0.04 m) within 1.5 cm of the terrain surface. Collisions: knees
     (calf origins) within 6 cm of the terrain, and the trunk below 0.25 m above the terrain.
@@ -468,6 +471,8 @@ def compute_locomotion_step_kernel(
     tout = steps >= max_episode_steps
     if only_positive != 0:
         total = wp.max(total, 0.0)
+    if term:
+        total += termination_penalty  # after the clip, as legged_gym adds its termination term
     if bad:
         total = 0.0
     reward[env_id] = total

@@ -130,6 +130,7 @@ def test_reward_terms_match_numpy_reference():
             0.8,
             0.2,
             0,
+            -0.5,
             wp.array(nonfinite, dtype=wp.bool, device=d),
         ],
         outputs=list(out.values()),
@@ -185,8 +186,10 @@ def test_reward_terms_match_numpy_reference():
             * dt
         )
         np.testing.assert_allclose(got[e], ref, rtol=2e-4, atol=1e-5, err_msg=f"env {e}")
-        np.testing.assert_allclose(out["rew"].numpy()[e], ref.sum(), rtol=2e-4, atol=1e-5)
+        penalty = -0.5 if out["term"].numpy()[e] else 0.0  # termination penalty, added after the (here off) clip
+        np.testing.assert_allclose(out["rew"].numpy()[e], ref.sum() + penalty, rtol=2e-4, atol=1e-5)
     assert (out["ep"].numpy() == ep0 + 1).all()
+    assert out["term"].numpy().any() and not out["term"].numpy().all()  # both branches of the penalty
 
 
 # ----------------------------------------------------------------------------- IK

@@ -81,6 +81,8 @@ class LocomotionConfig:
     only_positive_rewards: bool = True
     """Clip the summed reward at 0 (legged_gym's default): with the paper's weights the costs outweigh the rewards
     early in training, and an unclipped total teaches the policy to fall as fast as possible."""
+    termination_penalty: float = -1.0
+    """Reward of a termination (fall), added after the clip at 0 (about 100 steps' worth of the clipped reward)."""
     base_height_target: float = 0.55
     """Target trunk height above the terrain [m]."""
     cmd_period_s: float = 3.0
@@ -564,6 +566,7 @@ class LocomotionTask:
                 c.term_roll_pitch,
                 c.term_height,
                 int(c.only_positive_rewards),
+                c.termination_penalty,
                 w._nonfinite,
             ],
             outputs=[
