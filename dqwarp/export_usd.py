@@ -3,8 +3,13 @@
 Each world ``w`` is ``/World/world_<w>`` (shifted by ``--spacing`` along y for viewing): the robot references
 ``assets_usd/b1z1.usda`` (relative path) and every robot body gets time-sampled ``xformOp:translate`` /
 ``xformOp:orient``; the platform is a ``Cube``, the object references its ``assets_usd/objects/<id>.usda``, the
-terrain is a ``Mesh``. One time code per control step (``timeCodesPerSecond`` = 50). The robot holds its default
-pose under PD (Kp 250, Kd 6) until a policy is plugged in (the benchmark issue adds ``--policy``).
+terrain is a ``Mesh``. One time code per control step (``timeCodesPerSecond`` = 50).
+
+Without ``--policy`` the robot holds its default pose under PD (Kp 250, Kd 6) beside a static platform. With
+``--policy scripted --level L`` the worlds run DQ-Bench episodes (:class:`~dqwarp.tasks.dqbench.BenchTask`: the
+frozen LLP walks and reaches on the scripted expert's commands, the platform moves at level ``L``); ``--steps`` then
+counts high-level steps (7-8 control steps each, all recorded). A world whose episode ends starts a new one (its
+terrain mesh shows the first episode's terrain).
 """
 
 from __future__ import annotations
@@ -32,8 +37,15 @@ def export_episode(
     seed: int = 0,
     terrain: str = "rough",
     spacing: float = 4.0,
+    policy: str | None = None,
+    level: int = 1,
 ) -> Path:
-    """Simulate ``worlds`` worlds for ``steps`` control steps and write the animated stage to ``out``."""
+    """Simulate ``worlds`` worlds and write the animated stage to ``out``.
+
+    Args:
+        policy: ``None`` (PD hold, ``steps`` control steps) or ``"scripted"`` (DQ-Bench episodes at ``level`` driven
+            by the scripted expert, ``steps`` high-level steps).
+    """
     from pxr import Gf, Sdf, Usd, UsdGeom
     from tqdm import tqdm
 
@@ -41,16 +53,27 @@ def export_episode(
     from dqwarp.terrain import make_terrain_cfg
     from dqwarp.world import World, make_world_cfg
 
-    world = World(
-        make_world_cfg(
-            num_worlds=worlds,
-            seed=seed,
-            objects=objects,
-            leg_kp=250.0,
-            leg_kd=6.0,
-            terrain=make_terrain_cfg(mode=terrain),
+    task = expert = None
+    if policy is None:
+        world = World(
+            make_world_cfg(
+                num_worlds=worlds,
+                seed=seed,
+                objects=objects,
+                leg_kp=250.0,
+                leg_kd=6.0,
+                terrain=make_terrain_cfg(mode=terrain),
+            )
         )
-    )
+    elif policy == "scripted":
+        from dqwarp.policies.scripted import ScriptedExpert
+        from dqwarp.tasks.dqbench import BenchTask, make_bench_cfg
+
+        task = BenchTask(make_bench_cfg(num_envs=worlds, seed=seed, objects=objects, levels=(level,)))
+        expert = ScriptedExpert(task.num_envs, task.num_grasps)
+        world = task.world
+    else:
+        raise ValueError(f"policy must be None or 'scripted', got {policy!r}")
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     if out.exists():
@@ -115,10 +138,36 @@ def export_episode(
                     oo_.Set(Gf.Quatd(float(q[3]), float(q[0]), float(q[1]), float(q[2])), t)
 
     record(0)
-    for t in tqdm(range(1, steps + 1), desc="export", unit="step"):
-        world.step()
-        record(t)
-    stage.GetRootLayer().customLayerData = {"dqwarp:worlds": worlds, "dqwarp:seed": seed, "dqwarp:steps": steps}
+    if task is None:
+        for t in tqdm(range(1, steps + 1), desc="export", unit="step"):
+            world.step()
+            record(t)
+        frames = steps
+    else:
+        import torch
+
+        counter = [0]
+
+        def on_low_step() -> None:
+            counter[0] += 1
+            record(counter[0])
+
+        task.on_low_step = on_low_step
+        obs = task.get_observations()
+        for _ in tqdm(range(steps), desc="export", unit="hl-step"):
+            with torch.inference_mode():
+                actions = expert(obs)
+            obs, _, dones, _ = task.step(actions)
+            expert.reset(dones)
+        frames = counter[0]
+        stage.SetEndTimeCode(frames)
+    stage.GetRootLayer().customLayerData = {
+        "dqwarp:worlds": worlds,
+        "dqwarp:seed": seed,
+        "dqwarp:steps": frames,
+        "dqwarp:policy": policy or "pd-hold",
+        "dqwarp:level": level if policy else 0,
+    }
     stage.GetRootLayer().Save()
     del Sdf
     return out
@@ -155,11 +204,20 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--steps", type=int, default=100, help="control steps to simulate (20 ms each)")
     ap.add_argument("--object", default=None, help="YCB id of the object in every world (default: seen objects)")
     ap.add_argument("--seed", type=int, default=0, help="seed of object assignment and terrain")
-    ap.add_argument("--terrain", choices=("rough", "flat"), default="rough", help="terrain")
+    ap.add_argument("--terrain", choices=("rough", "flat"), default="rough", help="terrain (without --policy)")
+    ap.add_argument("--policy", choices=("scripted",), default=None, help="run DQ-Bench episodes with this policy")
+    ap.add_argument("--level", type=int, choices=(0, 1, 2, 3, 4), default=1, help="platform level with --policy")
     args = ap.parse_args(argv)
     objects = (args.object,) if args.object else "seen"
     path = export_episode(
-        args.out, worlds=args.worlds, steps=args.steps, objects=objects, seed=args.seed, terrain=args.terrain
+        args.out,
+        worlds=args.worlds,
+        steps=args.steps,
+        objects=objects,
+        seed=args.seed,
+        terrain=args.terrain,
+        policy=args.policy,
+        level=args.level,
     )
     print(f"wrote {path}")
     return 0

@@ -128,8 +128,8 @@ def _record_problems(rec: EpisodeRecord) -> list[str]:
         problems.append(f"split must be one of {RECORD_SPLITS}, got {rec.split!r}")
     if problems:  # the consistency checks below need well-typed fields
         return problems
-    if rec.level < 1:
-        problems.append(f"level must be >= 1, got {rec.level}")
+    if rec.level < 0:
+        problems.append(f"level must be >= 0 (0 is the static debugging level), got {rec.level}")
     if rec.steps < 0 or rec.attempts < 0:
         problems.append(f"steps and attempts must be >= 0, got steps={rec.steps}, attempts={rec.attempts}")
     if rec.one_shot and not rec.success:

@@ -65,8 +65,14 @@ CAMERA_PRIMS = (("base", "/b1z1/trunk/base_camera"), ("wrist", "/b1z1/link06/wri
 OBJECT_GEOMETRIES = {"visual": "/Object/visual", "collision": "/Object/collision"}
 """Object geometry choices and the prim of the object USD whose meshes are rendered."""
 
-LEVELS = {0: "static platform (the World as built)"}
-"""Platform-motion levels the CLI can simulate. Levels 1-4 need the benchmark task's platform trajectories."""
+LEVELS = {
+    0: "static platform",
+    1: "slow fixed line or arc",
+    2: "fast fixed line or arc",
+    3: "random 2-D",
+    4: "random 3-D",
+}
+"""Platform-motion levels the CLI can simulate (``dqwarp.platform``)."""
 
 CLASS_NONE, CLASS_ROBOT, CLASS_PLATFORM, CLASS_GROUND, CLASS_OBJECT = 0, 1, 2, 3, 4
 """Values of :attr:`DepthMaskRenderer.label`."""
@@ -609,11 +615,7 @@ class DepthMaskRenderer:
 # ---------------------------------------------------------------------------------------------------------- CLI
 def _check_level(level: int) -> None:
     if level not in LEVELS:
-        raise ValueError(
-            f"level {level} is not available: levels 1-4 need the platform trajectories of the benchmark task "
-            f"(B1Z1GraspMoving in dqwarp.tasks), which is not implemented yet; supported: "
-            + ", ".join(f"{k} ({v})" for k, v in LEVELS.items())
-        )
+        raise ValueError(f"level {level} does not exist; valid: " + ", ".join(f"{k} ({v})" for k, v in LEVELS.items()))
 
 
 def save_previews(depth: np.ndarray, mask: np.ndarray, path: Path, title: str = "") -> None:
@@ -739,7 +741,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--worlds", type=int, default=2, help="number of worlds")
     parser.add_argument("--seed", type=int, default=0, help="seed of objects and terrain")
-    parser.add_argument("--level", type=int, default=0, help="platform-motion level; only 0 (static) exists yet")
+    parser.add_argument("--level", type=int, default=0, help="platform-motion level (0 static, 1-4 DQ-Bench's)")
     parser.add_argument("--out", type=Path, required=True, help="output folder")
     parser.add_argument("--steps", type=int, default=25, help="control steps (20 ms) simulated before rendering")
     parser.add_argument("--objects", default="seen", help="split (seen, unseen, all) or comma-separated YCB ids")
@@ -759,7 +761,10 @@ def main(argv: list[str] | None = None) -> int:
     from dqwarp.terrain import make_terrain_cfg
     from dqwarp.world import World, make_world_cfg
 
+    from dqwarp.platform import PlatformTrajectory, make_platform_cfg
+
     objects = args.objects if args.objects in ("seen", "unseen", "all") else tuple(args.objects.split(","))
+    holder = []  # the platform is built on the world: its substep kernel joins once it exists (eager stepping)
     world = World(
         make_world_cfg(
             num_worlds=args.worlds,
@@ -767,8 +772,14 @@ def main(argv: list[str] | None = None) -> int:
             objects=objects,
             device=args.device,
             terrain=make_terrain_cfg(mode=args.terrain),
-        )
+            capture=False,
+        ),
+        substep_hook=lambda state: holder and holder[0].substep(state),
     )
+    platform = PlatformTrajectory(world, make_platform_cfg(), args.level, seed=args.seed)
+    holder.append(platform)
+    platform.reset(world._all_mask)
+    world.reset(world._all_mask)
     for _ in range(args.steps):
         world.step()
     renderer = DepthMaskRenderer(world, make_depth_mask_cfg(object_geometry=args.object_geometry))

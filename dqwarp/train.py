@@ -29,7 +29,12 @@ _NOT_BUILT = {"teacher": "the privileged teacher with the Grasp Fusion Module", 
 
 
 def llp_train_cfg(num_steps_per_env: int, save_interval: int) -> dict:
-    """rsl-rl ``OnPolicyRunner`` config of the LLP (PPO numbers from the original, ANCHORS.md section 2.6)."""
+    """rsl-rl ``OnPolicyRunner`` config of the LLP (PPO numbers from the original, ANCHORS.md section 2.6).
+
+    One change: the learning rate adapts to the KL divergence (rsl-rl's ``adaptive`` schedule, target 0.01) instead
+    of staying fixed at 2e-4. The original's batch was 6144 worlds x 24 steps; at 128 worlds the fixed rate moved the
+    policy too far per update (surrogate loss about -0.017) and the episode length collapsed from 133 to 31 steps
+    in two CPU runs (runs v3, resumed at iteration 175 with a termination penalty)."""
     return {
         "num_steps_per_env": num_steps_per_env,
         "save_interval": save_interval,
@@ -45,7 +50,7 @@ def llp_train_cfg(num_steps_per_env: int, save_interval: int) -> dict:
             "lam": 0.95,
             "entropy_coef": 0.0,
             "desired_kl": 0.01,
-            "schedule": "fixed",
+            "schedule": "adaptive",
             "max_grad_norm": 1.0,
             "value_loss_coef": 1.0,
             "use_clipped_value_loss": True,

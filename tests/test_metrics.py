@@ -187,7 +187,7 @@ def test_levels_sorted_numerically():
         ({"success": True, "steps_to_success": 5, "fell_off": True}, "success and fell_off"),
         ({"success": True, "steps_to_success": 200}, "steps_to_success=200 > steps=100"),
         ({"split": "train"}, "split must be one of"),
-        ({"level": 0}, "level must be >= 1"),
+        ({"level": -1}, "level must be >= 0"),
         ({"success": 1}, "success must be a bool"),
         ({"steps": 100.0}, "steps must be an integer"),
     ],

@@ -5,7 +5,7 @@
 * the fast path (object rays only) equals the full-frame render pixel for pixel on the policy image;
 * the ring buffer returns the frames from 4, 5 and 6 updates earlier; reset fills the history; capture replays;
 * golden images of a World (`DQWARP_UPDATE_GOLDENS=1` regenerates them and writes PNG previews);
-* camera mounts follow the bodies; the CLI writes cameras.json and refuses missing levels.
+* camera mounts follow the bodies; the CLI writes cameras.json and simulates the platform levels.
 """
 
 from __future__ import annotations
@@ -418,7 +418,15 @@ def test_world_fast_equals_full_and_golden(world, tmp_path):
     assert abs(np.linalg.norm(e["quaternion_wxyz"]) - 1.0) < 1e-5
 
 
-def test_cli_rejects_missing_levels(tmp_path, capsys):
+def test_cli_rejects_unknown_levels(tmp_path, capsys):
     with pytest.raises(SystemExit):
-        rd.main(["--level", "2", "--out", str(tmp_path)])
-    assert "B1Z1GraspMoving" in capsys.readouterr().err
+        rd.main(["--level", "7", "--out", str(tmp_path)])
+    assert "level 7 does not exist" in capsys.readouterr().err
+
+
+def test_cli_level_moves_the_platform(tmp_path):
+    """``--level 2`` simulates the moving platform: the object is rendered where it has ridden to."""
+    assert rd.main(["--worlds", "1", "--level", "2", "--steps", "25", "--out", str(tmp_path), "--no-previews"]) == 0
+    data = json.loads((tmp_path / "cameras.json").read_text())
+    assert len(data) == 2 and np.load(tmp_path / data[0]["mask"]).sum() > 0
+    assert abs(data[0]["object"]["position"][1]) > 0.02  # level 2 moves sideways at >= 0.15 m/s (after a ramp)

@@ -77,10 +77,11 @@ class ScriptedExpert:
 
     def reset(self, mask: torch.Tensor) -> None:
         """Forget the state of the worlds in ``mask`` (N,) bool (new episodes)."""
-        self.phase[mask] = 0
-        self.choice[mask] = -1
-        self.timer[mask] = 0
-        self.lift_z[mask] = 0.0
+        # out of place: the state may have been made under torch.inference_mode
+        self.phase = torch.where(mask, 0, self.phase)
+        self.choice = torch.where(mask, -1, self.choice)
+        self.timer = torch.where(mask, 0, self.timer)
+        self.lift_z = torch.where(mask, 0.0, self.lift_z)
 
     def _pick(self, grasps: torch.Tensor, obj_p: torch.Tensor) -> torch.Tensor:
         """Index of the best admissible grasp per world (bank order is by score), -1 when none."""

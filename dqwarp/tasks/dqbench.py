@@ -223,7 +223,8 @@ class BenchTask:
         self.episode_length_buf = self.counts_t[:, kb.C_STEP]
         self._hl_step = 0
         self._all = wp.array(np.ones(n, bool), dtype=wp.bool, device=dev)
-        self._llp_ms = 0.0
+        self.on_low_step = None
+        """Optional callable run after every low-level step (the USD export records each control step)."""
         if cfg.capture:
             low.capture()  # the platform's substep kernel is in place: record the control step with it
         self.reset(self._all)
@@ -341,6 +342,8 @@ class BenchTask:
                 a = self.llp(low.obs)
             low.step(a)
             self._robot_fell_t |= low.terminated_t
+            if self.on_low_step is not None:
+                self.on_low_step()
         self._hl_step += 1
         wp.launch(
             kb.compute_outcomes_kernel,
