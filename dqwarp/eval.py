@@ -11,7 +11,9 @@ Metrics (all over control steps before each world's first termination in an epis
 * ``vx_rms_error`` [m/s]: RMS of ``c_vx - v_x`` (base frame), over steps with a walking command.
 * ``yaw_rate_rms_error`` [rad/s]: RMS of ``c_yaw - w_z``, over steps with a walking command.
 * ``ee_pos_error_median_stand`` / ``_walk`` [m]: median distance of the EE point to its goal, standing / walking,
-  after the first second of the episode.
+  after the first second of the episode, over steps whose goal is **reachable**: between ``REACH_M`` = (0.2, 0.75) m
+  from the arm's shoulder joint (the stretched Z1 reaches 0.88 m; the sampled goal sphere extends beyond it).
+  ``ee_reachable_fraction`` is the share of such steps, ``ee_pos_error_median_all`` the median over all steps.
 * ``ee_orn_error_median`` [rad]: median angle between the EE (link06) orientation and the goal orientation.
 * ``fall_rate``: terminated (not timed-out) episodes / episodes.
 """
@@ -28,6 +30,8 @@ from pathlib import Path
 __all__ = ["DEFAULT_LLP_CHECKPOINT", "evaluate_bench", "evaluate_llp", "main", "trained_task_overrides"]
 
 REPO = Path(__file__).resolve().parents[1]
+REACH_M = (0.2, 0.75)
+"""Distance band [m] from the Z1 shoulder joint in which an EE goal counts as reachable."""
 DEFAULT_LLP_CHECKPOINT = REPO / "checkpoints" / "llp" / "model.pt"
 
 
@@ -109,7 +113,9 @@ def evaluate_llp(
     policy = load_llp_policy(task, checkpoint)
     rounds = -(-episodes // num_envs)
     T = task.max_episode_length
-    vx_err, yaw_err, ee_stand, ee_walk, orn = [], [], [], [], []
+    vx_err, yaw_err, ee_stand, ee_walk, ee_all, orn = [], [], [], [], [], []
+    reach_n = reach_ok = 0
+    shoulder = task.world.body_index["link02"]
     falls = done_eps = 0
     bar = tqdm(total=rounds * T, desc="eval llp", unit="step", disable=not progress)
     all_mask = task._all
@@ -137,8 +143,13 @@ def evaluate_llp(
             yaw_err.append((cmd[sel, 1] - w[sel, 2]).numpy())
             if t >= 50:
                 d = (task.world.ee_pose[:, :3] - goal_p).norm(dim=1)
-                ee_stand.append(d[m & ~walking].numpy())
-                ee_walk.append(d[m & walking].numpy())
+                reach = (goal_p - task.world.body_q[:, shoulder, :3]).norm(dim=1)
+                ok = (reach >= REACH_M[0]) & (reach <= REACH_M[1])
+                reach_n += int(m.sum())
+                reach_ok += int((m & ok).sum())
+                ee_all.append(d[m].numpy())
+                ee_stand.append(d[m & ~walking & ok].numpy())
+                ee_walk.append(d[m & walking & ok].numpy())
                 dot = (task.world.ee_pose[:, 3:7] * goal_q).sum(1).abs().clamp(max=1.0)
                 orn.append((2 * torch.arccos(dot))[m].numpy())
             fell |= alive & dones & ~extras["time_outs"]
@@ -156,6 +167,8 @@ def evaluate_llp(
         "ee_pos_error_median_stand": med(cat(ee_stand)),
         "ee_pos_error_median_walk": med(cat(ee_walk)),
         "ee_orn_error_median": med(cat(orn)),
+        "ee_pos_error_median_all": med(cat(ee_all)),
+        "ee_reachable_fraction": reach_ok / max(reach_n, 1),
         "fall_rate": falls / max(done_eps, 1),
         "episodes": done_eps,
         "episode_s": cfg.episode_s,

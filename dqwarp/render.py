@@ -758,10 +758,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.worlds < 1 or args.steps < 0:
         parser.error("--worlds must be >= 1 and --steps >= 0")
 
+    from dqwarp.platform import PlatformTrajectory, make_platform_cfg
     from dqwarp.terrain import make_terrain_cfg
     from dqwarp.world import World, make_world_cfg
-
-    from dqwarp.platform import PlatformTrajectory, make_platform_cfg
 
     objects = args.objects if args.objects in ("seen", "unseen", "all") else tuple(args.objects.split(","))
     holder = []  # the platform is built on the world: its substep kernel joins once it exists (eager stepping)
