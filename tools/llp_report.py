@@ -63,7 +63,7 @@ def main() -> None:
             raise SystemExit(r.stdout[-3000:] + r.stderr[-3000:])
         ev = json.loads((out / "eval.json").read_text())
         keys = ("vx_rms_error", "yaw_rate_rms_error", "ee_pos_error_median_stand", "ee_pos_error_median_walk",
-                "ee_orn_error_median", "fall_rate", "episodes")
+                "ee_orn_error_median", "ee_pos_error_median_all", "ee_reachable_fraction", "fall_rate", "episodes")
         eval_block = "\n".join(f"| {k} | {ev[k]:.4g} |" if isinstance(ev[k], float) else f"| {k} | {ev[k]} |"
                                for k in keys)
         eval_block = "| metric | value |\n|---|---|\n" + eval_block

@@ -1,0 +1,124 @@
+"""Smoke tests of tools/bench_throughput.py and tools/profile_steps.py: run each at a tiny size as a subprocess
+(with a time limit) and check that the JSON has the documented keys and positive numbers. No figure is checked
+against a speed: the machine may be busy."""
+
+from __future__ import annotations
+
+import ast
+import json
+import math
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from dqwarp.eval import DEFAULT_LLP_CHECKPOINT
+
+REPO = Path(__file__).resolve().parents[1]
+TIMEOUT_S = float(os.environ.get("DQWARP_BENCH_TOOLS_TIMEOUT_S", "600"))  # generous: kernels may compile first
+
+pytestmark = pytest.mark.skipif(not DEFAULT_LLP_CHECKPOINT.is_file(), reason="no committed LLP checkpoint")
+
+
+def _run(tool: str, *args: str) -> subprocess.CompletedProcess:
+    proc = subprocess.run(
+        [sys.executable, str(REPO / "tools" / tool), *args],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=TIMEOUT_S,
+    )
+    assert proc.returncode == 0, f"{tool} failed (rc {proc.returncode}):\n{proc.stderr[-4000:]}"
+    return proc
+
+
+def _docstring(tool: str) -> str:
+    return ast.get_docstring(ast.parse((REPO / "tools" / tool).read_text())) or ""
+
+
+def _keys(obj, skip=()) -> set[str]:
+    """All dict keys of a JSON object, recursively (not below the keys in ``skip``)."""
+    out = set()
+    if isinstance(obj, dict):
+        for k, v in obj.items():
+            out.add(k)
+            if k not in skip:
+                out |= _keys(v, skip)
+    elif isinstance(obj, list):
+        for v in obj:
+            out |= _keys(v, skip)
+    return out
+
+
+def _positive(x) -> bool:
+    return isinstance(x, (int, float)) and math.isfinite(x) and x > 0
+
+
+def test_bench_throughput_json(tmp_path):
+    out = tmp_path / "bench.json"
+    proc = _run(
+        "bench_throughput.py",
+        *("--worlds", "4", "--repeats", "1", "--steps", "2", "--warmup", "1", "--hl-steps", "1", "--hl-warmup", "0"),
+        *("--workers", "2", "--torch-threads", "1", "--json", str(out)),
+    )
+    rep = json.loads(out.read_text())
+    assert json.loads(proc.stdout[: proc.stdout.rindex("}") + 1]) == rep  # stdout: the JSON, then the summary
+    assert proc.stdout.rstrip().splitlines()[-1].startswith("bench_throughput [")
+    for key in ("benchmark", "command", "date", "machine", "load_avg_before", "load_avg_after", "versions",
+                "settings", "total_s", "results"):
+        assert key in rep
+    assert rep["machine"]["cpu_count"] >= 1 and len(rep["load_avg_before"]) == 3
+    assert rep["settings"]["worlds"] == [4] and rep["settings"]["workers"] == 2
+    (row,) = rep["results"]
+    assert row["worlds"] == 4
+    for part in ("low_level", "physics_only", "physics_in_loop", "sharded", "high_level", "mujoco_c"):
+        assert row[part] is not None, part
+    for part, key in (
+        ("low_level", "env_steps_per_s"), ("low_level", "cpu_env_steps_per_s"), ("low_level", "ms_per_step"),
+        ("low_level", "policy_ms_per_step"), ("physics_only", "env_steps_per_s"), ("physics_in_loop", "ms_per_step"),
+        ("sharded", "env_steps_per_s"), ("high_level", "hl_steps_per_s"), ("high_level", "ll_env_steps_per_s"),
+        ("mujoco_c", "env_steps_per_s"), ("mujoco_c", "physics_steps_per_s"),
+    ):
+        assert _positive(row[part][key]), (part, key, row[part][key])
+    assert row["sharded"]["shards"] == [2, 2]
+    assert row["high_level"]["ll_steps_per_hl_step"] in (7.0, 8.0)
+    assert row["physics_only"]["standing"]["nonfinite_worlds"] == 0 and row["mujoco_c"]["finite"]
+    for key in ("physics_only_over_mujoco_c", "with_policy_over_mujoco_c", "sharded_with_policy_over_mujoco_c",
+                "sharded_over_single", "hl_ll_env_steps_over_low_level"):
+        assert _positive(row["ratios"][key]), key
+    doc = _docstring("bench_throughput.py")
+    undocumented = {k for k in _keys(rep) if f"``{k}``" not in doc}
+    assert not undocumented, f"JSON keys missing from the module docstring: {sorted(undocumented)}"
+
+
+def test_profile_steps_json(tmp_path):
+    out, md = tmp_path / "profile.json", tmp_path / "profile.md"
+    proc = _run(
+        "profile_steps.py",
+        *("--worlds", "4", "--steps", "3", "--warmup", "1", "--hl-steps", "1", "--hl-warmup", "0"),
+        *("--torch-threads", "1", "--json", str(out), "--md", str(md)),
+    )
+    rep = json.loads(out.read_text())
+    assert proc.stdout.rstrip().splitlines()[-1].startswith("profile_steps [")
+    for key in ("benchmark", "command", "date", "machine", "load_avg_before", "load_avg_after", "versions",
+                "settings", "instrumentation", "low_level", "high_level"):
+        assert key in rep
+    for level in ("low_level", "high_level"):
+        r = rep[level]
+        assert _positive(r["ms_per_step"]) and _positive(r["ms_per_step_uninstrumented"])
+        parts = {p["part"]: p for p in r["parts"]}
+        for name in ("physics (incl. IK, platform)", "LLP policy inference (torch)", "Python overhead (remainder)"):
+            assert name in parts, (level, name)
+        for name in ("physics (incl. IK, platform)", "LLP policy inference (torch)"):
+            assert _positive(parts[name]["ms_per_step"]), (level, name)
+        assert any(p.startswith("kernels: ") for p in parts), level
+        assert math.isclose(sum(p["ms_per_step"] for p in r["parts"]), r["ms_per_step"], rel_tol=1e-3, abs_tol=0.01)
+        assert r["kernels"] and all(_positive(k["ms_per_step"]) for k in r["kernels"].values())
+    assert rep["high_level"]["ll_steps_per_hl_step"] in (7.0, 8.0)
+    text = md.read_text()
+    assert "| physics (incl. IK, platform) |" in text and rep["command"] in text
+    doc = _docstring("profile_steps.py")
+    undocumented = {k for k in _keys(rep, skip=("kernels",)) if f"``{k}``" not in doc}
+    assert not undocumented, f"JSON keys missing from the module docstring: {sorted(undocumented)}"
