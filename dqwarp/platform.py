@@ -53,7 +53,7 @@ class PlatformConfig:
     """Level 4: vertical speed ~ U[-max, max] [m/s] (the original's 4.57e-4 m per 5 ms step)."""
     mode_interval_s: tuple[float, float] = (1.2, 1.8)
     """Levels 3-4: time between mode changes, uniform, rounded to physics steps [s]."""
-    max_accel: float = 1.0
+    max_accel: float = 0.5
     """Bound on the reference's linear acceleration [m/s^2] (ramps at starts, mode changes and walls)."""
     max_yaw_accel: float = 1.0
     """Bound on the reference's yaw acceleration [rad/s^2]."""

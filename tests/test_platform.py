@@ -18,8 +18,8 @@ DT = 0.005
 EPISODE_STEPS = 3000  # 15 s of 5 ms physics steps
 HALF_H = 0.05  # half the default platform height [m]
 LIFT = 0.03  # stand-in object's rest lift above the platform top [m]
-# Object riding the platform (physics test): largest slide on the platform over 15 s, measured at most 5.7 mm
-# (docs/platform.md); the bound leaves room for solver and platform changes.
+# Object riding the platform (physics test): largest slide on the platform over 15 s after settling; measured
+# 0.4-1.5 mm for the ball and the box here, at most 23 mm over all 43 objects (docs/platform.md).
 SLIDE_BOUND_M = 0.015
 TRACK_BOUND_M = 0.01
 
