@@ -83,13 +83,15 @@ class ScriptedExpert:
         self.timer = torch.where(mask, 0, self.timer)
         self.lift_z = torch.where(mask, 0.0, self.lift_z)
 
-    def _pick(self, grasps: torch.Tensor, obj_p: torch.Tensor) -> torch.Tensor:
-        """Index of the best admissible grasp per world (bank order is by score), -1 when none."""
+    def _pick(self, grasps: torch.Tensor, ee_p: torch.Tensor, ee_x: torch.Tensor) -> torch.Tensor:
+        """Index of the best admissible grasp per world, -1 when none: approach from the robot's side and not from
+        below, then the least turn of the EE's approach axis and the shortest reach."""
         c = self.cfg
         ax, valid = grasps[..., 3:6], grasps[..., 9] > 0.5
         ok = valid & (ax[..., 0] > c.min_approach_x) & (ax[..., 2] < c.max_approach_z)
-        # among admissible grasps prefer those nearest the robot's side of the object (short reach)
-        key = torch.where(ok, -grasps[..., 0] + 0.2 * ax[..., 0], torch.full_like(ax[..., 0], -1e9))
+        turn = (ax * ee_x[:, None]).sum(-1)
+        reach = (grasps[..., 0:3] - ee_p[:, None]).norm(dim=-1)
+        key = torch.where(ok, turn - 2.0 * reach, torch.full_like(turn, -1e9))
         best = key.argmax(1)
         return torch.where(ok.any(1), best, torch.full_like(best, -1))
 
@@ -109,7 +111,10 @@ class ScriptedExpert:
         # grasp choice, kept for the episode once made
         need = (self.choice < 0) & (dist < c.reach_start)
         if need.any():
-            self.choice = torch.where(need, self._pick(g, obj_p), self.choice)
+            qe = t[:, 22:26]  # EE quaternion (x, y, z, w), robot frame: its x axis
+            x, y, z, w = qe.unbind(1)
+            ee_x = torch.stack([1 - 2 * (y * y + z * z), 2 * (x * y + w * z), 2 * (x * z - w * y)], 1)
+            self.choice = torch.where(need, self._pick(g, ee_p, ee_x), self.choice)
         has = self.choice >= 0
         self.phase = torch.where((self.phase == 0) & has, torch.ones_like(self.phase), self.phase)
         idx = self.choice.clamp(min=0)

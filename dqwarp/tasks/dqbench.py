@@ -94,9 +94,13 @@ class BenchConfig:
     llp_checkpoint: str | None = None
     """Frozen low-level policy; ``None``: the committed default (``checkpoints/llp/model.pt``)."""
     low: LocomotionConfig = field(
-        default_factory=lambda: make_locomotion_cfg(spawn_xy=0.0, spawn_yaw=0.16, push_interval_s=0.0)
+        default_factory=lambda: make_locomotion_cfg(
+            spawn_xy=0.0, spawn_yaw=0.16, push_interval_s=0.0, ik_orn_weight=0.3
+        )
     )
-    """Low-level task settings (worlds, seed, objects, commands and resets are set by this task)."""
+    """Low-level task settings (worlds, seed, objects, commands and resets are set by this task). The LLP's own
+    settings come from its checkpoint's ``config.json``, except the arm IK's (not learned): the orientation weight
+    0.3 lets position win when a grasp orientation is out of the Z1's reach."""
     platform_distance: float = 2.0
     """Platform start ahead of the robot [m] (the original: 2 m). Closer starts test grasping without walking."""
     capture: bool = True
@@ -131,10 +135,9 @@ class BenchTask:
         self.num_actions = kb.N_HL_ACTIONS
         self.max_episode_length = cfg.max_steps
         ckpt = cfg.llp_checkpoint or str(DEFAULT_LLP_CHECKPOINT)
-        low_cfg = dataclasses.replace(
-            cfg.low,
-            **trained_task_overrides(ckpt),
-        )
+        # the leg policy's settings come from its training run; the arm IK is not learned and stays this task's
+        trained = {k: v for k, v in trained_task_overrides(ckpt).items() if not k.startswith("ik_")}
+        low_cfg = dataclasses.replace(cfg.low, **trained)
         low_cfg = dataclasses.replace(
             low_cfg,
             num_envs=n,
