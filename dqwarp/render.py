@@ -20,9 +20,13 @@ Frame ``j`` is the one rendered ``delay_frames + (2 - j) * history_stride`` upda
 Two render paths:
 
 * :meth:`DepthMaskRenderer.update` (the policy path, fast): projects the object's bounding sphere into each view and
-  casts only the rays inside that rectangle; a ray that hits the object is tested against every occluder up to the
-  object's distance. Everything outside is zero in the policy image, so this equals the full-frame render pixel for
-  pixel (tested). Only kernel launches: no host sync, no allocation, capturable.
+  casts only the rays inside that rectangle; per view and frame, the primitives that can lie between the camera
+  and that sphere are culled into a short list (at most :data:`OCCLUDER_LIST_MAX`, else all), and a ray that
+  reaches the sphere tests those and the ground first, then the object's mesh unless an occluder is nearer than the
+  sphere, then the terrain up to the object's hit (skipped when both ends lie above its maximum height).
+  Everything outside is zero in the policy image, and the culling only leaves out surfaces that cannot lie before
+  the object, so this equals the full-frame render pixel for pixel (tested). Only kernel launches: no host sync, no
+  allocation, capturable.
 * :meth:`DepthMaskRenderer.render_full`: every pixel, nearest hit with its class (:attr:`depth`, :attr:`label`),
   and the policy channels of that frame (:attr:`frame`); for inspection, tests and the CLI.
 
@@ -76,6 +80,9 @@ LEVELS = {
 
 CLASS_NONE, CLASS_ROBOT, CLASS_PLATFORM, CLASS_GROUND, CLASS_OBJECT = 0, 1, 2, 3, 4
 """Values of :attr:`DepthMaskRenderer.label`."""
+
+OCCLUDER_LIST_MAX = 16
+"""Candidate occluders kept per view by the fast path's per-frame culling (more: every primitive is tested)."""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -429,6 +436,8 @@ class DepthMaskRenderer:
         self._prim_pose = wp.zeros(max(sc.prim_body.shape[0], 1), dtype=wp.transform, device=dev)
         self._camera_pose = wp.zeros(nv, dtype=wp.transform, device=dev)
         self._view_rect = wp.zeros(nv, dtype=wp.vec4i, device=dev)
+        self._occ_count = wp.zeros(nv, dtype=wp.int32, device=dev)
+        self._occ_list = wp.zeros((nv, OCCLUDER_LIST_MAX), dtype=wp.int32, device=dev)
         self._ring = wp.zeros((slots * nv * 2, h, w), dtype=wp.float32, device=dev)
         self._ring_rect = wp.zeros(slots * nv, dtype=wp.vec4i, device=dev)
         self._images = wp.zeros((n, views * frames * 2, h, w), dtype=wp.float32, device=dev)
@@ -506,6 +515,23 @@ class DepthMaskRenderer:
             device=dev,
         )
         wp.launch(
+            kr.cull_occluders_kernel,
+            dim=nv,
+            inputs=[
+                sc.body_q,
+                self._camera_pose,
+                views,
+                sc.object_body,
+                sc.object_center,
+                sc.object_radius,
+                sc.prim_start,
+                self._prim_pose,
+                sc.prim_radius,
+            ],
+            outputs=[self._occ_count, self._occ_list],
+            device=dev,
+        )
+        wp.launch(
             kr.render_object_rows_kernel,
             dim=(nv, self.height),
             inputs=[
@@ -517,12 +543,16 @@ class DepthMaskRenderer:
                 cfg.far_clip_m,
                 self._view_rect,
                 *self._occluders(),
+                self._occ_count,
+                self._occ_list,
                 int(sc.ground_plane),
                 sc.terrain,
                 sc.terrain_half,
                 sc.body_q,
                 sc.object_body,
                 sc.object_mesh,
+                sc.object_center,
+                sc.object_radius,
                 self._counter,
                 slots,
             ],

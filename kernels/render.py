@@ -265,33 +265,65 @@ def _ray_object(o: wp.vec3, d: wp.vec3, max_t: float, mesh: wp.uint64, pose: wp.
 
 
 @wp.func
-def _ray_occluded(
+def _nearest_occluder(
     o: wp.vec3,
     d: wp.vec3,
-    t_obj: float,
+    view: int,
     world: int,
+    occ_count: wp.array[wp.int32],
+    occ_list: wp.array2d[wp.int32],
     prim_start: wp.array[wp.int32],
     prim_pose: wp.array[wp.transform],
     prim_type: wp.array[wp.int32],
     prim_size: wp.array[wp.vec3],
     prim_radius: wp.array[wp.float32],
     ground_plane: int,
+) -> float:
+    """Nearest entry of the ray into the view's candidate occluder primitives or the ground plane (1e30: none).
+
+    The candidates are the view's culled list (:func:`cull_occluders_kernel`), or all of the world's primitives when
+    the list overflowed. Primitives left out cannot be hit before the object's bounding sphere is left, so for every
+    ray that can hit the object the answer below its hit distance is the same as over all primitives.
+    """
+    best = float(1.0e30)  # noqa: UP018 (mutated in a loop: Warp needs a variable)
+    n = occ_count[view]
+    if n <= occ_list.shape[1]:
+        for i in range(n):
+            p = occ_list[view, i]
+            t = _ray_prim(o, d, prim_pose[p], prim_type[p], prim_size[p], prim_radius[p])
+            if t > 0.0:
+                best = wp.min(best, t)
+    else:
+        for p in range(prim_start[world], prim_start[world + 1]):
+            t = _ray_prim(o, d, prim_pose[p], prim_type[p], prim_size[p], prim_radius[p])
+            if t > 0.0:
+                best = wp.min(best, t)
+    if ground_plane != 0:
+        if d[2] < 0.0 and o[2] > 0.0:
+            best = wp.min(best, -o[2] / d[2])
+    return best
+
+
+@wp.func
+def _terrain_occludes(
+    o: wp.vec3,
+    d: wp.vec3,
+    t_obj: float,
+    world: int,
     terrain: wp.array3d[wp.float32],
     terrain_half: wp.vec3,
 ) -> bool:
-    """Whether any non-object surface lies on the ray strictly before ``t_obj``."""
-    for p in range(prim_start[world], prim_start[world + 1]):
-        t = _ray_prim(o, d, prim_pose[p], prim_type[p], prim_size[p], prim_radius[p])
-        if t > 0.0 and t < t_obj:
-            return True
-    if ground_plane != 0:
-        if d[2] < 0.0 and o[2] > 0.0 and -o[2] / d[2] < t_obj:
-            return True
-    if terrain_half[0] > 0.0:
-        t = _ray_heightfield(o, d, t_obj, terrain, world, terrain_half[0], terrain_half[1], terrain_half[2])
-        if t > 0.0 and t < t_obj:
-            return True
-    return False
+    """Whether the terrain lies on the ray strictly before ``t_obj``.
+
+    A segment whose two ends are above the terrain's maximum height cannot meet it (no grid walk).
+    """
+    if terrain_half[0] <= 0.0:
+        return False
+    top = terrain_half[2] + 1.0e-4
+    if o[2] > top and o[2] + t_obj * d[2] > top:
+        return False
+    t = _ray_heightfield(o, d, t_obj, terrain, world, terrain_half[0], terrain_half[1], terrain_half[2])
+    return t > 0.0 and t < t_obj
 
 
 @wp.func
@@ -409,6 +441,61 @@ def project_object_bounds_kernel(
 
 
 @wp.kernel
+def cull_occluders_kernel(
+    body_q: wp.array[wp.transform],
+    camera_pose: wp.array[wp.transform],
+    views_per_world: int,
+    object_body: wp.array[wp.int32],
+    object_center: wp.array[wp.vec3],
+    object_radius: wp.array[wp.float32],
+    prim_start: wp.array[wp.int32],
+    prim_pose: wp.array[wp.transform],
+    prim_radius: wp.array[wp.float32],
+    # output
+    occ_count: wp.array[wp.int32],
+    occ_list: wp.array2d[wp.int32],
+):
+    """Per view, the primitives that can hide the object: those whose bounding sphere meets the convex hull of the
+    camera centre and the object's bounding sphere (grown by 2 mm), i.e. the cone from the camera to that sphere up
+    to its far side. Any occluding hit lies on a segment from the camera to an object hit inside the sphere, so in
+    that hull; primitives outside it cannot change the fast path's image.
+
+    ``occ_list`` (V, K) gets the first K candidates; ``occ_count`` (V,) their number, K + 1 when they do not fit or
+    the camera is inside the grown sphere (then every primitive of the world is tested).
+    """
+    v = wp.tid()
+    world = v // views_per_world
+    cap = occ_list.shape[1]
+    cam = camera_pose[v]
+    o = wp.transform_get_translation(cam)
+    centre = wp.transform_point(body_q[object_body[world]], object_center[world])
+    margin = 1.0e-3
+    rs = object_radius[world] + 2.0 * margin
+    axis = centre - o
+    dist = wp.length(axis)
+    if dist <= rs + margin:
+        occ_count[v] = cap + 1
+        return
+    axis = axis / dist
+    sin_a = rs / dist
+    cos_a = wp.sqrt(1.0 - sin_a * sin_a)
+    n = int(0)  # noqa: UP018 (mutated in a loop: Warp needs a variable)
+    for p in range(prim_start[world], prim_start[world + 1]):
+        w = wp.transform_get_translation(prim_pose[p]) - o
+        rp = prim_radius[p] + margin
+        x = wp.dot(w, axis)
+        y = wp.length(w - x * axis)
+        # signed distance to the cone's side (1-Lipschitz), the apex side and the far side of the sphere
+        if y * cos_a - x * sin_a <= rp and x >= -rp and x <= dist + rs + rp:
+            if n < cap:
+                occ_list[v, n] = p
+            n += 1
+    if n > cap:
+        n = cap + 1
+    occ_count[v] = n
+
+
+@wp.kernel
 def render_full_kernel(
     camera_pose: wp.array[wp.transform],
     views_per_world: int,
@@ -506,12 +593,16 @@ def render_object_rows_kernel(
     prim_type: wp.array[wp.int32],
     prim_size: wp.array[wp.vec3],
     prim_radius: wp.array[wp.float32],
+    occ_count: wp.array[wp.int32],
+    occ_list: wp.array2d[wp.int32],
     ground_plane: int,
     terrain: wp.array3d[wp.float32],
     terrain_half: wp.vec3,
     body_q: wp.array[wp.transform],
     object_body: wp.array[wp.int32],
     object_mesh: wp.array[wp.uint64],
+    object_center: wp.array[wp.vec3],
+    object_radius: wp.array[wp.float32],
     counter: wp.array[wp.int32],
     ring_slots: int,
     # output
@@ -521,8 +612,12 @@ def render_object_rows_kernel(
     """Fast path, one thread per (view, row): object mask and masked normalized depth of the current frame into the
     ring slot ``counter % ring_slots``.
 
-    Rays are cast only inside the view's rectangle: the object first, then, for a hit, every occluder up to the
-    object's distance. Pixels of the slot's previous rectangle outside the new one are cleared. ``ring`` has shape
+    Rays are cast only inside the view's rectangle, and only those that reach the object's bounding sphere (grown
+    by 0.1 mm) query the object's mesh. Per ray, the nearest of the view's candidate occluders
+    (:func:`cull_occluders_kernel`) and the ground plane comes first: one nearer than the sphere's entry hides the
+    object whatever its mesh gives, and the mesh is not queried; otherwise the object's hit is visible when no
+    occluder or terrain lies before it (the same decision as :func:`render_full_kernel`). Pixels of the slot's
+    previous rectangle outside the new one are cleared. ``ring`` has shape
     (slots * V * 2, H, W), image ``(slot * V + v) * 2 + k`` with k = 0 mask, 1 depth; ``ring_rect`` (slots * V,)
     is read here and updated by :func:`commit_ring_rect_kernel`.
     """
@@ -541,29 +636,39 @@ def render_object_rows_kernel(
     tan = view_tan[v]
     mesh = object_mesh[world]
     pose = body_q[object_body[world]]
+    centre = wp.transform_point(pose, object_center[world])
+    reach = object_radius[world] + 1.0e-4
     for x in range(x0, x1):
         m = 0.0
         dn = 0.0
         if _in_rect(rect, x, y):
             o, d, zf = _pixel_ray(cam, x, y, width, height, tan)
-            t = _ray_object(o, d, max_t, mesh, pose)
-            if t > 0.0:
-                if not _ray_occluded(
+            oc = centre - o
+            b = wp.dot(oc, d)
+            perp_sq = wp.length_sq(oc - b * d)
+            if perp_sq <= reach * reach and b > -reach:
+                # lower bound of any object hit along this ray: the sphere's entry less 1 mm (rounding)
+                t_enter = b - wp.sqrt(wp.max(reach * reach - perp_sq, 0.0)) - 1.0e-3
+                t_occ = _nearest_occluder(
                     o,
                     d,
-                    t,
+                    v,
                     world,
+                    occ_count,
+                    occ_list,
                     prim_start,
                     prim_pose,
                     prim_type,
                     prim_size,
                     prim_radius,
                     ground_plane,
-                    terrain,
-                    terrain_half,
-                ):
-                    m = 1.0
-                    dn = _normalized_depth(t * zf, near_cut, far_clip)
+                )
+                if t_occ >= t_enter:
+                    t = _ray_object(o, d, max_t, mesh, pose)
+                    if t > 0.0 and t_occ >= t:
+                        if not _terrain_occludes(o, d, t, world, terrain, terrain_half):
+                            m = 1.0
+                            dn = _normalized_depth(t * zf, near_cut, far_clip)
         ring[2 * img, y, x] = m
         ring[2 * img + 1, y, x] = dn
 

@@ -2,7 +2,8 @@
 
 * an independent reference: a float64 numpy ray caster (brute-force Moller-Trumbore over triangles: the object's
   real YCB render mesh, a box, tessellated sphere and capsule, the terrain grid) on a small synthetic scene;
-* the fast path (object rays only) equals the full-frame render pixel for pixel on the policy image;
+* the fast path (object rays only, culled occluders) equals the full-frame render pixel for pixel on the policy
+  image, also in the near scene with the gripper in front of the object and with an overflowing occluder list;
 * the ring buffer returns the frames from 4, 5 and 6 updates earlier; reset fills the history; capture replays;
 * golden images of a World (`DQWARP_UPDATE_GOLDENS=1` regenerates them and writes PNG previews);
 * camera mounts follow the bodies; the CLI writes cameras.json and simulates the platform levels.
@@ -416,6 +417,59 @@ def test_world_fast_equals_full_and_golden(world, tmp_path):
     np.testing.assert_array_equal(np.load(tmp_path / e["mask"]), (label[0, 1] == rd.CLASS_OBJECT).astype(np.uint8))
     np.testing.assert_allclose(np.load(tmp_path / e["depth"]), depth[0, 1])
     assert abs(np.linalg.norm(e["quaternion_wxyz"]) - 1.0) < 1e-5
+
+
+def _place_object_behind_jaw(world, renderer: rd.DepthMaskRenderer) -> None:
+    """World 0: the object 0.08 m beyond the gripper pixel nearest the wrist image's centre, on that pixel's ray
+    (call after ``render_full``), so that the jaw hides part of it."""
+    import torch
+
+    label = renderer.label.numpy()[0, 1]
+    ys, xs = np.nonzero(label == rd.CLASS_ROBOT)
+    i = np.argmin((xs - W / 2) ** 2 + (ys - H / 2) ** 2)
+    x, y = int(xs[i]), int(ys[i])
+    tan_x, tan_y = renderer.scene.view_tan.numpy()[1]
+    ray = np.array([((x + 0.5) / W - 0.5) * 2 * tan_x, -((y + 0.5) / H - 0.5) * 2 * tan_y, -1.0])  # depth 1
+    pose = renderer.camera_pose.numpy()[0, 1]
+    target = pose[:3] + _quat_matrix(pose[3:]) @ (ray * (renderer.depth.numpy()[0, 1, y, x] + 0.08))
+    world.body_q[0, world.object_body, :3] = torch.tensor(target, dtype=torch.float32)
+    world.body_q[0, world.object_body, 3:] = torch.tensor([0.0, 0.0, 0.0, 1.0])
+
+
+def test_world_culled_fast_path_equals_full_frame_near(world):
+    """Near scene with the gripper in front of the object in the wrist view: the fast path with its per-view culled
+    occluder list, and with an overflowing list (every primitive tested), equals the full frame pixel for pixel."""
+    import dataclasses
+
+    saved = world.body_q.clone()
+    try:
+        _place_objects_near_gripper(world)
+        r = rd.DepthMaskRenderer(world, rd.make_depth_mask_cfg(delay_frames=0))
+        r.render_full()
+        _place_object_behind_jaw(world, r)
+        r.update()
+        r.render_full()
+        np.testing.assert_array_equal(_newest(r), r.frame.numpy())
+        label = r.label.numpy()
+        per_world = int(r.scene.prim_start.numpy()[1])
+        count = r._occ_count.numpy()
+        wrist = 1  # view 1 of world 0
+        assert 0 < count[wrist] <= rd.OCCLUDER_LIST_MAX, "the wrist view's candidates fit the list"
+        assert count[wrist] < per_world, "culling leaves primitives out"
+        assert (label[0, 1] == rd.CLASS_OBJECT).sum() > 50
+        # the arm really hides part of the object: the object alone shows more pixels in the wrist view
+        alone = rd.DepthMaskRenderer(dataclasses.replace(r.scene, prim_start=wp.zeros_like(r.scene.prim_start)))
+        alone.render_full()
+        hidden = (alone.label.numpy()[0, 1] == rd.CLASS_OBJECT) & (label[0, 1] == rd.CLASS_ROBOT)
+        assert hidden.sum() > 10, "the gripper should occlude the object in the wrist view"
+        # an overflowing list (capacity 1) falls back to every primitive of the world: same image
+        r1 = rd.DepthMaskRenderer(world, rd.make_depth_mask_cfg(delay_frames=0))
+        r1._occ_list = wp.zeros((r1._occ_list.shape[0], 1), dtype=wp.int32)
+        r1.update()
+        assert r1._occ_count.numpy()[wrist] == 2
+        np.testing.assert_array_equal(r1.images.numpy(), r.images.numpy())
+    finally:
+        world.body_q.copy_(saved)
 
 
 def test_cli_rejects_unknown_levels(tmp_path, capsys):

@@ -3,7 +3,7 @@
 Same scene, same run: N worlds (robot, platform, object on flat ground, after a few control steps), two 96 x 54
 cameras per world. Methods:
 
-* ``ours_fast``: :meth:`DepthMaskRenderer.update`, the policy path (object rays only, occluders tested), including
+* ``ours_fast``: :meth:`DepthMaskRenderer.update`, the policy path (object rays only, culled occluders), including
   the ring buffer and the 12-channel stack; object geometry ``collision`` (identical images) and ``visual``;
 * ``ours_full``: :meth:`DepthMaskRenderer.render_full`, every pixel (collision geometry);
 * ``newton_sensor_camera``: ``newton.sensors.SensorCamera`` full frame, forward depth + shape index, with
@@ -36,13 +36,24 @@ import warp as wp
 REPO = Path(__file__).resolve().parents[1]
 
 
+_CPU_TIMES: list[float] = []
+"""Process CPU seconds per frame of each :func:`_timeit` call, in call order (read by :func:`bench`)."""
+
+
 def _timeit(fn, frames: int) -> float:
+    """Wall seconds per frame (after one warm-up frame); the process CPU seconds per frame go to ``_CPU_TIMES``.
+
+    Warp's CPU kernels run on the calling thread, so CPU time is the compute time without the time the process
+    waits for a core on a loaded machine (open3d casts on several threads: its CPU time sums them).
+    """
     fn()
     wp.synchronize()
     t0 = time.perf_counter()
+    c0 = time.process_time()
     for _ in range(frames):
         fn()
     wp.synchronize()
+    _CPU_TIMES.append((time.process_time() - c0) / frames)
     return (time.perf_counter() - t0) / frames
 
 
@@ -183,13 +194,19 @@ def bench(num_worlds: int, frames: int, placement: str, with_open3d: bool) -> di
         ours[geometry] = r
         out[f"ours_fast_{geometry}"] = {
             "ms_per_frame": t * 1e3,
+            "cpu_ms_per_frame": _CPU_TIMES[-1] * 1e3,
             "rays_cast": cast,
             "mrays_per_s_cast": cast / t / 1e6,
             "full_frame_equivalent_mrays_per_s": full_rays / t / 1e6,
         }
     r = ours["collision"]
     t = _timeit(r.render_full, frames)
-    out["ours_full"] = {"ms_per_frame": t * 1e3, "mrays_per_s": full_rays / t / 1e6, "rays": full_rays}
+    out["ours_full"] = {
+        "ms_per_frame": t * 1e3,
+        "cpu_ms_per_frame": _CPU_TIMES[-1] * 1e3,
+        "mrays_per_s": full_rays / t / 1e6,
+        "rays": full_rays,
+    }
 
     # Newton SensorCamera on the same model: robot shapes are authored invisible (collision guides): show them
     flags = model.shape_flags.numpy()
@@ -216,7 +233,12 @@ def bench(num_worlds: int, frames: int, placement: str, with_open3d: bool) -> di
         )
 
     t = _timeit(newton_frame, frames)
-    out["newton_sensor_camera"] = {"ms_per_frame": t * 1e3, "mrays_per_s": full_rays / t / 1e6, "rays": full_rays}
+    out["newton_sensor_camera"] = {
+        "ms_per_frame": t * 1e3,
+        "cpu_ms_per_frame": _CPU_TIMES[-1] * 1e3,
+        "mrays_per_s": full_rays / t / 1e6,
+        "rays": full_rays,
+    }
     model.shape_flags.assign(flags)
     # identical images? ours full frame (collision geometry) against SensorCamera
     newton_frame()
@@ -244,6 +266,10 @@ def bench(num_worlds: int, frames: int, placement: str, with_open3d: bool) -> di
     base = out["newton_sensor_camera"]["ms_per_frame"]
     out["speedup_vs_newton"] = {
         k: base / out[k]["ms_per_frame"] for k in ("ours_fast_collision", "ours_fast_visual", "ours_full")
+    }
+    base_cpu = out["newton_sensor_camera"]["cpu_ms_per_frame"]
+    out["cpu_time_speedup_vs_newton"] = {
+        k: base_cpu / out[k]["cpu_ms_per_frame"] for k in ("ours_fast_collision", "ours_fast_visual", "ours_full")
     }
     if with_open3d:
         out.update(_open3d_methods(world, r, _scene_triangles(world, r.scene), frames))
@@ -289,7 +315,8 @@ def main(argv: list[str] | None = None) -> int:
         "command": "nice -n 15 python tools/bench_render.py " + " ".join(argv if argv is not None else sys.argv[1:]),
         "commit": commit.strip(),
         "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPUs (shared with a "
-        "training run: absolute times are low, ratios from one run hold)",
+        "training run: absolute times are low; ratios are from one run, but wall times swing with its load, see the "
+        "CPU-time table)",
         "warp": wp.config.version,
         "open3d": o3d_note,
         "frames": args.frames,
@@ -348,7 +375,28 @@ def _markdown(doc: dict) -> str:
         "",
         "Speed-ups in brackets are against Newton's SensorCamera in the same run. `ours fast` is the whole policy",
         "update (poses, projection, casting, ring buffer, 12-channel stack); its image equals the full-frame render",
-        "on the policy channels (`fast_equals_full_policy_image` in the JSON).",
+        "on the policy channels (`fast_equals_full_policy_image` in the JSON). Per view and frame it culls the",
+        "robot and platform primitives to those that can lie between the camera and the object's bounding sphere, and",
+        "only rays that reach that sphere query the object's mesh (most of the `near` cost: about 300 ns per mesh",
+        "query on this CPU).",
+        "",
+        "Wall times on the shared machine swing with the training run's load between methods; process CPU time",
+        "(Warp's CPU kernels run on the calling thread) leaves out the waits for a core. Same run, CPU time per frame",
+        "and speed-up against Newton's SensorCamera:",
+        "",
+        "| N | placement | Newton SensorCamera | ours fast (collision) | ours fast (visual) | ours full |",
+        "|---|---|---|---|---|---|",
+    ]
+    for r in doc["results"]:
+        c = r["cpu_time_speedup_vs_newton"]
+        cells = " | ".join(
+            f"{r[k]['cpu_ms_per_frame']:.1f} ms ({c[k]:.2f}x)"
+            for k in ("ours_fast_collision", "ours_fast_visual", "ours_full")
+        )
+        lines.append(
+            f"| {r['worlds']} | {r['placement']} | {r['newton_sensor_camera']['cpu_ms_per_frame']:.1f} ms | {cells} |"
+        )
+    lines += [
         "",
     ]
     return "\n".join(lines)
