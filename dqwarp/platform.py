@@ -324,9 +324,7 @@ def measure_object_slide(
     world._simulate()  # warm-up with the hook, then record the control step (as the tasks do)
     traj.reset(mask)
     world.reset(mask)
-    with wp.ScopedCapture(device=world.device) as cap:
-        world._simulate()
-    world._graph = cap.graph
+    world.capture()
 
     control_dt = wcfg.dt * wcfg.substeps
     half_w = 0.5 * min(wcfg.platform_size[:2])

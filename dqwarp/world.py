@@ -377,12 +377,19 @@ class World:
         self._simulate()  # warm-up: compiles kernels and fills the solver's lazy buffers
         self.reset(self._all_mask)
         if cfg.capture:
-            with wp.ScopedCapture(device=self.device) as cap:
-                self._simulate()
-            self._graph = cap.graph
+            self.capture()
         self.step_count = 0
 
     # ------------------------------------------------------------------ stepping
+    def capture(self) -> None:
+        """Record the control step (every substep, the substep hook included) as the Warp graph that :meth:`step`
+        replays. Warm the step up first (one eager step compiles the kernels and fills the solver's lazy buffers).
+        An owner whose hook needs state built on the world constructs it with ``capture=False`` and calls this
+        when that state exists."""
+        with wp.ScopedCapture(device=self.device) as cap:
+            self._simulate()
+        self._graph = cap.graph
+
     def _simulate(self) -> None:
         kp, kd, kpa, kda = self.cfg.platform_gains
         g = 9.81

@@ -315,9 +315,7 @@ class LocomotionTask:
         ``capture=False`` and calls this when ready."""
         self.world._simulate()
         self._reset(self._all)
-        with wp.ScopedCapture(device=self.device_wp) as cap:
-            self.world._simulate()
-        self.world._graph = cap.graph
+        self.world.capture()
         self.compute_obs(self._all)
 
     @property
