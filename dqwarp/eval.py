@@ -209,6 +209,7 @@ def evaluate_bench(
     from tqdm import tqdm
 
     from dqwarp.metrics import EpisodeRecord
+    from dqwarp.objects import get_object
     from dqwarp.policies.scripted import ScriptedExpert
     from dqwarp.tasks.dqbench import EPISODE_FIELDS, BenchTask, make_bench_cfg
 
@@ -235,8 +236,6 @@ def evaluate_bench(
             )
             task = BenchTask(cfg)
             expert = ScriptedExpert(task.num_envs, task.num_grasps)
-            from dqwarp.objects import get_object
-
             cats = [get_object(o).category for o in task.object_ids]
             got = {lv: 0 for lv in levels}
             obs = task.get_observations()
