@@ -22,7 +22,8 @@ from dqwarp.kernels import dqbench as kb
 __all__ = ["ExpertConfig", "ScriptedExpert"]
 
 # column offsets of the "teacher" group (kernels/dqbench.py compute_bench_obs_kernel)
-_OBJ_P, _OBJ_V, _EE_P, _GOAL_P, _GOAL_R = slice(0, 3), slice(7, 10), slice(19, 22), slice(26, 29), slice(29, 32)
+_OBJ_P, _PLAT_P, _BASE_V, _EE_P, _EE_Q = slice(0, 3), slice(13, 16), slice(16, 19), slice(19, 22), slice(22, 26)
+_GOAL_P, _GOAL_R = slice(26, 29), slice(29, 32)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -36,18 +37,39 @@ class ExpertConfig:
     vx_gain: float = 1.2
     yaw_gain: float = 2.0
     lead_s: float = 0.3
-    """Lead the object by its velocity times this time [s] (the arm's tracking lag)."""
+    """Lead the object by the platform's velocity relative to the robot times this time [s] (the arm's tracking
+    lag). The platform's, not the object's: once the jaws touch the object, leading by its own velocity pushes it
+    further (positive feedback, measured: the EE overshot the grasp by 5 cm and knocked objects off)."""
+    hl_dt: float = 0.15
+    """High-level step [s] (7.5 low-level steps of 20 ms on average)."""
+    vel_smoothing: float = 0.5
+    """Weight of the newest finite difference in the platform velocity estimate (exponential average)."""
     pre_grasp: float = 0.10
     """Pre-grasp point this far [m] behind the grasp along its approach axis."""
     pre_tol: float = 0.04
-    grasp_tol: float = 0.025
+    grasp_tol: float = 0.02
     close_steps: int = 3
     lift_height: float = 0.2
     lift_rate: float = 0.03
-    min_approach_x: float = 0.2
-    """Only grasps whose approach axis points away from the robot (x component above this)."""
+    min_approach_x: float = -0.2
+    """Only grasps whose approach axis does not point back at the robot (x component above this; top-down grasps,
+    x about 0, are the natural ones for objects below the arm base)."""
     max_approach_z: float = 0.3
     """No grasps approaching from below (approach z above this)."""
+    wrist_reach: tuple[float, float] = (0.15, 0.6)
+    """Admissible distance [m] of the wrist centre (the grasp point minus ``wrist_to_ee`` along the approach) from
+    the shoulder joint: the Z1's upper arm is 0.35 m and its forearm 0.29 m long."""
+    wrist_to_ee: float = 0.235
+    """Distance [m] from the wrist joints to the EE point along the approach axis (link05 -> EE point)."""
+    shoulder_z: float = 0.1035
+    """Height [m] of the shoulder joint above the arm base (link00 -> link02)."""
+    orn_tol: float = 0.25
+    """Pre-grasp orientation tolerance [rad] (approach and closing axes): the jaws close in the grasp's plane."""
+    hover: float = 0.08
+    hover_radius: float = 0.12
+    """While farther than ``hover_radius`` [m] from the pre-grasp point, aim ``hover`` [m] above it."""
+    stall_steps: int = 8
+    """Go on to the next phase after this many steps within twice its tolerance (the IK's residual error)."""
 
 
 def _rpy_from_axes(ax: torch.Tensor, az: torch.Tensor) -> torch.Tensor:
@@ -58,6 +80,19 @@ def _rpy_from_axes(ax: torch.Tensor, az: torch.Tensor) -> torch.Tensor:
     r = torch.atan2(r21, r22)
     y = torch.atan2(r10, r00)
     return torch.stack([r, p, y], -1)
+
+
+def _quat_axes(q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """x and z axes (..., 3) of the rotation of quaternions ``q`` (..., 4: x, y, z, w)."""
+    x, y, z, w = q.unbind(-1)
+    ax = torch.stack([1 - 2 * (y * y + z * z), 2 * (x * y + w * z), 2 * (x * z - w * y)], -1)
+    az = torch.stack([2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)], -1)
+    return ax, az
+
+
+def _angle(u: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+    """Angle [rad] between unit vectors (..., 3)."""
+    return torch.arccos((u * v).sum(-1).clamp(-1.0, 1.0))
 
 
 def _wrap(a: torch.Tensor) -> torch.Tensor:
@@ -74,6 +109,9 @@ class ScriptedExpert:
         self.choice = torch.full((num_envs,), -1, dtype=torch.long)
         self.timer = torch.zeros(num_envs, dtype=torch.long)
         self.lift_z = torch.zeros(num_envs)
+        self.stall = torch.zeros(num_envs, dtype=torch.long)
+        self.plat_p = torch.full((num_envs, 3), float("nan"))
+        self.plat_v = torch.zeros(num_envs, 3)
 
     def reset(self, mask: torch.Tensor) -> None:
         """Forget the state of the worlds in ``mask`` (N,) bool (new episodes)."""
@@ -82,16 +120,29 @@ class ScriptedExpert:
         self.choice = torch.where(mask, -1, self.choice)
         self.timer = torch.where(mask, 0, self.timer)
         self.lift_z = torch.where(mask, 0.0, self.lift_z)
+        self.stall = torch.where(mask, 0, self.stall)
+        self.plat_p = torch.where(mask[:, None], float("nan"), self.plat_p)
+        self.plat_v = torch.where(mask[:, None], 0.0, self.plat_v)
 
-    def _pick(self, grasps: torch.Tensor, ee_p: torch.Tensor, ee_x: torch.Tensor) -> torch.Tensor:
-        """Index of the best admissible grasp per world, -1 when none: approach from the robot's side and not from
-        below, then the least turn of the EE's approach axis and the shortest reach."""
+    def _pick(self, grasps: torch.Tensor, ee_x: torch.Tensor, ee_z: torch.Tensor) -> torch.Tensor:
+        """Index of the best admissible grasp per world, -1 when none.
+
+        Admissible: valid, approaching from the robot's side or from above (not from below), with the wrist centre
+        within the arm's reach of the shoulder and in front of the arm base. Best: the approach axis closest to the
+        direction from the shoulder to the grasp (the least wrist contortion), then the least turn of the EE (its
+        approach and closing axes; the bank holds both jaw assignments of each contact pair).
+        """
         c = self.cfg
-        ax, valid = grasps[..., 3:6], grasps[..., 9] > 0.5
+        p, ax, valid = grasps[..., 0:3], grasps[..., 3:6], grasps[..., 9] > 0.5
+        shoulder = torch.tensor([0.0, 0.0, c.shoulder_z])
+        wrist = p - c.wrist_to_ee * ax
+        r = (wrist - shoulder).norm(dim=-1)
         ok = valid & (ax[..., 0] > c.min_approach_x) & (ax[..., 2] < c.max_approach_z)
-        turn = (ax * ee_x[:, None]).sum(-1)
-        reach = (grasps[..., 0:3] - ee_p[:, None]).norm(dim=-1)
-        key = torch.where(ok, turn - 2.0 * reach, torch.full_like(turn, -1e9))
+        ok &= (r > c.wrist_reach[0]) & (r < c.wrist_reach[1]) & (wrist[..., 0] > 0.05)
+        to_grasp = torch.nn.functional.normalize(p - shoulder, dim=-1)
+        az = grasps[..., 6:9]
+        key = (ax * to_grasp).sum(-1) + 0.5 * (ax * ee_x[:, None]).sum(-1) + 0.5 * (az * ee_z[:, None]).sum(-1)
+        key = torch.where(ok, key, torch.full_like(key, -1e9))
         best = key.argmax(1)
         return torch.where(ok.any(1), best, torch.full_like(best, -1))
 
@@ -100,41 +151,58 @@ class ScriptedExpert:
         t = obs["teacher"]
         n = t.shape[0]
         g = obs["grasps"].view(n, self.num_grasps, kb.GRASP_FEATURES)
-        obj_p, obj_v, ee_p = t[:, _OBJ_P], t[:, _OBJ_V], t[:, _EE_P]
+        obj_p, ee_p = t[:, _OBJ_P], t[:, _EE_P]
+        # platform velocity relative to the robot (robot frame), from its position's finite difference
+        pp = t[:, _PLAT_P]
+        dv = torch.nan_to_num((pp - self.plat_p) / c.hl_dt)
+        self.plat_v = (1.0 - c.vel_smoothing) * self.plat_v + c.vel_smoothing * dv
+        self.plat_p = pp.clone()
         goal_p, goal_r = t[:, _GOAL_P], t[:, _GOAL_R]
         act = torch.zeros(n, kb.N_HL_ACTIONS)
-        # base: stand off in front of the object, facing it, matching its velocity
+        # base: stand off in front of the object, facing it, matching the platform's velocity
         bearing = torch.atan2(obj_p[:, 1], obj_p[:, 0])
-        act[:, 7] = c.vx_gain * (obj_p[:, 0] - c.stand_off) + obj_v[:, 0]
+        act[:, 7] = c.vx_gain * (obj_p[:, 0] - c.stand_off) + self.plat_v[:, 0] + t[:, _BASE_V][:, 0]
         act[:, 8] = c.yaw_gain * bearing
         dist = obj_p[:, :2].norm(dim=1)
+        ee_x, ee_z = _quat_axes(t[:, _EE_Q])
         # grasp choice, kept for the episode once made
         need = (self.choice < 0) & (dist < c.reach_start)
         if need.any():
-            qe = t[:, 22:26]  # EE quaternion (x, y, z, w), robot frame: its x axis
-            x, y, z, w = qe.unbind(1)
-            ee_x = torch.stack([1 - 2 * (y * y + z * z), 2 * (x * y + w * z), 2 * (x * z - w * y)], 1)
-            self.choice = torch.where(need, self._pick(g, ee_p, ee_x), self.choice)
+            self.choice = torch.where(need, self._pick(g, ee_x, ee_z), self.choice)
         has = self.choice >= 0
         self.phase = torch.where((self.phase == 0) & has, torch.ones_like(self.phase), self.phase)
         idx = self.choice.clamp(min=0)
         sel = g[torch.arange(n), idx]
         ax, az = sel[:, 3:6], sel[:, 6:9]
-        target = sel[:, 0:3] + obj_v * c.lead_s
+        target = sel[:, 0:3] + self.plat_v * c.lead_s
         pre = target - c.pre_grasp * ax
         rpy = _rpy_from_axes(ax, az)
         err_pre = (ee_p - pre).norm(dim=1)
         err_t = (ee_p - target).norm(dim=1)
+        # orientation error [rad]: the larger of the approach and closing axes' misalignments
+        orn = torch.maximum(_angle(ax, ee_x), _angle(az, ee_z))
         ph = self.phase
-        ph = torch.where((ph == 1) & (err_pre < c.pre_tol), torch.full_like(ph, 2), ph)
-        ph = torch.where((ph == 2) & (err_t < c.grasp_tol), torch.full_like(ph, 3), ph)
+        # a phase ends on its tolerances (pre-grasp: position and orientation; grasp: position); the pre-grasp
+        # also after ``stall_steps`` within twice them (the IK's residual error)
+        err = torch.where(ph == 1, err_pre, err_t)
+        tol = torch.where(ph == 1, c.pre_tol, c.grasp_tol)
+        orn_ok = (ph != 1) | (orn < c.orn_tol)
+        near = (ph == 1) & (err < 2.0 * tol) & (orn < 2.0 * c.orn_tol)
+        self.stall = torch.where(near, self.stall + 1, torch.zeros_like(self.stall))
+        advance = ((ph == 1) | (ph == 2)) & (((err < tol) & orn_ok) | (self.stall >= c.stall_steps))
+        ph = torch.where(advance, ph + 1, ph)
+        self.stall = torch.where(advance, 0, self.stall)
+        # on the way to the pre-grasp, pass above it (the arm must not sweep the object off the platform)
+        up = torch.tensor([0.0, 0.0, c.hover])
+        pre_goal = torch.where((err_pre > c.hover_radius)[:, None], pre + up, pre)
         self.timer = torch.where(ph == 3, self.timer + 1, torch.zeros_like(self.timer))
         ph = torch.where((ph == 3) & (self.timer > c.close_steps), torch.full_like(ph, 4), ph)
         self.phase = ph
         self.lift_z = torch.where(ph == 4, (self.lift_z + c.lift_rate).clamp(max=c.lift_height), self.lift_z)
-        want = torch.where((ph == 1)[:, None], pre, target)
+        want = torch.where((ph == 1)[:, None], pre_goal, target)
         lift_goal = goal_p + torch.stack([torch.zeros(n), torch.zeros(n), torch.full((n,), c.lift_rate)], 1)
-        want = torch.where((ph >= 3)[:, None], torch.where((ph == 4)[:, None], lift_goal, goal_p), want)
+        # closing keeps tracking the grasp point (the trunk sways); lifting raises the goal
+        want = torch.where((ph == 4)[:, None], lift_goal, want)
         dp = torch.where((ph >= 1)[:, None], want - goal_p, torch.zeros_like(goal_p))
         act[:, 0:3] = dp
         dr = torch.where((ph >= 1)[:, None], _wrap(rpy - goal_r), torch.zeros_like(goal_r))

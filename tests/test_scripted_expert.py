@@ -1,0 +1,135 @@
+"""Scripted expert: grasp admissibility and choice, phase gating on position and orientation (synthetic obs)."""
+
+import math
+
+import torch
+from tensordict import TensorDict
+
+from dqwarp.kernels import dqbench as kb
+from dqwarp.policies.scripted import ExpertConfig, ScriptedExpert, _quat_axes, _rpy_from_axes
+
+
+def _grasp(p, ax, az, valid=1.0):
+    return list(p) + list(ax) + list(az) + [valid]
+
+
+def _obs(grasps, obj_p=(0.45, 0.0, -0.2), ee_p=(0.46, 0.0, 0.25), ee_q=(0.0, 0.0, 0.0, 1.0), plat_p=None):
+    n = len(grasps)
+    t = torch.zeros(n, kb.TEACHER_DIM)
+    t[:, 0:3] = torch.tensor(obj_p)
+    t[:, 13:16] = torch.tensor(plat_p if plat_p is not None else (obj_p[0], obj_p[1], obj_p[2] - 0.06))
+    t[:, 19:22] = torch.tensor(ee_p)
+    t[:, 22:26] = torch.tensor(ee_q)
+    t[:, 26:29] = torch.tensor(ee_p)
+    g = torch.tensor(grasps, dtype=torch.float32).view(n, -1)
+    return TensorDict({"teacher": t, "grasps": g}, batch_size=[n])
+
+
+DOWN, FWD, BACK, UP = (0.0, 0.0, -1.0), (1.0, 0.0, 0.0), (-1.0, 0.0, 0.0), (0.0, 0.0, 1.0)
+Y, Z = (0.0, 1.0, 0.0), (0.0, 0.0, 1.0)
+
+
+def test_pick_rejects_from_below_backward_unreachable_and_invalid():
+    ex = ScriptedExpert(1, 5)
+    p = (0.45, 0.0, -0.2)
+    grasps = [
+        _grasp(p, UP, Y),  # from below
+        _grasp(p, BACK, Y),  # pointing back at the robot
+        _grasp((1.3, 0.0, -0.2), FWD, Y),  # wrist beyond the arm's reach
+        _grasp(p, DOWN, Y, valid=0.0),  # padding
+        _grasp(p, DOWN, Y),  # top-down: the only admissible one
+    ]
+    obs = _obs([grasps])
+    g = obs["grasps"].view(1, 5, kb.GRASP_FEATURES)
+    ee_x, ee_z = _quat_axes(obs["teacher"][:, 22:26])
+    assert ex._pick(g, ee_x, ee_z).tolist() == [4]
+    # nothing admissible -> -1
+    assert ex._pick(g[:, :4], ee_x, ee_z).tolist() == [-1]
+
+
+def test_pick_prefers_the_closing_axis_of_the_current_ee():
+    """Both jaw assignments of a pair: the one needing no roll of the wrist wins."""
+    ex = ScriptedExpert(1, 2)
+    p = (0.45, 0.0, -0.2)
+    obs = _obs([[_grasp(p, DOWN, (0.0, -1.0, 0.0)), _grasp(p, DOWN, Y)]])
+    g = obs["grasps"].view(1, 2, kb.GRASP_FEATURES)
+    ee_x, ee_z = _quat_axes(torch.tensor([[0.0, 0.0, 0.0, 1.0]]))
+    ee_z = torch.tensor([[0.0, 1.0, 0.0]])
+    assert ex._pick(g, ee_x, ee_z).tolist() == [1]
+
+
+def test_rpy_from_axes_round_trip():
+    ax = torch.nn.functional.normalize(torch.tensor([[0.3, -0.2, -0.9]]), dim=-1)
+    az = torch.nn.functional.normalize(torch.cross(ax, torch.tensor([[0.0, 1.0, 0.0]]), dim=-1), dim=-1)
+    r, p, y = _rpy_from_axes(ax, az)[0].tolist()
+    cr, sr, cp, sp, cy, sy = math.cos(r), math.sin(r), math.cos(p), math.sin(p), math.cos(y), math.sin(y)
+    rx = torch.tensor([cy * cp, sy * cp, -sp])
+    rz = torch.tensor([cy * sp * cr + sy * sr, sy * sp * cr - cy * sr, cp * cr])
+    assert torch.allclose(rx, ax[0], atol=1e-5) and torch.allclose(rz, az[0], atol=1e-5)
+
+
+def _ee_quat_for(ax, az):
+    """Quaternion (x, y, z, w) of the frame with x axis ``ax`` and z axis ``az``."""
+    ax, az = torch.tensor(ax), torch.tensor(az)
+    ay = torch.cross(az, ax, dim=0)
+    m = torch.stack([ax, ay, az], 1)
+    w = math.sqrt(max(1e-12, 1.0 + m[0, 0] + m[1, 1] + m[2, 2])) / 2
+    return (
+        float((m[2, 1] - m[1, 2]) / (4 * w)),
+        float((m[0, 2] - m[2, 0]) / (4 * w)),
+        float((m[1, 0] - m[0, 1]) / (4 * w)),
+        w,
+    )
+
+
+def test_pre_grasp_waits_for_orientation_then_grasp_close_lift():
+    cfg = ExpertConfig(stall_steps=1000)
+    ex = ScriptedExpert(1, 1, cfg)
+    p = (0.45, 0.0, -0.2)
+    grasps = [[_grasp(p, DOWN, Y)]]
+    pre = (p[0], p[1], p[2] + cfg.pre_grasp)
+    # at the pre-grasp point but with the default (wrong) orientation: stays in the pre-grasp phase
+    for _ in range(3):
+        a = ex(_obs(grasps, ee_p=pre))
+        assert ex.phase.tolist() == [1]
+        assert a[0, 6] > 0  # gripper open
+        assert a[0, 3:6].abs().max() > 0  # turning toward the grasp orientation
+    q = _ee_quat_for(DOWN, Y)
+    ex(_obs(grasps, ee_p=pre, ee_q=q))
+    assert ex.phase.tolist() == [2]
+    a = ex(_obs(grasps, ee_p=pre, ee_q=q))
+    assert a[0, 2] < 0  # descending along the approach
+    ex(_obs(grasps, ee_p=p, ee_q=q))
+    assert ex.phase.tolist() == [3]
+    for _ in range(cfg.close_steps + 1):
+        a = ex(_obs(grasps, ee_p=p, ee_q=q))
+        assert a[0, 6] < 0  # closed
+    assert ex.phase.tolist() == [4]
+    a = ex(_obs(grasps, ee_p=p, ee_q=q))
+    assert a[0, 2] > 0 and a[0, 6] < 0  # lifting, still closed
+    ex.reset(torch.tensor([True]))
+    assert ex.phase.tolist() == [0] and ex.choice.tolist() == [-1]
+
+
+def test_far_from_the_pre_grasp_the_goal_passes_above_it():
+    cfg = ExpertConfig()
+    ex = ScriptedExpert(1, 1, cfg)
+    p = (0.45, 0.0, -0.2)
+    a = ex(_obs([[_grasp(p, FWD, Z)]], ee_p=(0.2, 0.0, 0.3)))
+    pre = torch.tensor(p) - cfg.pre_grasp * torch.tensor(FWD)
+    goal = torch.tensor((0.2, 0.0, 0.3)) + a[0, 0:3]
+    assert torch.allclose(goal, pre + torch.tensor([0.0, 0.0, cfg.hover]), atol=1e-5)
+
+
+def test_lead_uses_the_platform_velocity_not_the_object():
+    cfg = ExpertConfig()
+    ex = ScriptedExpert(1, 1, cfg)
+    p = (0.45, 0.0, -0.2)
+    g = [[_grasp(p, DOWN, Y)]]
+    pre = (p[0], p[1], p[2] + cfg.pre_grasp)
+    ex(_obs(g, ee_p=pre, plat_p=(0.45, 0.0, -0.26)))
+    o = _obs(g, ee_p=pre, plat_p=(0.45 + 0.03, 0.0, -0.26))
+    o["teacher"][:, 7:10] = torch.tensor([5.0, 5.0, 5.0])  # object pushed: must not matter
+    ex(o)
+    expect = cfg.vel_smoothing * 0.03 / cfg.hl_dt
+    assert abs(float(ex.plat_v[0, 0]) - expect) < 1e-5 and float(ex.plat_v[0, 1].abs()) < 1e-6
