@@ -189,6 +189,8 @@ def evaluate_bench(
     seeds: tuple[int, ...] = (0,),
     num_envs: int = 32,
     llp_checkpoint: Path | None = None,
+    platform_distance: float = 2.0,
+    terrain: str = "rough",
     progress: bool = True,
 ):
     """Run DQ-Bench episodes and return their records (:class:`dqwarp.metrics.EpisodeRecord`).
@@ -204,6 +206,9 @@ def evaluate_bench(
         episodes: Episodes per (level, split, seed).
         seeds: Seeds; metrics are averaged over them.
         num_envs: Parallel worlds per task (at least the number of levels).
+        platform_distance: Platform start ahead of the robot [m] (the benchmark's 2 m; a closer start isolates
+            grasping from walking, a diagnostic, not the benchmark).
+        terrain: ``"rough"`` (the benchmark's, 0-0.1 m) or ``"flat"`` (diagnostic).
     """
     import torch
     from tqdm import tqdm
@@ -211,7 +216,8 @@ def evaluate_bench(
     from dqwarp.metrics import EpisodeRecord
     from dqwarp.objects import get_object
     from dqwarp.policies.scripted import ScriptedExpert
-    from dqwarp.tasks.dqbench import EPISODE_FIELDS, BenchTask, make_bench_cfg
+    from dqwarp.tasks.dqbench import EPISODE_FIELDS, BenchConfig, BenchTask, make_bench_cfg
+    from dqwarp.terrain import make_terrain_cfg
 
     if policy != "scripted":
         raise SystemExit(
@@ -220,6 +226,9 @@ def evaluate_bench(
         )
     if episodes < 1 or num_envs < len(levels):
         raise SystemExit("--episodes must be >= 1 and --num-envs at least the number of levels")
+    if platform_distance < 0.5:
+        raise SystemExit(f"--platform-distance must be >= 0.5 m (the robot's half length), got {platform_distance}")
+    low = dataclasses.replace(BenchConfig().low, terrain=make_terrain_cfg(mode=terrain))
     splits = ("seen", "unseen") if objects == "all" else (objects,)
     col = {name: i for i, name in enumerate(EPISODE_FIELDS)}
     records = []
@@ -233,6 +242,8 @@ def evaluate_bench(
                 levels=tuple(levels),
                 objects=split,
                 llp_checkpoint=str(llp_checkpoint) if llp_checkpoint else None,
+                platform_distance=platform_distance,
+                low=low,
             )
             task = BenchTask(cfg)
             expert = ScriptedExpert(task.num_envs, task.num_grasps)
@@ -299,6 +310,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seeds", type=int, nargs="+", default=[0], help="bench: seeds (mean and std over them)")
     ap.add_argument("--out", type=Path, default=None, help="bench: output folder for results.{json,md,csv} and plots")
     ap.add_argument("--terrain", choices=("flat", "rough"), default="rough", help="terrain")
+    ap.add_argument(
+        "--platform-distance",
+        type=float,
+        default=2.0,
+        help="bench: platform start ahead of the robot [m]; the benchmark's 2, closer isolates grasping (diagnostic)",
+    )
     ap.add_argument("--json", type=Path, default=None, help="write the report here")
     ap.add_argument("--no-progress", action="store_true", help="no progress bar")
     args = ap.parse_args(argv)
@@ -343,6 +360,8 @@ def _main_bench(args) -> int:
         seeds=tuple(args.seeds),
         num_envs=args.num_envs or 32,
         llp_checkpoint=args.checkpoint,
+        platform_distance=args.platform_distance,
+        terrain=args.terrain,
         progress=not args.no_progress,
     )
     summary = summarize(records)
@@ -352,6 +371,8 @@ def _main_bench(args) -> int:
         "commit": commit.stdout.strip() or "unknown",
         "policy": args.policy,
         "llp_checkpoint": str(args.checkpoint or DEFAULT_LLP_CHECKPOINT),
+        "platform_distance_m": args.platform_distance,
+        "terrain": args.terrain,
         "wall_s": round(time.time() - t0, 1),
         "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
     }

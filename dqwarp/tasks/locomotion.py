@@ -70,12 +70,14 @@ class LocomotionConfig:
     action_scale: tuple[float, float, float] = (0.4, 0.45, 0.45)
     """Scale of the (hip, thigh, calf) actions [rad]."""
     action_clip: float = 10.0
-    leg_kp: float | None = 200.0
-    """Leg PD stiffness [N m/rad]; None: the robot spec's 80 (the original's). With 80 (damping 2) the robot, spawned
-    in its default stance at zero action, sinks to the termination height within 1 s on flat ground even without
-    domain randomisation; at 200/5 it stands. A/B of 75 PPO iterations (64 worlds, flat): mean episode length 50
-    (80/2) against 105 (200/5) steps (docs/llp_rewards.md)."""
-    leg_kd: float | None = 5.0
+    leg_kp: float | None = 300.0
+    """Leg PD stiffness [N m/rad]; None: the robot spec's 80 (the original's). Zero action in the default stance on
+    flat ground: at 80/2 the robot sinks to the termination height within 1 s even without domain randomisation; at
+    200/5 it stands without randomisation (trunk 0.385 m, 16 cm below the 0.55 m target) but with the added base mass
+    or the COM offset 30 of 32 worlds fall within 3 s; at 300/8 with all of it 2 of 32 (trunk 0.45 m). The same
+    policy (iteration 1225, trained at 200/5) fell 3 instead of 23 times standing and 25 instead of 64 times walking
+    at 0.5 m/s (32 worlds, 4 s, rough) at 300/8 (docs/llp_rewards.md)."""
+    leg_kd: float | None = 8.0
     """Leg PD damping [N m s/rad]; None: the robot spec's 2."""
     reward_terms: tuple[tuple[str, float], ...] = LOCO_REWARD_TERMS
     only_positive_rewards: bool = True
