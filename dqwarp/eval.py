@@ -39,14 +39,26 @@ def _sha256(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
-_PER_EVAL_FIELDS = ("num_envs", "device", "seed", "world_offset", "terrain", "push_interval_s", "terrain_curriculum")
+_PER_EVAL_FIELDS = (
+    "num_envs",
+    "device",
+    "seed",
+    "world_offset",
+    "terrain",
+    "push_interval_s",
+    "terrain_curriculum",
+    "vx_range",
+    "yaw_range",
+)
+"""Task fields set by the evaluation protocol, not taken from the checkpoint's training config (a run trained on a
+command curriculum, e.g. forward speeds only, is still evaluated over the issue's full command ranges)."""
 
 
 def trained_task_overrides(checkpoint: Path) -> dict:
     """Task fields a checkpoint was trained with (leg gains, action scale, ...), from the ``config.json`` beside it.
 
-    Fields that belong to the evaluation (worlds, seed, terrain, pushes, curriculum) are left out; a checkpoint
-    without a ``config.json`` gets the defaults.
+    Fields that belong to the evaluation (:data:`_PER_EVAL_FIELDS`: worlds, seed, terrain, pushes, curriculum,
+    command ranges) are left out; a checkpoint without a ``config.json`` gets the defaults.
     """
     from dqwarp.tasks.locomotion import LocomotionConfig
 

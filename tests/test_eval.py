@@ -73,3 +73,27 @@ def test_missing_checkpoint_is_named(tmp_path):
         timeout=600,
     )
     assert r.returncode != 0 and str(missing) in r.stderr
+
+
+def test_trained_overrides_keep_the_dynamics_not_the_protocol(tmp_path):
+    """A checkpoint's config.json sets the task's dynamics (gains, scales); the evaluation keeps its own worlds,
+    seed, terrain and command ranges (a forward-only command curriculum is still evaluated over [-0.8, 0.8])."""
+    from dqwarp.eval import trained_task_overrides
+
+    ckpt = tmp_path / "model_7.pt"
+    ckpt.write_bytes(b"")
+    cfg = {
+        "task": {
+            "leg_kp": 300.0,
+            "action_scale": [0.4, 0.45, 0.45],
+            "vx_range": [0.0, 0.8],
+            "num_envs": 999,
+            "seed": 5,
+            "not_a_field": 1,
+        }
+    }
+    (tmp_path / "config.json").write_text(json.dumps(cfg))
+    out = trained_task_overrides(ckpt)
+    assert out == {"leg_kp": 300.0, "action_scale": (0.4, 0.45, 0.45)}
+    (tmp_path / "config.json").unlink()
+    assert trained_task_overrides(ckpt) == {}
