@@ -72,6 +72,20 @@ def sphere_to_cart(s: wp.vec3) -> wp.vec3:
 
 
 @wp.func
+def is_walking(vx_cmd: float, yaw_cmd: float) -> bool:
+    """The walking flag of the commands: ``|vx| > 0.2`` [m/s] or ``|yaw rate| > 0.5`` [rad/s]; otherwise the gait
+    clock stands still and all feet are in stance."""
+    return wp.abs(vx_cmd) > 0.2 or wp.abs(yaw_cmd) > 0.5
+
+
+@wp.func
+def trot_offset(foot: int) -> float:
+    """Gait-clock phase offset of a foot (FR, FL, RR, RL): a trot, diagonal pairs (FR, RL) and (FL, RR) half a
+    period apart."""
+    return wp.where(foot == 1 or foot == 2, 0.5, 0.0)
+
+
+@wp.func
 def desired_contact(phase: float, duration: float, kappa: float) -> float:
     """Smoothed desired stance indicator in [0, 1] of a foot at gait ``phase`` in [0, 1) (stance first)."""
     p = phase - wp.floor(phase)
@@ -266,7 +280,7 @@ def update_commands_kernel(
         t = 0.0
         vx = wp.randf(state, vx_range[0], vx_range[1])
         yaw = wp.randf(state, yaw_range[0], yaw_range[1])
-        if wp.abs(vx) <= 0.2 and wp.abs(yaw) <= 0.5:
+        if not is_walking(vx, yaw):
             vx = 0.0
             yaw = 0.0
         commands[env_id, 0] = vx
@@ -378,7 +392,7 @@ def compute_locomotion_step_kernel(
     h = bp[2] - terrain_height(heights, env_id, half_x, half_y, bp[0], bp[1])
     vx_cmd = commands[env_id, 0]
     yaw_cmd = commands[env_id, 1]
-    walking = wp.abs(vx_cmd) > 0.2 or wp.abs(yaw_cmd) > 0.5
+    walking = is_walking(vx_cmd, yaw_cmd)
 
     phase = gait_phase[env_id]
     if walking:
@@ -388,19 +402,16 @@ def compute_locomotion_step_kernel(
         phase = 0.0
     gait_phase[env_id] = phase
 
-    # feet: FR, FL, RR, RL; trot = diagonal pairs (FR, RL) and (FL, RR) half a period apart
+    # feet: FR, FL, RR, RL
     b0 = env_id * bodies_per_world
     air_reward = 0.0
     swing = 0.0
     stance = 0.0
     n_coll = 0.0
     for f in range(4):
-        offset = 0.0
-        if f == 1 or f == 2:
-            offset = 0.5
         c_des = 1.0
         if walking:
-            c_des = desired_contact(phase + offset, gait_duration, gait_kappa)
+            c_des = desired_contact(phase + trot_offset(f), gait_duration, gait_kappa)
         cb = b0 + calf_bodies[f]
         xc = body_q[cb]
         pf = wp.transform_point(xc, wp.vec3(0.0, 0.0, -0.35))
@@ -605,12 +616,9 @@ def compute_locomotion_obs_kernel(
     for i in range(3):
         proprio[env_id, k + i] = g[i]
     k += 3
-    walking = wp.abs(commands[env_id, 0]) > 0.2 or wp.abs(commands[env_id, 1]) > 0.5
+    walking = is_walking(commands[env_id, 0], commands[env_id, 1])
     for f in range(4):
-        offset = 0.0
-        if f == 1 or f == 2:
-            offset = 0.5
-        proprio[env_id, k + f] = wp.sin(2.0 * wp.pi * (gait_phase[env_id] + offset))
+        proprio[env_id, k + f] = wp.sin(2.0 * wp.pi * (gait_phase[env_id] + trot_offset(f)))
     k += 4
     proprio[env_id, k] = wp.where(walking, 1.0, 0.0)
 

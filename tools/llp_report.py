@@ -32,6 +32,13 @@ def main() -> None:
     ap.add_argument("--episodes", type=int, default=256, help="evaluation episodes")
     ap.add_argument("--skip-eval", action="store_true", help="do not evaluate")
     ap.add_argument("--notes", default="", help="free text added to the report")
+    ap.add_argument(
+        "--env-steps",
+        type=int,
+        default=None,
+        help="total env-steps of a run resumed across folders with other world counts (default: iterations x "
+        "this folder's worlds x steps)",
+    )
     args = ap.parse_args()
 
     from dqwarp.train import _latest_checkpoint
@@ -52,20 +59,45 @@ def main() -> None:
     it = int(torch.load(ckpt, weights_only=False)["iter"])
     steps_per_it = cfg["train"]["num_steps_per_env"] * cfg["task"]["num_envs"]
     wall = s.get("Train/mean_reward/time", ([0], [0]))[0]
+    env_steps = f"{args.env_steps:,}" if args.env_steps else f"about {(it + 1) * steps_per_it:,}"
     eval_block = "not evaluated"
     if not args.skip_eval:
         r = subprocess.run(
-            [sys.executable, "-m", "dqwarp.eval", "--stage", "llp", "--checkpoint", str(out / "model.pt"),
-             "--episodes", str(args.episodes), "--json", str(out / "eval.json"), "--no-progress"],
-            cwd=REPO, capture_output=True, text=True,
+            [
+                sys.executable,
+                "-m",
+                "dqwarp.eval",
+                "--stage",
+                "llp",
+                "--checkpoint",
+                str(out / "model.pt"),
+                "--episodes",
+                str(args.episodes),
+                "--json",
+                str(out / "eval.json"),
+                "--no-progress",
+            ],
+            cwd=REPO,
+            capture_output=True,
+            text=True,
         )
         if r.returncode != 0:
             raise SystemExit(r.stdout[-3000:] + r.stderr[-3000:])
         ev = json.loads((out / "eval.json").read_text())
-        keys = ("vx_rms_error", "yaw_rate_rms_error", "ee_pos_error_median_stand", "ee_pos_error_median_walk",
-                "ee_orn_error_median", "ee_pos_error_median_all", "ee_reachable_fraction", "fall_rate", "episodes")
-        eval_block = "\n".join(f"| {k} | {ev[k]:.4g} |" if isinstance(ev[k], float) else f"| {k} | {ev[k]} |"
-                               for k in keys)
+        keys = (
+            "vx_rms_error",
+            "yaw_rate_rms_error",
+            "ee_pos_error_median_stand",
+            "ee_pos_error_median_walk",
+            "ee_orn_error_median",
+            "ee_pos_error_median_all",
+            "ee_reachable_fraction",
+            "fall_rate",
+            "episodes",
+        )
+        eval_block = "\n".join(
+            f"| {k} | {ev[k]:.4g} |" if isinstance(ev[k], float) else f"| {k} | {ev[k]} |" for k in keys
+        )
         eval_block = "| metric | value |\n|---|---|\n" + eval_block
     text = f"""# LLP checkpoint report
 
@@ -73,8 +105,8 @@ def main() -> None:
 * command: `{cfg.get("command", "?")}`
 * commit of the code at publication: `{_git("rev-parse", "--short", "HEAD")}`
 * machine: {platform.machine()}, {platform.processor() or "cpu"}, 2 cores, no GPU ({platform.platform()})
-* iterations logged in this run folder: {iters}; env-steps: about {(it + 1) * steps_per_it:,}
-  ({cfg["task"]["num_envs"]} worlds x {cfg["train"]["num_steps_per_env"]} steps per iteration)
+* iterations logged in this run folder: {iters}; env-steps: {env_steps}
+  ({cfg["task"]["num_envs"]} worlds x {cfg["train"]["num_steps_per_env"]} steps per iteration in this folder)
 * wall time of the logged iterations: {max(wall) if wall else 0:.0f} s
 
 Curves: ![curves](curves.png)
