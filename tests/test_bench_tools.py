@@ -1,6 +1,6 @@
-"""Smoke tests of tools/bench_throughput.py and tools/profile_steps.py: run each at a tiny size as a subprocess
-(with a time limit) and check that the JSON has the documented keys and positive numbers. No figure is checked
-against a speed: the machine may be busy."""
+"""Smoke tests of tools/bench_throughput.py, tools/profile_steps.py and tools/probe_expert.py: run each at a tiny
+size as a subprocess (with a time limit) and check that the JSON has the documented keys and positive numbers. No
+figure is checked against a speed: the machine may be busy."""
 
 from __future__ import annotations
 
@@ -122,3 +122,14 @@ def test_profile_steps_json(tmp_path):
     doc = _docstring("profile_steps.py")
     undocumented = {k for k in _keys(rep, skip=("kernels",)) if f"``{k}``" not in doc}
     assert not undocumented, f"JSON keys missing from the module docstring: {sorted(undocumented)}"
+
+
+def test_probe_expert_smoke(tmp_path):
+    out = tmp_path / "probe.json"
+    _run("probe_expert.py", "--worlds", "2", "--steps", "3", "--hold-base", "--json", str(out))
+    rep = json.loads(out.read_text())
+    s = rep["summary"]
+    assert set(s["outcomes"]) == {"success", "dropped", "fell_off", "robot_fell", "time_out"}
+    assert sum(s["max_phase_histogram"].values()) == s["finished_episodes"] == len(rep["episodes"])
+    assert math.isfinite(s["sway_median_m"]) and 0.0 <= s["sway_median_m"] <= s["sway_p90_m"]
+    assert rep["config"]["hold_base"] is True and rep["llp_checkpoint"]

@@ -1,0 +1,168 @@
+"""Trace the scripted expert on DQ-Bench: where each episode ends, which phase it reached, how the grasp looked when
+the gripper closed, and how much the trunk sways. The debugging companion of the benchmark table.
+
+``python tools/probe_expert.py [--level 0] [--worlds 16] [--steps 60] [--platform-distance 0.75] [--hold-base]
+[--objects seen] [--seed 0] [--terrain rough] [--checkpoint LLP.pt] [--verbose] [--json OUT]``
+
+* Per finished episode: world, object, the highest expert phase reached (0 approach, 1 pre-grasp, 2 grasp, 3 close,
+  4 lift) and its outcome flags (``BenchTask.last_episode``).
+* At every close (the step a world enters phase 3): the object's origin and the chosen grasp point in the EE frame
+  [m] (x approach, z closing), the alignment (cosine) of the EE's approach and closing axes with the grasp's, and
+  the gripper joint [rad] (closed 0, open -1.57).
+* Sway: the platform's displacement in the robot frame per high-level step [m] (median and 90th percentile over
+  all worlds and steps with no reset); at level 0 the platform is static, so this is the trunk's motion.
+
+``--hold-base`` zeroes the expert's base commands (reach-only: with ``--platform-distance 0.75`` the object starts
+within the arm's reach). Not a benchmark: the figures are for finding what fails.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+
+def _rot(q):
+    """Rotation matrices (N, 3, 3) of quaternions (N, 4: x, y, z, w)."""
+    import torch
+
+    x, y, z, w = q.unbind(1)
+    return torch.stack(
+        [
+            torch.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], 1),
+            torch.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], 1),
+            torch.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], 1),
+        ],
+        1,
+    )
+
+
+def probe(args: argparse.Namespace) -> dict:
+    import dataclasses
+
+    import torch
+
+    from dqwarp.kernels import dqbench as kb
+    from dqwarp.policies.scripted import ScriptedExpert
+    from dqwarp.tasks.dqbench import EPISODE_FIELDS, BenchConfig, BenchTask, make_bench_cfg
+    from dqwarp.terrain import make_terrain_cfg
+
+    torch.set_num_threads(1)
+    low = dataclasses.replace(BenchConfig().low, terrain=make_terrain_cfg(mode=args.terrain))
+    cfg = make_bench_cfg(
+        num_envs=args.worlds,
+        levels=(args.level,),
+        objects=args.objects,
+        seed=args.seed,
+        platform_distance=args.platform_distance,
+        llp_checkpoint=str(args.checkpoint) if args.checkpoint else None,
+        low=low,
+    )
+    task = BenchTask(cfg)
+    n, k = task.num_envs, task.num_grasps
+    expert = ScriptedExpert(n, k)
+    obs = task.get_observations()
+    w = task.world
+    max_phase = np.zeros(n, int)
+    episodes, closes, sway = [], [], []
+    prev_plat = obs["teacher"][:, 13:16].clone()
+    for step in range(args.steps):
+        with torch.inference_mode():
+            act = expert(obs)
+            if args.hold_base:
+                act[:, 7:9] = 0.0
+        phase_before = expert.phase.clone()
+        obs, _, dones, _ = task.step(act)
+        t = obs["teacher"]
+        plat = t[:, 13:16]
+        moved = (plat - prev_plat).norm(dim=1)
+        sway.extend(moved[~dones].tolist())
+        prev_plat = plat.clone()
+        max_phase = np.maximum(max_phase, expert.phase.numpy())
+        entered = (expert.phase == 3) & (phase_before != 3) & ~dones
+        if entered.any():
+            R = _rot(t[:, 22:26])
+            ee = t[:, 19:22]
+            g = obs["grasps"].view(n, k, kb.GRASP_FEATURES)[torch.arange(n), expert.choice.clamp(min=0)]
+            for i in torch.nonzero(entered).flatten().tolist():
+                closes.append(
+                    {
+                        "step": step,
+                        "world": i,
+                        "object": task.object_ids[i],
+                        "object_in_ee_m": (R[i].T @ (t[i, 0:3] - ee[i])).tolist(),
+                        "grasp_in_ee_m": (R[i].T @ (g[i, 0:3] - ee[i])).tolist(),
+                        "approach_cos": float(g[i, 3:6] @ R[i][:, 0]),
+                        "closing_cos": float(g[i, 6:9] @ R[i][:, 2]),
+                        "gripper_rad": float(w.dof_pos[i, task._gripper_col]),
+                    }
+                )
+        if args.verbose:
+            print(f"{step:3d} phases {expert.phase.tolist()}", flush=True)
+        for i in torch.nonzero(dones).flatten().tolist():
+            rec = dict(zip(EPISODE_FIELDS, task.last_episode[i].tolist(), strict=True))
+            episodes.append({"world": i, "object": task.object_ids[i], "max_phase": int(max_phase[i]), **rec})
+            max_phase[i] = 0
+        expert.reset(dones)
+    outcomes = ("success", "dropped", "fell_off", "robot_fell", "time_out")
+    sway_a = np.asarray(sway) if sway else np.zeros(1)
+    return {
+        "config": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()},
+        "llp_checkpoint": task.llp_checkpoint,
+        "episodes": episodes,
+        "closes": closes,
+        "summary": {
+            "finished_episodes": len(episodes),
+            "outcomes": {o: int(sum(e[o] for e in episodes)) for o in outcomes},
+            "max_phase_histogram": {p: int(sum(e["max_phase"] == p for e in episodes)) for p in range(5)},
+            "closes": len(closes),
+            "median_abs_grasp_in_ee_m": np.median(np.abs([c["grasp_in_ee_m"] for c in closes]), 0).tolist()
+            if closes
+            else None,
+            "sway_median_m": float(np.median(sway_a)),
+            "sway_p90_m": float(np.percentile(sway_a, 90)),
+        },
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--level", type=int, default=0, choices=(0, 1, 2, 3, 4), help="platform level")
+    ap.add_argument("--worlds", type=int, default=16)
+    ap.add_argument("--steps", type=int, default=60, help="high-level steps")
+    ap.add_argument("--platform-distance", type=float, default=0.75, help="platform start ahead of the robot [m]")
+    ap.add_argument("--hold-base", action="store_true", help="zero the expert's base commands (reach only)")
+    ap.add_argument("--objects", default="seen", help="seen, unseen, all or one YCB id")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--terrain", choices=("rough", "flat"), default="rough")
+    ap.add_argument("--checkpoint", type=Path, default=None, help="LLP checkpoint (default: the committed one)")
+    ap.add_argument("--verbose", action="store_true", help="print the phases every step")
+    ap.add_argument("--json", type=Path, default=None, help="write the full trace here")
+    args = ap.parse_args(argv)
+    if args.worlds < 1 or args.steps < 1:
+        raise SystemExit("--worlds and --steps must be >= 1")
+    if args.objects not in ("seen", "unseen", "all"):
+        args.objects = (args.objects,)
+    out = probe(args)
+    for e in out["episodes"]:
+        flags = [k for k in ("success", "dropped", "fell_off", "robot_fell", "time_out") if e[k]]
+        print(f"world {e['world']:3d} {e['object']:24s} max phase {e['max_phase']} steps {e['steps']:3d} {flags}")
+    for c in out["closes"]:
+        print(
+            f"close: world {c['world']} {c['object']} grasp in EE {np.round(c['grasp_in_ee_m'], 3).tolist()} "
+            f"object in EE {np.round(c['object_in_ee_m'], 3).tolist()} approach cos {c['approach_cos']:.2f} "
+            f"closing cos {c['closing_cos']:.2f} gripper {c['gripper_rad']:+.2f}"
+        )
+    print(json.dumps(out["summary"]))
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(out, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
