@@ -71,11 +71,11 @@ def probe(args: argparse.Namespace) -> dict:
     episodes, closes, sway = [], [], []
     prev_plat = obs["teacher"][:, 13:16].clone()
     for step in range(args.steps):
+        phase_before = expert.phase.clone()
         with torch.inference_mode():
             act = expert(obs)
             if args.hold_base:
                 act[:, 7:9] = 0.0
-        phase_before = expert.phase.clone()
         obs, _, dones, _ = task.step(act)
         t = obs["teacher"]
         plat = t[:, 13:16]
