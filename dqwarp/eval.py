@@ -49,6 +49,7 @@ _PER_EVAL_FIELDS = (
     "terrain_curriculum",
     "vx_range",
     "yaw_range",
+    "stand_prob",
 )
 """Task fields set by the evaluation protocol, not taken from the checkpoint's training config (a run trained on a
 command curriculum, e.g. forward speeds only, is still evaluated over the issue's full command ranges)."""

@@ -243,6 +243,7 @@ def update_commands_kernel(
     cmd_period: float,
     vx_range: wp.vec2,
     yaw_range: wp.vec2,
+    stand_prob: float,
     ee_center: wp.vec3,
     ee_l_range: wp.vec2,
     ee_pitch_range: wp.vec2,
@@ -266,10 +267,11 @@ def update_commands_kernel(
     """Advance the base-velocity and end-effector commands; resample on schedule or on reset.
 
     Base commands (vx [m/s], yaw rate [rad/s]) are resampled every ``cmd_period`` [s] and zeroed when both are
-    small (|vx| <= 0.2 and |yaw| <= 0.5). The end-effector goal moves linearly in spherical coordinates
-    (length, pitch, yaw) about ``ee_center`` (in the heading frame; z is a height above the terrain under the
-    base) from the previous goal to a new sample over ``ee_traj_time`` [s], holds for ``ee_hold_time`` [s], then
-    resamples. Goal orientation: roll pi/2, pitch -pitch_goal + 0.38, yaw = goal yaw, each plus a uniform
+    small (|vx| <= 0.2 and |yaw| <= 0.5) or, with probability ``stand_prob``, regardless. The end-effector goal
+    moves linearly in spherical coordinates (length, pitch, yaw) about ``ee_center`` (in the heading frame; z is a
+    height above the terrain under the base) from the previous goal to a new sample over ``ee_traj_time`` [s],
+    holds for ``ee_hold_time`` [s], then resamples. Goal orientation: roll pi/2, pitch -pitch_goal + 0.38, yaw =
+    goal yaw, each plus a uniform
     offset of +-``ee_rpy_noise``, composed with the heading.
     """
     env_id = wp.tid()
@@ -280,7 +282,8 @@ def update_commands_kernel(
         t = 0.0
         vx = wp.randf(state, vx_range[0], vx_range[1])
         yaw = wp.randf(state, yaw_range[0], yaw_range[1])
-        if not is_walking(vx, yaw):
+        stand = wp.randf(state) < stand_prob
+        if stand or not is_walking(vx, yaw):
             vx = 0.0
             yaw = 0.0
         commands[env_id, 0] = vx

@@ -87,6 +87,7 @@ def test_trained_overrides_keep_the_dynamics_not_the_protocol(tmp_path):
             "leg_kp": 300.0,
             "action_scale": [0.4, 0.45, 0.45],
             "vx_range": [0.0, 0.8],
+            "stand_prob": 0.3,
             "num_envs": 999,
             "seed": 5,
             "not_a_field": 1,

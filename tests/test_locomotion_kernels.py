@@ -340,3 +340,36 @@ def test_terrain_level_curriculum_rule():
     np.testing.assert_array_equal(lv.numpy(), [4, 2, 3, 3, 9, 0])
     np.testing.assert_allclose(scale.numpy()[[0, 1, 2, 4, 5]], np.array([4, 2, 3, 9, 0]) / 9.0, rtol=1e-6)
     assert scale.numpy()[3] == 0.0  # not done: not written
+
+
+def _sample_commands(stand_prob, n=512, vx=(0.0, 0.8), yaw=(-1.0, 1.0)):
+    """One reset of ``update_commands_kernel``: the sampled (vx, yaw) commands (n, 2)."""
+    z = lambda *s, dtype=float: wp.zeros(s, dtype=dtype, device="cpu")  # noqa: E731
+    root = np.zeros((n, 13), np.float32)
+    root[:, 6] = 1.0
+    cmds = z(n, 2)
+    wp.launch(
+        kl.update_commands_kernel,
+        dim=n,
+        inputs=[wp.array(np.ones(n, bool), dtype=wp.bool, device="cpu"), wp.array(root, device="cpu"),
+                z(n, 4, 4), 2.0, 2.0, 0.02, 3.0, wp.vec2(*vx), wp.vec2(*yaw), stand_prob, wp.vec3(0.3, 0.0, 0.7),
+                wp.vec2(0.4, 0.95), wp.vec2(-1.2, 1.0), wp.vec2(-1.2, 1.2), wp.vec2(1.0, 3.0), wp.vec2(0.5, 2.0),
+                0.5],
+        outputs=[wp.array(np.arange(1, n + 1, dtype=np.uint32), device="cpu"), cmds, z(n), z(n, dtype=wp.vec3),
+                 z(n, dtype=wp.vec3), z(n, dtype=wp.vec3), z(n), z(n), z(n), z(n, dtype=wp.vec3),
+                 z(n, dtype=wp.quat)],
+        device="cpu",
+    )
+    return cmds.numpy()
+
+
+def test_commands_small_ones_zeroed_and_stand_probability():
+    c0 = _sample_commands(0.0)
+    walking = (np.abs(c0[:, 0]) > 0.2) | (np.abs(c0[:, 1]) > 0.5)
+    standing = np.all(c0 == 0.0, axis=1)
+    assert np.all(walking | standing)  # small commands are zeroed, nothing in between
+    assert 0.05 < standing.mean() < 0.25  # 12.5 % expected for vx in [0, 0.8], yaw in [-1, 1]
+    assert c0[:, 0].min() >= 0.0 and c0[:, 0].max() <= 0.8 and np.abs(c0[:, 1]).max() <= 1.0
+    assert np.all(_sample_commands(1.0) == 0.0)
+    half = np.all(_sample_commands(0.5) == 0.0, axis=1).mean()
+    assert 0.45 < half < 0.65  # 0.5 + 0.5 * 0.125

@@ -90,6 +90,11 @@ class LocomotionConfig:
     cmd_period_s: float = 3.0
     vx_range: tuple[float, float] = (-0.8, 0.8)
     yaw_range: tuple[float, float] = (-1.0, 1.0)
+    stand_prob: float = 0.0
+    """Probability that a command sample is zero (stand) regardless of its values (besides the small-command rule:
+    |vx| <= 0.2 and |yaw| <= 0.5). The original: 0 (12.5 % standing with forward-only speeds, 6 % with both
+    signs); training for the benchmark, whose grasps need the robot standing still while the arm reaches, may raise
+    it. The evaluation always uses 0."""
     ee_center: tuple[float, float, float] = (0.3, 0.0, 0.7)
     """Centre of the EE goal sphere in the heading frame; z is a height above the terrain [m]."""
     ee_l_range: tuple[float, float] = (0.4, 0.95)
@@ -417,6 +422,7 @@ class LocomotionTask:
                 c.cmd_period_s,
                 wp.vec2(*c.vx_range),
                 wp.vec2(*c.yaw_range),
+                c.stand_prob,
                 wp.vec3(*c.ee_center),
                 wp.vec2(*c.ee_l_range),
                 wp.vec2(*c.ee_pitch_range),
