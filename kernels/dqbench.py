@@ -106,6 +106,8 @@ def decode_hl_actions_kernel(
     goal_hi: wp.vec3,
     vx_max: float,
     yaw_max: float,
+    small_vx: float,
+    small_yaw: float,
     gripper_coord: int,
     coords_per_world: int,
     gripper_open: float,
@@ -119,7 +121,9 @@ def decode_hl_actions_kernel(
     last_action: wp.array2d[float],
 ):
     """Apply one high-level action per world (``N_HL_ACTIONS``): accumulate the clipped EE-goal increments in the goal
-    frame and clip the goal to the workspace box, set the gripper's joint target, clip the base commands."""
+    frame and clip the goal to the workspace box, set the gripper's joint target, clip the base commands and zero
+    them both when both are small (``|vx| <= small_vx`` and ``|yaw| <= small_yaw``; DQ's ``--small_value_set_zero``:
+    the LLP was trained with exact zeros for standing, never with small speeds)."""
     env_id = wp.tid()
     a0 = wp.clamp(actions[env_id, 0], -pos_clip, pos_clip)
     a1 = wp.clamp(actions[env_id, 1], -pos_clip, pos_clip)
@@ -142,8 +146,13 @@ def decode_hl_actions_kernel(
         tq = gripper_closed
     joint_target_q[env_id * coords_per_world + gripper_coord] = tq
     flags[env_id, F_CLOSED] = wp.where(closed, 1, 0)
-    commands[env_id, 0] = wp.clamp(actions[env_id, 7], -vx_max, vx_max)
-    commands[env_id, 1] = wp.clamp(actions[env_id, 8], -yaw_max, yaw_max)
+    vx = wp.clamp(actions[env_id, 7], -vx_max, vx_max)
+    yaw = wp.clamp(actions[env_id, 8], -yaw_max, yaw_max)
+    if wp.abs(vx) <= small_vx and wp.abs(yaw) <= small_yaw:
+        vx = 0.0
+        yaw = 0.0
+    commands[env_id, 0] = vx
+    commands[env_id, 1] = yaw
     for i in range(N_HL_ACTIONS):
         last_action[env_id, i] = actions[env_id, i]
 

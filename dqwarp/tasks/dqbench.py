@@ -74,6 +74,10 @@ class BenchConfig:
     init_goal_rpy: tuple[float, float, float] = (1.5708, 0.0, 0.0)
     vx_max: float = 0.45
     yaw_max: float = 0.6
+    small_vx: float = 0.15
+    small_yaw: float = 0.35
+    """Base commands are zeroed when ``|vx| <= small_vx`` [m/s] and ``|yaw| <= small_yaw`` [rad/s] (DQ's
+    ``--small_value_set_zero``): the LLP stands on exact zeros and never saw small speeds in training."""
     lift_margin: float = 0.08
     """Success: the object's origin this high [m] above its resting height on the platform top."""
     hold_radius: float = 0.1
@@ -329,6 +333,8 @@ class BenchTask:
                 wp.vec3(*c.goal_hi),
                 c.vx_max,
                 c.yaw_max,
+                c.small_vx,
+                c.small_yaw,
                 self._gripper_coord,
                 w.coords_per_world,
                 self._gripper_open,
