@@ -163,12 +163,21 @@ def goal_to_world_kernel(
     arm_base_offset: wp.vec3,
     goal_pos: wp.array[wp.vec3],
     goal_rpy: wp.array[wp.vec3],
+    commands: wp.array2d[float],
+    hold_if_standing: bool,
     # output
     ee_goal_pos: wp.array[wp.vec3],
     ee_goal_quat: wp.array[wp.quat],
 ):
-    """World-frame EE goal from the goal-frame goal and the current trunk pose (before every low-level step)."""
+    """World-frame EE goal from the goal-frame goal and the current trunk pose.
+
+    Run once per high-level step after the action (``hold_if_standing`` False: every world) and before every
+    low-level step with ``hold_if_standing`` True: worlds whose base commands are both zero keep the world goal of
+    the decision, so that the arm's IK holds the EE still while the trunk sways; walking worlds carry it along.
+    """
     env_id = wp.tid()
+    if hold_if_standing and commands[env_id, 0] == 0.0 and commands[env_id, 1] == 0.0:
+        return
     f = _frame(root_pose, env_id, arm_base_offset)
     r = goal_rpy[env_id]
     ee_goal_pos[env_id] = wp.transform_point(f, goal_pos[env_id])

@@ -210,3 +210,30 @@ def test_decode_accumulates_clipped_increments_in_the_workspace():
     assert t[0, 3] == pytest.approx(OPEN_Q) and t[1, 3] == pytest.approx(CLOSED_Q)
     assert flags.numpy()[:, kb.F_CLOSED].tolist() == [0, 1, 0]
     np.testing.assert_array_equal(last.numpy(), actions)
+
+
+def test_goal_to_world_holds_the_goal_of_standing_worlds():
+    """hold_if_standing: worlds with zero base commands keep their world goal, walking ones get the new trunk pose."""
+    n = 2
+    root = np.zeros((n, 7), np.float32)
+    root[:, 2], root[:, 6] = 0.5, 1.0
+    goal = wp.array(np.array([[0.4, 0.0, 0.1]] * n, np.float32), dtype=wp.vec3)
+    rpy = wp.zeros(n, dtype=wp.vec3)
+    cmds = wp.array(np.array([[0.0, 0.0], [0.3, 0.0]], np.float32), dtype=float)
+    gp, gq = wp.zeros(n, dtype=wp.vec3), wp.zeros(n, dtype=wp.quat)
+
+    def run(pose, hold):
+        wp.launch(
+            kb.goal_to_world_kernel,
+            dim=n,
+            inputs=[wp.array(pose, dtype=float), wp.vec3(0.3, 0.0, 0.09), goal, rpy, cmds, hold],
+            outputs=[gp, gq],
+        )
+        return gp.numpy().copy()
+
+    first = run(root, False)
+    np.testing.assert_allclose(first, [[0.7, 0.0, 0.69]] * n, atol=1e-6)
+    moved = root.copy()
+    moved[:, 0] += 0.05  # the trunk moved 5 cm forward
+    np.testing.assert_allclose(run(moved, True), [[0.7, 0.0, 0.69], [0.75, 0.0, 0.69]], atol=1e-6)
+    np.testing.assert_allclose(run(moved, False), [[0.75, 0.0, 0.69]] * n, atol=1e-6)

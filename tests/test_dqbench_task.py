@@ -43,7 +43,9 @@ def test_groups_shapes_and_finite(task):
 
 
 def test_goal_frame_and_grasps_match_numpy(task):
-    task.step(torch.zeros(N, task.num_actions))
+    walk = torch.zeros(N, task.num_actions)
+    walk[:, 7] = 0.3  # walking: the world goal follows the trunk every low-level step
+    task.step(walk)
     w = task.world
     offset = np.array([0.3, 0.0, 0.09])
     t = task.obs["teacher"].numpy()

@@ -241,12 +241,19 @@ class BenchTask:
         if self._platform is not None:
             self._platform.substep(state)
 
-    def _goal_to_world(self) -> None:
-        _, gp, gq = self.low.command_arrays
+    def _goal_to_world(self, hold_if_standing: bool = False) -> None:
+        cmds, gp, gq = self.low.command_arrays
         wp.launch(
             kb.goal_to_world_kernel,
             dim=self.num_envs,
-            inputs=[self.world._root_pose, self._arm_base_offset, self._goal_pos, self._goal_rpy],
+            inputs=[
+                self.world._root_pose,
+                self._arm_base_offset,
+                self._goal_pos,
+                self._goal_rpy,
+                cmds,
+                hold_if_standing,
+            ],
             outputs=[gp, gq],
             device=self.device_wp,
         )
@@ -344,8 +351,9 @@ class BenchTask:
             device=self.device_wp,
         )
         self._robot_fell_t.zero_()
+        self._goal_to_world()
         for _ in range(c.ll_steps[self._hl_step % len(c.ll_steps)]):
-            self._goal_to_world()
+            self._goal_to_world(hold_if_standing=True)
             low.compute_obs(low._none)
             with torch.inference_mode():
                 a = self.llp(low.obs)
