@@ -13,7 +13,7 @@ def _grasp(p, ax, az, valid=1.0):
     return list(p) + list(ax) + list(az) + [valid]
 
 
-def _obs(grasps, obj_p=(0.45, 0.0, -0.2), ee_p=(0.46, 0.0, 0.25), ee_q=(0.0, 0.0, 0.0, 1.0), plat_p=None):
+def _obs(grasps, obj_p=(0.45, 0.0, -0.2), ee_p=(0.46, 0.0, 0.25), ee_q=(0.0, 0.0, 0.0, 1.0), plat_p=None, gripper=-0.3):
     n = len(grasps)
     t = torch.zeros(n, kb.TEACHER_DIM)
     t[:, 0:3] = torch.tensor(obj_p)
@@ -21,6 +21,7 @@ def _obs(grasps, obj_p=(0.45, 0.0, -0.2), ee_p=(0.46, 0.0, 0.25), ee_q=(0.0, 0.0
     t[:, 19:22] = torch.tensor(ee_p)
     t[:, 22:26] = torch.tensor(ee_q)
     t[:, 26:29] = torch.tensor(ee_p)
+    t[:, 32] = gripper  # gripper joint [rad]: closed 0, open -1.57; -0.3 holds something
     g = torch.tensor(grasps, dtype=torch.float32).view(n, -1)
     return TensorDict({"teacher": t, "grasps": g}, batch_size=[n])
 
@@ -133,3 +134,38 @@ def test_lead_uses_the_platform_velocity_not_the_object():
     ex(o)
     expect = cfg.vel_smoothing * 0.03 / cfg.hl_dt
     assert abs(float(ex.plat_v[0, 0]) - expect) < 1e-5 and float(ex.plat_v[0, 1].abs()) < 1e-6
+
+
+def _at_lift(cfg):
+    """An expert in the lift phase on a top-down grasp, the EE on it."""
+    ex = ScriptedExpert(1, 1, cfg)
+    p = (0.45, 0.0, -0.2)
+    g = [[_grasp(p, DOWN, Y)]]
+    q = _ee_quat_for(DOWN, Y)
+    ex(_obs(g, ee_p=(p[0], p[1], p[2] + cfg.pre_grasp), ee_q=q))
+    for _ in range(cfg.close_steps + 2):
+        ex(_obs(g, ee_p=p, ee_q=q))
+    assert ex.phase.tolist() == [4]
+    return ex, g, p, q
+
+
+def test_jaws_closed_on_nothing_retry_from_the_pre_grasp():
+    cfg = ExpertConfig()
+    ex, g, p, q = _at_lift(cfg)
+    a = ex(_obs(g, ee_p=p, ee_q=q, gripper=-0.3))  # holding: keeps lifting
+    assert ex.phase.tolist() == [4] and a[0, 6] < 0
+    a = ex(_obs(g, ee_p=p, ee_q=q, gripper=-0.005))  # closed on nothing
+    assert ex.phase.tolist() == [1] and ex.retries.tolist() == [1] and a[0, 6] > 0  # open again
+
+
+def test_turned_away_on_the_way_in_retry():
+    cfg = ExpertConfig(stall_steps=1000)
+    ex = ScriptedExpert(1, 1, cfg)
+    p = (0.45, 0.0, -0.2)
+    g = [[_grasp(p, DOWN, Y)]]
+    q = _ee_quat_for(DOWN, Y)
+    pre = (p[0], p[1], p[2] + cfg.pre_grasp)
+    ex(_obs(g, ee_p=pre, ee_q=q))
+    assert ex.phase.tolist() == [2]
+    ex(_obs(g, ee_p=(p[0], p[1], p[2] + 0.05), ee_q=(0.0, 0.0, 0.0, 1.0)))  # the wrist twisted by 90 deg
+    assert ex.phase.tolist() == [1] and ex.retries.tolist() == [1]

@@ -23,7 +23,7 @@ __all__ = ["ExpertConfig", "ScriptedExpert"]
 
 # column offsets of the "teacher" group (kernels/dqbench.py compute_bench_obs_kernel)
 _OBJ_P, _PLAT_P, _BASE_V, _EE_P, _EE_Q = slice(0, 3), slice(13, 16), slice(16, 19), slice(19, 22), slice(22, 26)
-_GOAL_P, _GOAL_R = slice(26, 29), slice(29, 32)
+_GOAL_P, _GOAL_R, _GRIP = slice(26, 29), slice(29, 32), 32
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -49,6 +49,8 @@ class ExpertConfig:
     pre_tol: float = 0.04
     grasp_tol: float = 0.02
     close_steps: int = 3
+    empty_grip: float = 0.02
+    """After closing, a gripper joint within this [rad] of its closed limit holds nothing: open and retry."""
     lift_height: float = 0.2
     lift_rate: float = 0.03
     min_approach_x: float = -0.2
@@ -110,6 +112,8 @@ class ScriptedExpert:
         self.timer = torch.zeros(num_envs, dtype=torch.long)
         self.lift_z = torch.zeros(num_envs)
         self.stall = torch.zeros(num_envs, dtype=torch.long)
+        self.retries = torch.zeros(num_envs, dtype=torch.long)
+        """Retries of the current episode per world (back to the pre-grasp)."""
         self.plat_p = torch.full((num_envs, 3), float("nan"))
         self.plat_v = torch.zeros(num_envs, 3)
 
@@ -121,6 +125,7 @@ class ScriptedExpert:
         self.timer = torch.where(mask, 0, self.timer)
         self.lift_z = torch.where(mask, 0.0, self.lift_z)
         self.stall = torch.where(mask, 0, self.stall)
+        self.retries = torch.where(mask, 0, self.retries)
         self.plat_p = torch.where(mask[:, None], float("nan"), self.plat_p)
         self.plat_v = torch.where(mask[:, None], 0.0, self.plat_v)
 
@@ -192,6 +197,14 @@ class ScriptedExpert:
         advance = ((ph == 1) | (ph == 2)) & (((err < tol) & orn_ok) | (self.stall >= c.stall_steps))
         ph = torch.where(advance, ph + 1, ph)
         self.stall = torch.where(advance, 0, self.stall)
+        # retries: back to the pre-grasp when the EE turned away from the grasp on the way in (a jaw caught the
+        # object), or when the jaws closed on nothing (the gripper joint at its closed limit after closing)
+        turned = (ph == 2) & (orn > 2.0 * c.orn_tol)
+        empty = (ph == 4) & (t[:, _GRIP] > -c.empty_grip)
+        retry = turned | empty
+        ph = torch.where(retry, torch.ones_like(ph), ph)
+        self.stall = torch.where(retry, 0, self.stall)
+        self.retries += retry.long()
         # on the way to the pre-grasp, pass above it (the arm must not sweep the object off the platform)
         up = torch.tensor([0.0, 0.0, c.hover])
         pre_goal = torch.where((err_pre > c.hover_radius)[:, None], pre + up, pre)
