@@ -185,6 +185,25 @@ def goal_to_world_kernel(
 
 
 @wp.kernel
+def set_harness_reference_kernel(
+    reset_mask: wp.array[wp.bool],
+    root_pose: wp.array2d[float],
+    drop: float,
+    # output
+    ref_pos: wp.array[wp.vec3],
+    ref_vel: wp.array[wp.vec3],
+    ref_quat: wp.array[wp.quat],
+):
+    """Harness reference of the reset worlds: the trunk's spawn pose, ``drop`` [m] lower (standing height)."""
+    env_id = wp.tid()
+    if not reset_mask[env_id]:
+        return
+    ref_pos[env_id] = wp.vec3(root_pose[env_id, 0], root_pose[env_id, 1], root_pose[env_id, 2] - drop)
+    ref_vel[env_id] = wp.vec3(0.0, 0.0, 0.0)
+    ref_quat[env_id] = wp.quat(root_pose[env_id, 3], root_pose[env_id, 4], root_pose[env_id, 5], root_pose[env_id, 6])
+
+
+@wp.kernel
 def compute_outcomes_kernel(
     object_pose: wp.array2d[float],
     platform_pose: wp.array2d[float],

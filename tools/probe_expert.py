@@ -1,7 +1,7 @@
 """Trace the scripted expert on DQ-Bench: where each episode ends, which phase it reached, how the grasp looked when
 the gripper closed, and how much the trunk sways. The debugging companion of the benchmark table.
 
-``python tools/probe_expert.py [--level 0] [--worlds 16] [--steps 60] [--platform-distance 0.75] [--hold-base]
+``python tools/probe_expert.py [--level 0] [--worlds 16] [--steps 60] [--platform-distance 0.75] [--hold-base] [--harness]
 [--objects seen] [--seed 0] [--terrain rough] [--checkpoint LLP.pt] [--verbose] [--json OUT]``
 
 * Per finished episode: world, object, the highest expert phase reached (0 approach, 1 pre-grasp, 2 grasp, 3 close,
@@ -13,7 +13,8 @@ the gripper closed, and how much the trunk sways. The debugging companion of the
   all worlds and steps with no reset); at level 0 the platform is static, so this is the trunk's motion.
 
 ``--hold-base`` zeroes the expert's base commands (reach-only: with ``--platform-distance 0.75`` the object starts
-within the arm's reach). Not a benchmark: the figures are for finding what fails.
+within the arm's reach); ``--harness`` also holds the trunk still with a PD wrench (``BenchConfig.harness``), which
+leaves only the grasp. Not a benchmark: the figures are for finding what fails.
 """
 
 from __future__ import annotations
@@ -61,6 +62,7 @@ def probe(args: argparse.Namespace) -> dict:
         platform_distance=args.platform_distance,
         llp_checkpoint=str(args.checkpoint) if args.checkpoint else None,
         low=low,
+        harness=args.harness,
     )
     task = BenchTask(cfg)
     n, k = task.num_envs, task.num_grasps
@@ -136,6 +138,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--steps", type=int, default=60, help="high-level steps")
     ap.add_argument("--platform-distance", type=float, default=0.75, help="platform start ahead of the robot [m]")
     ap.add_argument("--hold-base", action="store_true", help="zero the expert's base commands (reach only)")
+    ap.add_argument(
+        "--harness", action="store_true", help="hold the trunk with a PD wrench (BenchConfig.harness): grasping only"
+    )
     ap.add_argument("--objects", default="seen", help="seen, unseen, all or one YCB id")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--terrain", choices=("rough", "flat"), default="rough")

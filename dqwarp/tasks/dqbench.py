@@ -28,6 +28,7 @@ import warp as wp
 
 from dqwarp import b1z1_constants as rc
 from dqwarp.kernels import dqbench as kb
+from dqwarp.kernels import world as kw
 from dqwarp.tasks.locomotion import LocomotionConfig, LocomotionTask, make_locomotion_cfg
 
 __all__ = ["BenchConfig", "BenchTask", "EPISODE_FIELDS", "make_bench_cfg"]
@@ -99,15 +100,24 @@ class BenchConfig:
     """Frozen low-level policy; ``None``: the committed default (``checkpoints/llp/model.pt``)."""
     low: LocomotionConfig = field(
         default_factory=lambda: make_locomotion_cfg(
-            spawn_xy=0.0, spawn_yaw=0.16, push_interval_s=0.0, ik_orn_weight=0.3
+            spawn_xy=0.0, spawn_yaw=0.16, push_interval_s=0.0, ik_orn_weight=0.3, ik_max_step=0.05
         )
     )
     """Low-level task settings (worlds, seed, objects, commands and resets are set by this task). The LLP's own
     settings come from its checkpoint's ``config.json``, except the arm IK's (not learned): the orientation weight
-    0.3 lets position win when a grasp orientation is out of the Z1's reach."""
+    0.3 lets position win when a grasp orientation is out of the Z1's reach, and the largest joint step 0.05 rad per
+    5 ms physics step is the Z1's joint velocity limit (10 rad/s); the LLP's training default 0.2 (40 rad/s) let the
+    arm whip through a reach-down near the elbow's singularity and knock the robot over (measured with a
+    harnessed trunk: 7 of 14 episodes ended with the robot down at 0.2, none at 0.05)."""
     platform_distance: float = 2.0
     """Platform start ahead of the robot [m] (the original: 2 m). Closer starts test grasping without walking."""
     capture: bool = True
+    harness: bool = False
+    """Diagnostic, not the benchmark: hold the trunk at its spawn pose (3 cm lower: standing height) with a stiff
+    PD wrench every physics step, a virtual harness in the real physics (``harness_gains``). It removes the LLP's
+    sway and falls, so that what remains is the grasp itself (IK, gripper, contacts, friction)."""
+    harness_gains: tuple[float, float, float, float, float] = (20000.0, 2000.0, 3000.0, 300.0, 3000.0)
+    """Harness wrench: kp_lin [N/m], kd_lin [N s/m], kp_ang [N m/rad], kd_ang [N m s/rad], max force [N]."""
 
 
 def make_bench_cfg(**overrides) -> BenchConfig:
@@ -161,6 +171,7 @@ class BenchTask:
             capture=False,
         )
         self._platform = None
+        self._harness_ref = None
         self.low = low = LocomotionTask(low_cfg, substep_hook=self._substep)
         self.world = world = low.world
         dev = self.device_wp = world.device
@@ -201,6 +212,9 @@ class BenchTask:
         gj = {j["name"]: j for j in rc.robot_spec()["joints"]}[rc.GRIPPER_JOINT]
         self._gripper_open, self._gripper_closed = float(gj["lower_rad"]), float(gj["upper_rad"])
         self._arm_base_offset = low._arm_base_offset
+        self._trunk_body = world.body_index["trunk"]
+        if cfg.harness:
+            self._harness_ref = (z(n, dtype=wp.vec3), z(n, dtype=wp.vec3), z(n, dtype=wp.quat))
 
         t = wp.to_torch
         self.actions_t = t(self._actions)
@@ -240,6 +254,31 @@ class BenchTask:
     def _substep(self, state) -> None:
         if self._platform is not None:
             self._platform.substep(state)
+        if self.cfg.harness and self._harness_ref is not None:
+            kp, kd, kpa, kda, fmax = self.cfg.harness_gains
+            pos, vel, quat = self._harness_ref
+            wp.launch(
+                kw.apply_platform_wrench_kernel,
+                dim=self.num_envs,
+                inputs=[
+                    state.body_q,
+                    state.body_qd,
+                    self._trunk_body,
+                    self.world.bodies_per_world,
+                    pos,
+                    vel,
+                    quat,
+                    0.0,
+                    9.81,
+                    kp,
+                    kd,
+                    kpa,
+                    kda,
+                    fmax,
+                ],
+                outputs=[state.body_f],
+                device=self.device_wp,
+            )
 
     def _goal_to_world(self, hold_if_standing: bool = False) -> None:
         cmds, gp, gq = self.low.command_arrays
@@ -297,6 +336,14 @@ class BenchTask:
         c = self.cfg
         self._platform.reset(mask)
         self.low.reset(mask)
+        if self._harness_ref is not None:
+            wp.launch(
+                kb.set_harness_reference_kernel,
+                dim=self.num_envs,
+                inputs=[mask, self.world._root_pose, 0.03],
+                outputs=list(self._harness_ref),
+                device=self.device_wp,
+            )
         wp.launch(
             kb.reset_bench_episode_kernel,
             dim=self.num_envs,
