@@ -186,6 +186,7 @@ def arm_ik_kernel(
     arm_bodies: wp.array[int],
     arm_axes: wp.array[wp.vec3],
     arm_coords: wp.array[int],
+    arm_limits: wp.array[wp.vec2],
     ee_body: int,
     ee_offset: wp.vec3,
     ee_goal_pos: wp.array[wp.vec3],
@@ -202,7 +203,9 @@ def arm_ik_kernel(
     ``e`` = (position error [m], rotation-vector error [rad]); the angular rows of ``J`` and ``e`` are scaled by
     ``orn_weight`` [m/rad] (1 = the original's unweighted error). ``arm_bodies[i]`` is the child body of arm joint
     ``i`` (its origin is the joint origin), ``arm_axes[i]`` the joint axis in that body's frame,
-    ``arm_coords[i]`` the joint's coordinate index inside a world.
+    ``arm_coords[i]`` the joint's coordinate index inside a world, ``arm_limits[i]`` its (lower, upper) limit [rad]:
+    each step is clipped to ``max_step`` [rad] and the target to the limits (a target beyond a limit only presses
+    the joint against it, and the DLS keeps pushing the joints that could still move into the same bad posture).
     """
     env_id = wp.tid()
     b0 = env_id * bodies_per_world
@@ -229,7 +232,8 @@ def arm_ik_kernel(
         for r in range(6):
             dq += jac[r, i] * y[r]
         c = c0 + arm_coords[i]
-        joint_target[c] = joint_q[c] + wp.clamp(dq, -max_step, max_step)
+        lim = arm_limits[i]
+        joint_target[c] = wp.clamp(joint_q[c] + wp.clamp(dq, -max_step, max_step), lim[0], lim[1])
 
 
 @wp.kernel

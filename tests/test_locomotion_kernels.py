@@ -244,7 +244,7 @@ def _rotvec(R):
     return ang / (2 * math.sin(ang)) * np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
 
 
-def _run_ik(q, goal_p, goal_R, damping=0.05, max_step=10.0):
+def _run_ik(q, goal_p, goal_R, damping=0.05, max_step=10.0, limits=None):
     chain, ee = _arm_chain()
     frames, _, _ = _fk(q)
     n_b = 8  # bodies: 0 unused, 1..6 arm child bodies, 7 = ee body alias of 6
@@ -269,6 +269,9 @@ def _run_ik(q, goal_p, goal_R, damping=0.05, max_step=10.0):
             wp.array(np.arange(1, 7), dtype=int, device=d),
             wp.array(np.array(axes, np.float32), dtype=wp.vec3, device=d),
             wp.array(np.arange(6), dtype=int, device=d),
+            wp.array(
+                np.array(limits if limits is not None else [(-10.0, 10.0)] * 6, np.float32), dtype=wp.vec2, device=d
+            ),
             6,
             wp.vec3(*ee),
             wp.array([goal_p], dtype=wp.vec3, device=d),
@@ -301,6 +304,21 @@ def test_ik_step_matches_numpy_dls_with_finite_difference_jacobian():
     np.testing.assert_allclose(_run_ik(q, goal_p, goal_R), q + dtheta, atol=2e-4)
 
 
+def test_ik_targets_stay_within_the_joint_limits():
+    q = np.array([0.3, 1.2, -1.0, -0.4, 0.2, 1.0])
+    _, p0, R0 = _fk(q)
+    goal_p, goal_R = p0 + np.array([0.03, -0.02, 0.04]), _axis_rot([0, 0, 1], 0.1) @ R0
+    free = _run_ik(q, goal_p, goal_R)
+    moved = np.abs(free - q) > 1e-4
+    assert moved.sum() >= 2
+    # limits tight around the current posture: every target lands inside them, moving joints on a limit
+    lim = [(qi - 1e-3, qi + 1e-3) for qi in q]
+    t = _run_ik(q, goal_p, goal_R, limits=lim)
+    lo, hi = np.array(lim).T
+    assert np.all(t >= lo - 1e-6) and np.all(t <= hi + 1e-6)
+    np.testing.assert_allclose(t[moved], np.clip(free, lo, hi)[moved], atol=1e-6)
+
+
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_ik_converges_to_reachable_targets(seed):
     rng = np.random.default_rng(seed)
@@ -316,8 +334,10 @@ def test_ik_converges_to_reachable_targets(seed):
     )
     _, goal_p, goal_R = _fk(q_goal)
     q = np.array([0.0, 1.48, -0.63, -0.84, 0.0, 1.57])
+    spec = {j["name"]: j for j in rc.robot_spec()["joints"]}
+    limits = [(spec[nm]["lower_rad"], spec[nm]["upper_rad"]) for nm in rc.ARM_JOINTS]  # the real Z1's
     for _ in range(60):
-        q = _run_ik(q, goal_p, goal_R, max_step=0.2).astype(float)
+        q = _run_ik(q, goal_p, goal_R, max_step=0.2, limits=limits).astype(float)
     _, p, R = _fk(q)
     assert np.linalg.norm(p - goal_p) < 2e-3
     assert np.linalg.norm(_rotvec(goal_R @ R.T)) < 1e-2
@@ -351,13 +371,38 @@ def _sample_commands(stand_prob, n=512, vx=(0.0, 0.8), yaw=(-1.0, 1.0)):
     wp.launch(
         kl.update_commands_kernel,
         dim=n,
-        inputs=[wp.array(np.ones(n, bool), dtype=wp.bool, device="cpu"), wp.array(root, device="cpu"),
-                z(n, 4, 4), 2.0, 2.0, 0.02, 3.0, wp.vec2(*vx), wp.vec2(*yaw), stand_prob, wp.vec3(0.3, 0.0, 0.7),
-                wp.vec2(0.4, 0.95), wp.vec2(-1.2, 1.0), wp.vec2(-1.2, 1.2), wp.vec2(1.0, 3.0), wp.vec2(0.5, 2.0),
-                0.5],
-        outputs=[wp.array(np.arange(1, n + 1, dtype=np.uint32), device="cpu"), cmds, z(n), z(n, dtype=wp.vec3),
-                 z(n, dtype=wp.vec3), z(n, dtype=wp.vec3), z(n), z(n), z(n), z(n, dtype=wp.vec3),
-                 z(n, dtype=wp.quat)],
+        inputs=[
+            wp.array(np.ones(n, bool), dtype=wp.bool, device="cpu"),
+            wp.array(root, device="cpu"),
+            z(n, 4, 4),
+            2.0,
+            2.0,
+            0.02,
+            3.0,
+            wp.vec2(*vx),
+            wp.vec2(*yaw),
+            stand_prob,
+            wp.vec3(0.3, 0.0, 0.7),
+            wp.vec2(0.4, 0.95),
+            wp.vec2(-1.2, 1.0),
+            wp.vec2(-1.2, 1.2),
+            wp.vec2(1.0, 3.0),
+            wp.vec2(0.5, 2.0),
+            0.5,
+        ],
+        outputs=[
+            wp.array(np.arange(1, n + 1, dtype=np.uint32), device="cpu"),
+            cmds,
+            z(n),
+            z(n, dtype=wp.vec3),
+            z(n, dtype=wp.vec3),
+            z(n, dtype=wp.vec3),
+            z(n),
+            z(n),
+            z(n),
+            z(n, dtype=wp.vec3),
+            z(n, dtype=wp.quat),
+        ],
         device="cpu",
     )
     return cmds.numpy()

@@ -1,8 +1,8 @@
 """Trace the scripted expert on DQ-Bench: where each episode ends, which phase it reached, how the grasp looked when
 the gripper closed, and how much the trunk sways. The debugging companion of the benchmark table.
 
-``python tools/probe_expert.py [--level 0] [--worlds 16] [--steps 60] [--platform-distance 0.75] [--hold-base] [--harness]
-[--objects seen] [--seed 0] [--terrain rough] [--checkpoint LLP.pt] [--verbose] [--json OUT]``
+``python tools/probe_expert.py [--level 0] [--worlds 16] [--steps 60] [--platform-distance 0.75] [--hold-base]
+[--harness] [--objects seen] [--seed 0] [--terrain rough] [--checkpoint LLP.pt] [--verbose] [--json OUT]``
 
 * Per finished episode: world, object, the highest expert phase reached (0 approach, 1 pre-grasp, 2 grasp, 3 close,
   4 lift) and its outcome flags (``BenchTask.last_episode``).

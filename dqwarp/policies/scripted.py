@@ -114,6 +114,8 @@ class ScriptedExpert:
         self.stall = torch.zeros(num_envs, dtype=torch.long)
         self.retries = torch.zeros(num_envs, dtype=torch.long)
         """Retries of the current episode per world (back to the pre-grasp)."""
+        self.errors = torch.zeros(num_envs, 3)
+        """Last call's EE errors per world: to the pre-grasp point [m], to the grasp point [m], orientation [rad]."""
         self.plat_p = torch.full((num_envs, 3), float("nan"))
         self.plat_v = torch.zeros(num_envs, 3)
 
@@ -186,6 +188,7 @@ class ScriptedExpert:
         err_t = (ee_p - target).norm(dim=1)
         # orientation error [rad]: the larger of the approach and closing axes' misalignments
         orn = torch.maximum(_angle(ax, ee_x), _angle(az, ee_z))
+        self.errors = torch.stack([err_pre, err_t, orn], 1)
         ph = self.phase
         # a phase ends on its tolerances (pre-grasp: position and orientation; grasp: position); the pre-grasp
         # also after ``stall_steps`` within twice them (the IK's residual error)
@@ -211,10 +214,11 @@ class ScriptedExpert:
         self.timer = torch.where(ph == 3, self.timer + 1, torch.zeros_like(self.timer))
         ph = torch.where((ph == 3) & (self.timer > c.close_steps), torch.full_like(ph, 4), ph)
         self.phase = ph
-        self.lift_z = torch.where(ph == 4, (self.lift_z + c.lift_rate).clamp(max=c.lift_height), self.lift_z)
+        rise = torch.where((ph == 4) & (self.lift_z < c.lift_height), c.lift_rate, 0.0)
+        self.lift_z = torch.where(ph == 4, self.lift_z + rise, torch.zeros_like(self.lift_z))
         want = torch.where((ph == 1)[:, None], pre_goal, target)
-        lift_goal = goal_p + torch.stack([torch.zeros(n), torch.zeros(n), torch.full((n,), c.lift_rate)], 1)
         # closing keeps tracking the grasp point (the trunk sways); lifting raises the goal
+        lift_goal = goal_p + torch.stack([torch.zeros(n), torch.zeros(n), rise], 1)
         want = torch.where((ph == 4)[:, None], lift_goal, want)
         dp = torch.where((ph >= 1)[:, None], want - goal_p, torch.zeros_like(goal_p))
         act[:, 0:3] = dp

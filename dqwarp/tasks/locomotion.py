@@ -216,6 +216,9 @@ class LocomotionTask:
         )
         self._arm_axes = wp.array([arm_axes[nm] for nm in rc.ARM_JOINTS], dtype=wp.vec3, device=dev)
         self._arm_coords = wp.array([7 + world.joint_index[nm] for nm in rc.ARM_JOINTS], dtype=int, device=dev)
+        self._arm_limits = wp.array(
+            [(jspec[nm]["lower_rad"], jspec[nm]["upper_rad"]) for nm in rc.ARM_JOINTS], dtype=wp.vec2, device=dev
+        )
         self._calf_bodies = wp.array(
             [world.body_index[f"{leg}_calf"] for leg in ("FR", "FL", "RR", "RL")], dtype=int, device=dev
         )
@@ -395,6 +398,7 @@ class LocomotionTask:
                 self._arm_bodies,
                 self._arm_axes,
                 self._arm_coords,
+                self._arm_limits,
                 w.ee_body,
                 w.ee_offset,
                 self._ee_goal_pos,
