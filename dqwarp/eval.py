@@ -204,6 +204,7 @@ def evaluate_bench(
     llp_checkpoint: Path | None = None,
     platform_distance: float = 2.0,
     terrain: str = "rough",
+    harness: bool = False,
     progress: bool = True,
 ):
     """Run DQ-Bench episodes and return their records (:class:`dqwarp.metrics.EpisodeRecord`).
@@ -222,6 +223,7 @@ def evaluate_bench(
         platform_distance: Platform start ahead of the robot [m] (the benchmark's 2 m; a closer start isolates
             grasping from walking, a diagnostic, not the benchmark).
         terrain: ``"rough"`` (the benchmark's, 0-0.1 m) or ``"flat"`` (diagnostic).
+        harness: Hold the trunk with a PD wrench (:attr:`dqwarp.tasks.dqbench.BenchConfig.harness`; diagnostic).
     """
     import torch
     from tqdm import tqdm
@@ -257,6 +259,7 @@ def evaluate_bench(
                 llp_checkpoint=str(llp_checkpoint) if llp_checkpoint else None,
                 platform_distance=platform_distance,
                 low=low,
+                harness=harness,
             )
             task = BenchTask(cfg)
             expert = ScriptedExpert(task.num_envs, task.num_grasps)
@@ -329,6 +332,11 @@ def main(argv: list[str] | None = None) -> int:
         default=2.0,
         help="bench: platform start ahead of the robot [m]; the benchmark's 2, closer isolates grasping (diagnostic)",
     )
+    ap.add_argument(
+        "--harness",
+        action="store_true",
+        help="bench: hold the trunk still with a PD wrench, leaving only the grasp (diagnostic, not the benchmark)",
+    )
     ap.add_argument("--json", type=Path, default=None, help="write the report here")
     ap.add_argument("--no-progress", action="store_true", help="no progress bar")
     args = ap.parse_args(argv)
@@ -375,6 +383,7 @@ def _main_bench(args) -> int:
         llp_checkpoint=args.checkpoint,
         platform_distance=args.platform_distance,
         terrain=args.terrain,
+        harness=args.harness,
         progress=not args.no_progress,
     )
     summary = summarize(records)
@@ -386,6 +395,7 @@ def _main_bench(args) -> int:
         "llp_checkpoint": str(args.checkpoint or DEFAULT_LLP_CHECKPOINT),
         "platform_distance_m": args.platform_distance,
         "terrain": args.terrain,
+        "harness": args.harness,
         "wall_s": round(time.time() - t0, 1),
         "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
     }
