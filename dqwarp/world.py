@@ -53,6 +53,10 @@ class WorldConfig:
     offsets: pure PD at 80 squats to about 0.28 m)."""
     leg_kd: float | None = None
     """Leg PD damping [N m s/rad]; ``None`` = the spec (2)."""
+    gripper_kp: float | None = None
+    """Gripper position-drive stiffness [N m/rad]; ``None`` = the spec (400, the low-level asset's)."""
+    gripper_kd: float | None = None
+    """Gripper position-drive damping [N m s/rad]; ``None`` = the spec (40)."""
     base_height: float = 0.58
     """Initial trunk height above the terrain [m] (default pose: feet about 1-3 cm above ground)."""
     platform_size: tuple[float, float, float] = (0.2, 0.2, 0.1)
@@ -193,6 +197,11 @@ class World:
             if j["group"] == "leg":
                 robot.joint_target_ke[ds] = cfg.leg_kp if cfg.leg_kp is not None else j["kp_Nm_per_rad"]
                 robot.joint_target_kd[ds] = cfg.leg_kd if cfg.leg_kd is not None else j["kd_Nms_per_rad"]
+            elif j["group"] == "gripper":
+                if cfg.gripper_kp is not None:
+                    robot.joint_target_ke[ds] = cfg.gripper_kp
+                if cfg.gripper_kd is not None:
+                    robot.joint_target_kd[ds] = cfg.gripper_kd
         self.robot_coords = robot.joint_coord_count
         self.robot_dofs = robot.joint_dof_count
         self.robot_bodies = robot.body_count

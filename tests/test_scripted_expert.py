@@ -117,7 +117,7 @@ def test_far_from_the_pre_grasp_the_goal_passes_above_it():
     ex = ScriptedExpert(1, 1, cfg)
     p = (0.45, 0.0, -0.2)
     a = ex(_obs([[_grasp(p, FWD, Z)]], ee_p=(0.2, 0.0, 0.3)))
-    pre = torch.tensor(p) - cfg.pre_grasp * torch.tensor(FWD)
+    pre = torch.tensor(p) + (cfg.grasp_depth - cfg.pre_grasp) * torch.tensor(FWD)
     goal = torch.tensor((0.2, 0.0, 0.3)) + a[0, 0:3]
     assert torch.allclose(goal, pre + torch.tensor([0.0, 0.0, cfg.hover]), atol=1e-5)
 

@@ -44,11 +44,16 @@ class ExpertConfig:
     """High-level step [s] (7.5 low-level steps of 20 ms on average)."""
     vel_smoothing: float = 0.5
     """Weight of the newest finite difference in the platform velocity estimate (exponential average)."""
+    grasp_depth: float = 0.02
+    """Go this far [m] past the bank's grasp point along the approach, so that the object sits deeper between the
+    jaws: the Z1's upper jaw swings about a hinge 0.086 m behind the EE point, and closing on an object at the tip
+    squeezes it out forward (measured on 018_plum: its centre slid from 1.8 to 8 cm past the EE point while the jaw
+    closed)."""
     pre_grasp: float = 0.10
     """Pre-grasp point this far [m] behind the grasp along its approach axis."""
     pre_tol: float = 0.04
     grasp_tol: float = 0.02
-    close_steps: int = 3
+    close_steps: int = 6
     empty_grip: float = 0.02
     """After closing, a gripper joint within this [rad] of its closed limit holds nothing: open and retry."""
     lift_height: float = 0.2
@@ -181,7 +186,7 @@ class ScriptedExpert:
         idx = self.choice.clamp(min=0)
         sel = g[torch.arange(n), idx]
         ax, az = sel[:, 3:6], sel[:, 6:9]
-        target = sel[:, 0:3] + self.plat_v * c.lead_s
+        target = sel[:, 0:3] + self.plat_v * c.lead_s + c.grasp_depth * ax
         pre = target - c.pre_grasp * ax
         rpy = _rpy_from_axes(ax, az)
         err_pre = (ee_p - pre).norm(dim=1)

@@ -100,7 +100,13 @@ class BenchConfig:
     """Frozen low-level policy; ``None``: the committed default (``checkpoints/llp/model.pt``)."""
     low: LocomotionConfig = field(
         default_factory=lambda: make_locomotion_cfg(
-            spawn_xy=0.0, spawn_yaw=0.16, push_interval_s=0.0, ik_orn_weight=0.3, ik_max_step=0.05
+            spawn_xy=0.0,
+            spawn_yaw=0.16,
+            push_interval_s=0.0,
+            ik_orn_weight=0.3,
+            ik_max_step=0.05,
+            gripper_kp=5.0,
+            gripper_kd=2.5,
         )
     )
     """Low-level task settings (worlds, seed, objects, commands and resets are set by this task). The LLP's own
@@ -108,7 +114,10 @@ class BenchConfig:
     0.3 lets position win when a grasp orientation is out of the Z1's reach, and the largest joint step 0.05 rad per
     5 ms physics step is the Z1's joint velocity limit (10 rad/s); the LLP's training default 0.2 (40 rad/s) let the
     arm whip through a reach-down near the elbow's singularity and knock the robot over (measured with a
-    harnessed trunk: 7 of 14 episodes ended with the robot down at 0.2, none at 0.05)."""
+    harnessed trunk: 7 of 14 episodes ended with the robot down at 0.2, none at 0.05). The gripper drive is the
+    original high-level environment's (Kp U[2, 5] there, 5 here; Kd 2.5) instead of the low-level asset's 400 / 40:
+    the stiff jaw slammed shut in one high-level step and flung light objects out (018_plum), the soft one closes
+    in about 0.6 s and squeezes (about 2.5 N m at a 5 cm width)."""
     platform_distance: float = 2.0
     """Platform start ahead of the robot [m] (the original: 2 m). Closer starts test grasping without walking."""
     capture: bool = True
@@ -150,7 +159,7 @@ class BenchTask:
         self.max_episode_length = cfg.max_steps
         ckpt = cfg.llp_checkpoint or str(DEFAULT_LLP_CHECKPOINT)
         # the leg policy's settings come from its training run; the arm IK is not learned and stays this task's
-        trained = {k: v for k, v in trained_task_overrides(ckpt).items() if not k.startswith("ik_")}
+        trained = {k: v for k, v in trained_task_overrides(ckpt).items() if not k.startswith(("ik_", "gripper_"))}
         low_cfg = dataclasses.replace(cfg.low, **trained)
         low_cfg = dataclasses.replace(
             low_cfg,

@@ -79,6 +79,9 @@ class LocomotionConfig:
     at 0.5 m/s (32 worlds, 4 s, rough) at 300/8 (docs/llp_rewards.md)."""
     leg_kd: float | None = 8.0
     """Leg PD damping [N m s/rad]; None: the robot spec's 2."""
+    gripper_kp: float | None = None
+    gripper_kd: float | None = None
+    """Gripper drive gains [N m/rad, N m s/rad]; None: the robot spec's 400 / 40 (the LLP holds the gripper open)."""
     reward_terms: tuple[tuple[str, float], ...] = LOCO_REWARD_TERMS
     only_positive_rewards: bool = True
     """Clip the summed reward at 0 (legged_gym's default): with the paper's weights the costs outweigh the rewards
@@ -188,6 +191,8 @@ class LocomotionTask:
             base_height=cfg.base_height,
             leg_kp=cfg.leg_kp,
             leg_kd=cfg.leg_kd,
+            gripper_kp=cfg.gripper_kp,
+            gripper_kd=cfg.gripper_kd,
             capture=False,
         )
         self._ik_ready = False
