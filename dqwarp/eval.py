@@ -8,7 +8,9 @@ Writes a JSON report.
 
 Metrics (all over control steps before each world's first termination in an episode):
 
-* ``vx_rms_error`` [m/s]: RMS of ``c_vx - v_x`` (base frame), over steps with a walking command.
+* ``vx_rms_error`` [m/s]: RMS of ``c_vx - v_x`` (base frame), over steps with a walking command;
+  ``vx_rms_error_forward`` / ``_backward`` over those with ``c_vx > 0.2`` / ``< -0.2`` (a run trained on a
+  forward-only curriculum shows it there).
 * ``yaw_rate_rms_error`` [rad/s]: RMS of ``c_yaw - w_z``, over steps with a walking command.
 * ``ee_pos_error_median_stand`` / ``_walk`` [m]: median distance of the EE point to its goal, standing / walking,
   after the first second of the episode, over steps whose goal is **reachable**: between ``REACH_M`` = (0.2, 0.75) m
@@ -127,6 +129,7 @@ def evaluate_llp(
     rounds = -(-episodes // num_envs)
     T = task.max_episode_length
     vx_err, yaw_err, ee_stand, ee_walk, ee_all, orn = [], [], [], [], [], []
+    vx_err_fwd, vx_err_bwd = [], []
     reach_n = reach_ok = 0
     shoulder = task.world.body_index["link02"]
     falls = done_eps = 0
@@ -153,6 +156,9 @@ def evaluate_llp(
             walking = (cmd[:, 0].abs() > 0.2) | (cmd[:, 1].abs() > 0.5)
             sel = m & walking
             vx_err.append((cmd[sel, 0] - v[sel, 0]).numpy())
+            fwd, bwd = sel & (cmd[:, 0] > 0.2), sel & (cmd[:, 0] < -0.2)
+            vx_err_fwd.append((cmd[fwd, 0] - v[fwd, 0]).numpy())
+            vx_err_bwd.append((cmd[bwd, 0] - v[bwd, 0]).numpy())
             yaw_err.append((cmd[sel, 1] - w[sel, 2]).numpy())
             if t >= 50:
                 d = (task.world.ee_pose[:, :3] - goal_p).norm(dim=1)
@@ -176,6 +182,8 @@ def evaluate_llp(
     med = lambda x: float(np.median(x)) if x.size else float("nan")  # noqa: E731
     return {
         "vx_rms_error": rms(cat(vx_err)),
+        "vx_rms_error_forward": rms(cat(vx_err_fwd)),
+        "vx_rms_error_backward": rms(cat(vx_err_bwd)),
         "yaw_rate_rms_error": rms(cat(yaw_err)),
         "ee_pos_error_median_stand": med(cat(ee_stand)),
         "ee_pos_error_median_walk": med(cat(ee_walk)),

@@ -86,6 +86,8 @@ def main() -> None:
         ev = json.loads((out / "eval.json").read_text())
         keys = (
             "vx_rms_error",
+            "vx_rms_error_forward",
+            "vx_rms_error_backward",
             "yaw_rate_rms_error",
             "ee_pos_error_median_stand",
             "ee_pos_error_median_walk",
