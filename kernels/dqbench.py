@@ -35,6 +35,17 @@ TEACHER_DIM = 19 + PROPRIO_DIM
 GRASP_FEATURES = 10
 """Per grasp candidate: position (3), approach axis (3), closing axis (3) in the robot frame, valid flag (1)."""
 
+# columns of the ``teacher`` group (layout: compute_bench_obs_kernel), for host-side readers (the scripted expert,
+# tools/probe_expert.py)
+T_OBJ_POS = slice(0, 3)
+T_PLATFORM_POS = slice(13, 16)
+T_BASE_VEL = slice(16, 19)
+T_EE_POS = slice(19, 22)
+T_EE_QUAT = slice(22, 26)
+T_GOAL_POS = slice(26, 29)
+T_GOAL_RPY = slice(29, 32)
+T_GRIPPER_Q = 32
+
 # per-world outcome flags (columns of ``flags``)
 F_SUCCESS = 0
 F_ONE_SHOT = 1
@@ -191,7 +202,6 @@ def set_harness_reference_kernel(
     drop: float,
     # output
     ref_pos: wp.array[wp.vec3],
-    ref_vel: wp.array[wp.vec3],
     ref_quat: wp.array[wp.quat],
 ):
     """Harness reference of the reset worlds: the trunk's spawn pose, ``drop`` [m] lower (standing height)."""
@@ -199,7 +209,6 @@ def set_harness_reference_kernel(
     if not reset_mask[env_id]:
         return
     ref_pos[env_id] = wp.vec3(root_pose[env_id, 0], root_pose[env_id, 1], root_pose[env_id, 2] - drop)
-    ref_vel[env_id] = wp.vec3(0.0, 0.0, 0.0)
     ref_quat[env_id] = wp.quat(root_pose[env_id, 3], root_pose[env_id, 4], root_pose[env_id, 5], root_pose[env_id, 6])
 
 

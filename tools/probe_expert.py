@@ -27,26 +27,12 @@ from pathlib import Path
 import numpy as np
 
 
-def _rot(q):
-    """Rotation matrices (N, 3, 3) of quaternions (N, 4: x, y, z, w)."""
-    import torch
-
-    x, y, z, w = q.unbind(1)
-    return torch.stack(
-        [
-            torch.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], 1),
-            torch.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], 1),
-            torch.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], 1),
-        ],
-        1,
-    )
-
-
 def probe(args: argparse.Namespace) -> dict:
     import dataclasses
 
     import torch
 
+    from dqwarp.grasps import quat_xyzw_to_matrix
     from dqwarp.kernels import dqbench as kb
     from dqwarp.policies.scripted import ScriptedExpert
     from dqwarp.tasks.dqbench import EPISODE_FIELDS, BenchConfig, BenchTask, make_bench_cfg
@@ -71,7 +57,7 @@ def probe(args: argparse.Namespace) -> dict:
     w = task.world
     max_phase = np.zeros(n, int)
     episodes, closes, sway = [], [], []
-    prev_plat = obs["teacher"][:, 13:16].clone()
+    prev_plat = obs["teacher"][:, kb.T_PLATFORM_POS].clone()
     for step in range(args.steps):
         phase_before = expert.phase.clone()
         with torch.inference_mode():
@@ -80,23 +66,24 @@ def probe(args: argparse.Namespace) -> dict:
                 act[:, 7:9] = 0.0
         obs, _, dones, _ = task.step(act)
         t = obs["teacher"]
-        plat = t[:, 13:16]
+        plat = t[:, kb.T_PLATFORM_POS]
         moved = (plat - prev_plat).norm(dim=1)
         sway.extend(moved[~dones].tolist())
         prev_plat = plat.clone()
         max_phase = np.maximum(max_phase, expert.phase.numpy())
         entered = (expert.phase == 3) & (phase_before != 3) & ~dones
         if entered.any():
-            R = _rot(t[:, 22:26])
-            ee = t[:, 19:22]
-            g = obs["grasps"].view(n, k, kb.GRASP_FEATURES)[torch.arange(n), expert.choice.clamp(min=0)]
+            tn = t.numpy()
+            R = quat_xyzw_to_matrix(tn[:, kb.T_EE_QUAT])
+            ee, obj = tn[:, kb.T_EE_POS], tn[:, kb.T_OBJ_POS]
+            g = obs["grasps"].view(n, k, kb.GRASP_FEATURES)[torch.arange(n), expert.choice.clamp(min=0)].numpy()
             for i in torch.nonzero(entered).flatten().tolist():
                 closes.append(
                     {
                         "step": step,
                         "world": i,
                         "object": task.object_ids[i],
-                        "object_in_ee_m": (R[i].T @ (t[i, 0:3] - ee[i])).tolist(),
+                        "object_in_ee_m": (R[i].T @ (obj[i] - ee[i])).tolist(),
                         "grasp_in_ee_m": (R[i].T @ (g[i, 0:3] - ee[i])).tolist(),
                         "approach_cos": float(g[i, 3:6] @ R[i][:, 0]),
                         "closing_cos": float(g[i, 6:9] @ R[i][:, 2]),

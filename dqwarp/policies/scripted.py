@@ -21,10 +21,6 @@ from dqwarp.kernels import dqbench as kb
 
 __all__ = ["ExpertConfig", "ScriptedExpert"]
 
-# column offsets of the "teacher" group (kernels/dqbench.py compute_bench_obs_kernel)
-_OBJ_P, _PLAT_P, _BASE_V, _EE_P, _EE_Q = slice(0, 3), slice(13, 16), slice(16, 19), slice(19, 22), slice(22, 26)
-_GOAL_P, _GOAL_R, _GRIP = slice(26, 29), slice(29, 32), 32
-
 
 @dataclass(frozen=True, kw_only=True)
 class ExpertConfig:
@@ -163,20 +159,20 @@ class ScriptedExpert:
         t = obs["teacher"]
         n = t.shape[0]
         g = obs["grasps"].view(n, self.num_grasps, kb.GRASP_FEATURES)
-        obj_p, ee_p = t[:, _OBJ_P], t[:, _EE_P]
+        obj_p, ee_p = t[:, kb.T_OBJ_POS], t[:, kb.T_EE_POS]
         # platform velocity relative to the robot (robot frame), from its position's finite difference
-        pp = t[:, _PLAT_P]
+        pp = t[:, kb.T_PLATFORM_POS]
         dv = torch.nan_to_num((pp - self.plat_p) / c.hl_dt)
         self.plat_v = (1.0 - c.vel_smoothing) * self.plat_v + c.vel_smoothing * dv
         self.plat_p = pp.clone()
-        goal_p, goal_r = t[:, _GOAL_P], t[:, _GOAL_R]
+        goal_p, goal_r = t[:, kb.T_GOAL_POS], t[:, kb.T_GOAL_RPY]
         act = torch.zeros(n, kb.N_HL_ACTIONS)
         # base: stand off in front of the object, facing it, matching the platform's velocity
         bearing = torch.atan2(obj_p[:, 1], obj_p[:, 0])
-        act[:, 7] = c.vx_gain * (obj_p[:, 0] - c.stand_off) + self.plat_v[:, 0] + t[:, _BASE_V][:, 0]
+        act[:, 7] = c.vx_gain * (obj_p[:, 0] - c.stand_off) + self.plat_v[:, 0] + t[:, kb.T_BASE_VEL][:, 0]
         act[:, 8] = c.yaw_gain * bearing
         dist = obj_p[:, :2].norm(dim=1)
-        ee_x, ee_z = _quat_axes(t[:, _EE_Q])
+        ee_x, ee_z = _quat_axes(t[:, kb.T_EE_QUAT])
         # grasp choice, kept for the episode once made
         need = (self.choice < 0) & (dist < c.reach_start)
         if need.any():
@@ -208,7 +204,7 @@ class ScriptedExpert:
         # retries: back to the pre-grasp when the EE turned away from the grasp on the way in (a jaw caught the
         # object), or when the jaws closed on nothing (the gripper joint at its closed limit after closing)
         turned = (ph == 2) & (orn > 2.0 * c.orn_tol)
-        empty = (ph == 4) & (t[:, _GRIP] > -c.empty_grip)
+        empty = (ph == 4) & (t[:, kb.T_GRIPPER_Q] > -c.empty_grip)
         retry = turned | empty
         ph = torch.where(retry, torch.ones_like(ph), ph)
         self.stall = torch.where(retry, 0, self.stall)

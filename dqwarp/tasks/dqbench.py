@@ -223,6 +223,7 @@ class BenchTask:
         self._arm_base_offset = low._arm_base_offset
         self._trunk_body = world.body_index["trunk"]
         if cfg.harness:
+            # (position, velocity: zero, quaternion) reference of the trunk, set at each reset
             self._harness_ref = (z(n, dtype=wp.vec3), z(n, dtype=wp.vec3), z(n, dtype=wp.quat))
 
         t = wp.to_torch
@@ -263,7 +264,7 @@ class BenchTask:
     def _substep(self, state) -> None:
         if self._platform is not None:
             self._platform.substep(state)
-        if self.cfg.harness and self._harness_ref is not None:
+        if self._harness_ref is not None:
             kp, kd, kpa, kda, fmax = self.cfg.harness_gains
             pos, vel, quat = self._harness_ref
             wp.launch(
@@ -350,7 +351,7 @@ class BenchTask:
                 kb.set_harness_reference_kernel,
                 dim=self.num_envs,
                 inputs=[mask, self.world._root_pose, 0.03],
-                outputs=list(self._harness_ref),
+                outputs=[self._harness_ref[0], self._harness_ref[2]],
                 device=self.device_wp,
             )
         wp.launch(
