@@ -96,9 +96,17 @@ def desired_contact(phase: float, duration: float, kappa: float) -> float:
 
 
 @wp.func
-def reward_track_lin_vel(cmd_vx: float, v_body: wp.vec3, sigma: float) -> float:
-    e = (cmd_vx - v_body[0]) * (cmd_vx - v_body[0]) + v_body[1] * v_body[1]
-    return wp.exp(-e / sigma)
+def reward_track_lin_vel(cmd_vx: float, v_body: wp.vec3, small: float) -> float:
+    """VBC's ``tracking_lin_vel_max``: forward progress as a fraction of the command, capped at 1.
+
+    ``min(sign(c) v_x, |c|) / |c|`` for ``|c| >= small`` [m/s] (standing still earns 0, going the wrong way is
+    negative), ``exp(-|v_x|)`` for a small command. The paper's ``exp(-(c - v_x)^2 / 0.25)`` pays a robot that
+    stands about 55 % of the term for commands in [0, 0.8] m/s, and training settled there (``docs/llp_rewards.md``).
+    """
+    c = wp.abs(cmd_vx)
+    if c < small:
+        return wp.exp(-wp.abs(v_body[0]))
+    return wp.min(wp.sign(cmd_vx) * v_body[0], c) / c
 
 
 @wp.func
@@ -462,7 +470,7 @@ def compute_locomotion_step_kernel(
     pe = wp.vec3(ee_pose[env_id, 0], ee_pose[env_id, 1], ee_pose[env_id, 2])
 
     r = _vec_terms()
-    r[TRACK_LIN_VEL] = reward_track_lin_vel(vx_cmd, v_body, 0.25)
+    r[TRACK_LIN_VEL] = reward_track_lin_vel(vx_cmd, v_body, 0.2)
     r[TRACK_YAW] = reward_track_yaw(yaw_cmd, w_body, 0.25)
     r[ANG_VEL_XY] = cost_ang_vel_xy(w_body)
     r[TORQUES] = -tau2

@@ -42,6 +42,13 @@ def _desired_contact(phase, duration, kappa):
     return cdf(p) * (1 - cdf(p - duration)) + cdf(p - 1.0)
 
 
+def _ref_track_lin_vel(c, vx):
+    """VBC's tracking_lin_vel_max: capped forward progress, exp(-|v_x|) below 0.2 m/s."""
+    if abs(c) < 0.2:
+        return math.exp(-abs(vx))
+    return min(math.copysign(1.0, c) * vx, abs(c)) / abs(c)
+
+
 def test_reward_terms_match_numpy_reference():
     n, bpw, nj = 16, 20, 19
     ground = RNG.uniform(0.0, 0.1, n).astype(np.float32)
@@ -68,7 +75,7 @@ def test_reward_terms_match_numpy_reference():
     effort = RNG.uniform(20, 100, nj).astype(np.float32)
     acts = RNG.normal(0, 1, (n, 12)).astype(np.float32)
     last = RNG.normal(0, 1, (n, 12)).astype(np.float32)
-    cmd = np.stack([RNG.choice([0.0, 0.5, -0.6], n), RNG.choice([0.0, 0.8], n)], 1).astype(np.float32)
+    cmd = np.stack([RNG.choice([0.0, 0.1, 0.5, -0.6], n), RNG.choice([0.0, 0.8], n)], 1).astype(np.float32)
     goal = RNG.normal(0, 0.5, (n, 3)).astype(np.float32)
     weights = RNG.uniform(-2, 2, kl.N_TERMS).astype(np.float32)
     dt, h_target, freq, dur, kappa = 0.02, 0.55, 2.0, 0.5, 0.07
@@ -166,7 +173,7 @@ def test_reward_terms_match_numpy_reference():
         ref = (
             np.array(
                 [
-                    math.exp(-((cmd[e, 0] - v_b[0]) ** 2 + v_b[1] ** 2) / 0.25),
+                    _ref_track_lin_vel(cmd[e, 0], v_b[0]),
                     math.exp(-((cmd[e, 1] - w_b[2]) ** 2) / 0.25),
                     -(w_b[0] ** 2 + w_b[1] ** 2),
                     -np.sum(tau**2),

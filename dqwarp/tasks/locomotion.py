@@ -30,7 +30,7 @@ from dqwarp.world import World, make_world_cfg
 __all__ = ["LOCO_REWARD_TERMS", "LocomotionConfig", "LocomotionTask", "make_locomotion_cfg", "step_log"]
 
 LOCO_REWARD_TERMS: tuple[tuple[str, float], ...] = (
-    ("track_lin_vel", 1.0),
+    ("track_lin_vel", 2.0),
     ("track_yaw", 0.5),
     ("ang_vel_xy", 0.05),
     ("torques", 2.0e-5),
