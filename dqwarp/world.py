@@ -497,7 +497,13 @@ class World:
                 self.dofs_per_world,
                 self.robot_coords,
             ],
-            outputs=[self.state_0.joint_q, self.state_0.joint_qd, self.platform_ref_pos, self.platform_ref_vel],
+            outputs=[
+                self.state_0.joint_q,
+                self.state_0.joint_qd,
+                self.control.joint_target_q,
+                self.platform_ref_pos,
+                self.platform_ref_vel,
+            ],
             device=self.device,
         )
         import newton

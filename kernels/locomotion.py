@@ -202,6 +202,9 @@ def arm_ik_kernel(
     damping: float,
     orn_weight: float,
     max_step: float,
+    max_rate: float,
+    max_pos_error: float,
+    max_orn_error: float,
     # output
     joint_target: wp.array[float],
 ):
@@ -212,15 +215,29 @@ def arm_ik_kernel(
     ``orn_weight`` [m/rad] (1 = the original's unweighted error). ``arm_bodies[i]`` is the child body of arm joint
     ``i`` (its origin is the joint origin), ``arm_axes[i]`` the joint axis in that body's frame,
     ``arm_coords[i]`` the joint's coordinate index inside a world, ``arm_limits[i]`` its (lower, upper) limit [rad]:
-    each step is clipped to ``max_step`` [rad] and the target to the limits (a target beyond a limit only presses
-    the joint against it, and the DLS keeps pushing the joints that could still move into the same bad posture).
+    the step is scaled down as a whole (its direction kept) so that no joint moves by more than ``max_step``
+    [rad], and the target is clipped to the limits (a target beyond a limit only presses the joint against it,
+    and the DLS keeps pushing the joints that could still move into the same bad posture). Errors longer than
+    ``max_pos_error`` [m] or ``max_orn_error`` [rad] are shortened to it first: the DLS step is a linearisation,
+    and for a goal 0.5 m and 2 rad away it points the joints the wrong way.
+    The target then moves by at most ``max_rate`` [rad] from its previous value (``joint_target`` is read before it
+    is written): a joint velocity limit that does not also cap the PD's effort, as ``max_step`` does (a target
+    0.05 rad ahead of a joint with Kp 400 and Kd 40 drives it at most at 0.5 rad/s, less against gravity).
     """
     env_id = wp.tid()
     b0 = env_id * bodies_per_world
     xe = body_q[b0 + ee_body]
     pe = wp.transform_point(xe, ee_offset)
     e_lin = ee_goal_pos[env_id] - pe
-    e_ang = orn_weight * rotation_error(wp.transform_get_rotation(xe), ee_goal_quat[env_id])
+    e_ang = rotation_error(wp.transform_get_rotation(xe), ee_goal_quat[env_id])
+    # far goals: step towards them along the clamped error (the linearisation holds near the current pose only)
+    n_lin = wp.length(e_lin)
+    if n_lin > max_pos_error:
+        e_lin = e_lin * (max_pos_error / n_lin)
+    n_ang = wp.length(e_ang)
+    if n_ang > max_orn_error:
+        e_ang = e_ang * (max_orn_error / n_ang)
+    e_ang = orn_weight * e_ang
     jac = wp.spatial_matrix()
     for i in range(N_ARM):
         xb = body_q[b0 + arm_bodies[i]]
@@ -235,13 +252,19 @@ def arm_ik_kernel(
     e = wp.spatial_vector(e_lin[0], e_lin[1], e_lin[2], e_ang[0], e_ang[1], e_ang[2])
     y = _solve_spd6(a, e)
     c0 = env_id * coords_per_world
+    dq = wp.spatial_vector()
+    big = 0.0
     for i in range(N_ARM):
-        dq = 0.0
         for r in range(6):
-            dq += jac[r, i] * y[r]
+            dq[i] += jac[r, i] * y[r]
+        big = wp.max(big, wp.abs(dq[i]))
+    scale = wp.min(1.0, max_step / wp.max(big, 1.0e-9))
+    for i in range(N_ARM):
         c = c0 + arm_coords[i]
         lim = arm_limits[i]
-        joint_target[c] = wp.clamp(joint_q[c] + wp.clamp(dq, -max_step, max_step), lim[0], lim[1])
+        t = wp.clamp(joint_q[c] + scale * dq[i], lim[0], lim[1])
+        prev = joint_target[c]
+        joint_target[c] = wp.clamp(t, prev - max_rate, prev + max_rate)
 
 
 @wp.kernel

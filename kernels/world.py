@@ -129,10 +129,12 @@ def reset_worlds_kernel(
     # output
     joint_q: wp.array[float],
     joint_qd: wp.array[float],
+    joint_target: wp.array[float],
     ref_pos: wp.array[wp.vec3],
     ref_vel: wp.array[wp.vec3],
 ):
-    """Reset the masked worlds: robot at ``root_pose`` in its default joint pose, platform and object at rest.
+    """Reset the masked worlds: robot at ``root_pose`` in its default joint pose (``joint_target`` too), platform and
+    object at rest.
 
     ``default_q`` (num_worlds, coords_per_world) holds the per-world default coordinates; ``root_pose``
     (num_worlds, 7) the robot base pose; ``platform_pos``/``object_pos`` (num_worlds,) the platform and object
@@ -147,6 +149,9 @@ def reset_worlds_kernel(
         joint_q[c0 + i] = default_q[w, i]
     for i in range(7):
         joint_q[c0 + i] = root_pose[w, i]
+    # the robot's PD targets start at the default pose too (the arm IK moves its targets from their last value)
+    for i in range(7, robot_coords):
+        joint_target[c0 + i] = default_q[w, i]
     for i in range(dofs_per_world):
         joint_qd[d0 + i] = 0.0
     ref_vel[w] = wp.vec3(0.0, 0.0, 0.0)

@@ -251,7 +251,7 @@ def _rotvec(R):
     return ang / (2 * math.sin(ang)) * np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
 
 
-def _run_ik(q, goal_p, goal_R, damping=0.05, max_step=10.0, limits=None):
+def _run_ik(q, goal_p, goal_R, damping=0.05, max_step=10.0, limits=None, max_rate=1.0e3, prev=None):
     chain, ee = _arm_chain()
     frames, _, _ = _fk(q)
     n_b = 8  # bodies: 0 unused, 1..6 arm child bodies, 7 = ee body alias of 6
@@ -263,7 +263,7 @@ def _run_ik(q, goal_p, goal_R, damping=0.05, max_step=10.0, limits=None):
     joint_q = np.zeros(6, np.float32)
     joint_q[:] = q
     d = "cpu"
-    target = wp.zeros(6, dtype=float, device=d)
+    target = wp.array(np.asarray(q if prev is None else prev, np.float32), dtype=float, device=d)
     wp.launch(
         kl.arm_ik_kernel,
         dim=1,
@@ -286,6 +286,9 @@ def _run_ik(q, goal_p, goal_R, damping=0.05, max_step=10.0, limits=None):
             damping,
             1.0,
             max_step,
+            max_rate,
+            1.0e3,
+            1.0e3,
         ],
         outputs=[target],
     )
@@ -324,6 +327,19 @@ def test_ik_targets_stay_within_the_joint_limits():
     lo, hi = np.array(lim).T
     assert np.all(t >= lo - 1e-6) and np.all(t <= hi + 1e-6)
     np.testing.assert_allclose(t[moved], np.clip(free, lo, hi)[moved], atol=1e-6)
+
+
+def test_ik_target_rate_limit_moves_from_the_previous_target():
+    q = np.array([0.3, 1.2, -1.0, -0.4, 0.2, 1.0])
+    _, p0, R0 = _fk(q)
+    goal_p, goal_R = p0 + np.array([0.1, -0.05, -0.1]), _axis_rot([0, 0, 1], 0.3) @ R0
+    free = _run_ik(q, goal_p, goal_R)
+    # the joint lags its previous target by 0.2 rad: the new target steps at most 0.01 from that target, and
+    # (unlike the step limit) it is not pulled back towards the measured position
+    prev = q + 0.2
+    t = _run_ik(q, goal_p, goal_R, max_rate=0.01, prev=prev)
+    np.testing.assert_allclose(t, np.clip(free, prev - 0.01, prev + 0.01), atol=1e-6)
+    assert np.all(np.abs(t - prev) <= 0.01 + 1e-6) and np.all(t > q + 0.15)
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])

@@ -6,7 +6,7 @@ import torch
 from tensordict import TensorDict
 
 from dqwarp.kernels import dqbench as kb
-from dqwarp.policies.scripted import ExpertConfig, ScriptedExpert, _quat_axes, _rpy_from_axes
+from dqwarp.policies.scripted import ExpertConfig, ScriptedExpert, _nearest_rpy, _quat_axes, _rpy_from_axes
 
 
 def _grasp(p, ax, az, valid=1.0):
@@ -169,3 +169,37 @@ def test_turned_away_on_the_way_in_retry():
     assert ex.phase.tolist() == [2]
     ex(_obs(g, ee_p=(p[0], p[1], p[2] + 0.05), ee_q=(0.0, 0.0, 0.0, 1.0)))  # the wrist twisted by 90 deg
     assert ex.phase.tolist() == [1] and ex.retries.tolist() == [1]
+
+
+def _rpy_matrix(rpy):
+    r, p, y = rpy.unbind(-1)
+    one, zero = torch.ones_like(r), torch.zeros_like(r)
+
+    def rot(axis, a):
+        c, s = torch.cos(a), torch.sin(a)
+        if axis == 0:
+            m = [one, zero, zero, zero, c, -s, zero, s, c]
+        elif axis == 1:
+            m = [c, zero, s, zero, one, zero, -s, zero, c]
+        else:
+            m = [c, -s, zero, s, c, zero, zero, zero, one]
+        return torch.stack(m, -1).view(*a.shape, 3, 3)
+
+    return rot(2, y) @ rot(1, p) @ rot(0, r)
+
+
+def test_nearest_rpy_is_the_same_rotation_and_no_farther_from_the_reference():
+    g = torch.Generator().manual_seed(0)
+    n = 512
+    rpy = (torch.rand(n, 3, generator=g) * 2 - 1) * torch.tensor([math.pi, math.pi / 2, math.pi])
+    rpy[: n // 4, 1] = math.pi / 2  # top-down grasps: exactly at the gimbal lock
+    rpy[n // 4 : n // 2, 1] = -math.pi / 2 + 0.005
+    ref = (torch.rand(n, 3, generator=g) * 2 - 1) * math.pi
+    out = _nearest_rpy(rpy, ref)
+    torch.testing.assert_close(_rpy_matrix(out), _rpy_matrix(rpy), atol=0.02, rtol=0)
+    far = lambda a: ((((a - ref) + math.pi) % (2 * math.pi) - math.pi) ** 2).sum(-1)  # noqa: E731
+    assert (far(out) <= far(rpy) + 1e-5).all()
+    # at the lock the roll/yaw split moves to the reference: a top-down goal reached from roll pi/2, yaw 0
+    top = _nearest_rpy(torch.tensor([[2.5, math.pi / 2, 2.2]]), torch.tensor([[math.pi / 2, 0.1, 0.0]]))
+    d = 0.5 * (0.3 - math.pi / 2)  # r - y = 0.3 kept, split evenly between roll and yaw
+    torch.testing.assert_close(top, torch.tensor([[math.pi / 2 + d, math.pi / 2, -d]]), atol=1e-5, rtol=0)

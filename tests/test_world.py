@@ -67,13 +67,18 @@ def test_nonfinite_world_is_flagged_and_reset():
     w.step()
     flags = w.nonfinite.numpy()
     assert flags[2] and flags.sum() == 1
+    w.joint_target[:, -7:] += 0.1  # PD targets of seven joints moved off the default pose
     before = w.root_pose.numpy().copy()
+    targets = w.joint_target.numpy().copy()
     w.reset_nonfinite()
     after = w.root_pose.numpy()
     assert np.isfinite(after).all()
     np.testing.assert_allclose(after[2, :3], w.spawn_root.numpy()[2, :3], atol=1e-5)
     others = [i for i in range(w.num_worlds) if i != 2]
     np.testing.assert_array_equal(after[others], before[others])
+    # the reset world's PD targets are back at its default pose (the arm IK moves targets from their last value)
+    np.testing.assert_allclose(w.joint_target.numpy()[2], w.dof_pos.numpy()[2], atol=1e-6)
+    np.testing.assert_array_equal(w.joint_target.numpy()[others], targets[others])
     assert not w.nonfinite.numpy().any()
 
 

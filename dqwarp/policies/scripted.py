@@ -85,6 +85,31 @@ def _rpy_from_axes(ax: torch.Tensor, az: torch.Tensor) -> torch.Tensor:
     return torch.stack([r, p, y], -1)
 
 
+def _nearest_rpy(rpy: torch.Tensor, ref: torch.Tensor, gimbal_tol: float = 0.02) -> torch.Tensor:
+    """The (r, p, y) of the same rotation as ``rpy`` (..., 3) closest to ``ref`` (..., 3), angles wrapped.
+
+    The goal orientation is an accumulated rpy whose increments the task clips per component, so the expert must
+    step towards the representation nearest to the current goal: the other branch ``(r + pi, pi - p, y + pi)``,
+    and, within ``gimbal_tol`` [rad] of pitch +-pi/2 (top-down grasps sit exactly there), the whole family of equal
+    ``r - y`` (pitch +pi/2) or ``r + y`` (pitch -pi/2). Stepping from roll pi/2 to a top-down grasp's arbitrary
+    roll/yaw split swung the goal through orientations the Z1 cannot reach (wrist and forearm on their limits).
+    """
+    r, p, y = rpy.unbind(-1)
+    alt = torch.stack([r + math.pi, math.pi - p, y + math.pi], -1)
+    rr, yr = ref[..., 0], ref[..., 2]
+    up = p > 0
+    inv = torch.where(up, r - y, r + y)
+    d = 0.5 * _wrap(inv - torch.where(up, rr - yr, rr + yr))
+    fam = torch.stack([rr + d, p, torch.where(up, yr - d, yr + d)], -1)
+    cands = torch.stack([rpy, alt, fam], -2)
+    dist = (_wrap(cands - ref[..., None, :]) ** 2).sum(-1)
+    near_lock = (math.pi / 2 - p.abs()) < gimbal_tol
+    dist[..., 2] = torch.where(near_lock, dist[..., 2], torch.full_like(dist[..., 2], float("inf")))
+    best = dist.argmin(-1)
+    out = torch.gather(cands, -2, best[..., None, None].expand(*best.shape, 1, 3)).squeeze(-2)
+    return _wrap(out)
+
+
 def _quat_axes(q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """x and z axes (..., 3) of the rotation of quaternions ``q`` (..., 4: x, y, z, w)."""
     x, y, z, w = q.unbind(-1)
@@ -184,7 +209,7 @@ class ScriptedExpert:
         ax, az = sel[:, 3:6], sel[:, 6:9]
         target = sel[:, 0:3] + self.plat_v * c.lead_s + c.grasp_depth * ax
         pre = target - c.pre_grasp * ax
-        rpy = _rpy_from_axes(ax, az)
+        rpy = _nearest_rpy(_rpy_from_axes(ax, az), goal_r)
         err_pre = (ee_p - pre).norm(dim=1)
         err_t = (ee_p - target).norm(dim=1)
         # orientation error [rad]: the larger of the approach and closing axes' misalignments

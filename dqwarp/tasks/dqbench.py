@@ -104,17 +104,22 @@ class BenchConfig:
             spawn_yaw=0.16,
             push_interval_s=0.0,
             ik_orn_weight=0.3,
-            ik_max_step=0.05,
+            ik_max_rate=0.05,
+            ik_max_pos_error=0.05,
+            ik_max_orn_error=0.2,
             gripper_kp=5.0,
             gripper_kd=2.5,
         )
     )
     """Low-level task settings (worlds, seed, objects, commands and resets are set by this task). The LLP's own
     settings come from its checkpoint's ``config.json``, except the arm IK's (not learned): the orientation weight
-    0.3 lets position win when a grasp orientation is out of the Z1's reach, and the largest joint step 0.05 rad per
-    5 ms physics step is the Z1's joint velocity limit (10 rad/s); the LLP's training default 0.2 (40 rad/s) let the
-    arm whip through a reach-down near the elbow's singularity and knock the robot over (measured with a
-    harnessed trunk: 7 of 14 episodes ended with the robot down at 0.2, none at 0.05). The gripper drive is the
+    0.3 lets position win when a grasp orientation is out of the Z1's reach, and the arm targets move by at most
+    0.05 rad per 5 ms physics step, the Z1's joint velocity limit (10 rad/s): without a limit (the LLP's training)
+    the arm whipped through a reach-down near the elbow's singularity and knocked the robot over (measured with a
+    harnessed trunk: 7 of 14 episodes ended with the robot down). The limit is on the target's rate
+    (``ik_max_rate``), not on how far the target leads the joint (``ik_max_step``, 0.2 as in training): a target
+    at most 0.05 rad ahead let Kp 400 / Kd 40 drive the arm at 0.5 rad/s at most, and gravity stalled reaches down
+    (joints 30-50 cm short of goals that the same IK, run kinematically, reaches). The gripper drive is the
     original high-level environment's (Kp U[2, 5] there, 5 here; Kd 2.5) instead of the low-level asset's 400 / 40:
     the stiff jaw slammed shut in one high-level step and flung light objects out (018_plum), the soft one closes
     in about 0.6 s and squeezes (about 2.5 N m at a 5 cm width)."""

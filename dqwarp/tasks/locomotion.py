@@ -110,7 +110,15 @@ class LocomotionConfig:
     ik_orn_weight: float = 1.0
     """Weight [m/rad] of the orientation error against the position error in the IK."""
     ik_max_step: float = 0.2
-    """Largest IK joint step per physics step [rad]."""
+    """Largest IK joint step per physics step [rad]: how far an arm joint's target may lead the joint."""
+    ik_max_rate: float = 1.0e3
+    """Largest change of an arm joint's target per physics step [rad] (a joint velocity limit; the default
+    leaves it off)."""
+    ik_max_pos_error: float = 1.0e3
+    """Longest position error [m] the IK steps along (a far goal is approached along the shortened error; the
+    default leaves it off: the training goals move smoothly)."""
+    ik_max_orn_error: float = 1.0e3
+    """Largest orientation error [rad] the IK steps along (as ``ik_max_pos_error``)."""
     gait_freq_hz: float = 2.0
     gait_duration: float = 0.5
     gait_kappa: float = 0.07
@@ -411,6 +419,9 @@ class LocomotionTask:
                 self.cfg.ik_damping,
                 self.cfg.ik_orn_weight,
                 self.cfg.ik_max_step,
+                self.cfg.ik_max_rate,
+                self.cfg.ik_max_pos_error,
+                self.cfg.ik_max_orn_error,
             ],
             outputs=[w.control.joint_target_q],
             device=w.device,
