@@ -203,3 +203,28 @@ def test_nearest_rpy_is_the_same_rotation_and_no_farther_from_the_reference():
     top = _nearest_rpy(torch.tensor([[2.5, math.pi / 2, 2.2]]), torch.tensor([[math.pi / 2, 0.1, 0.0]]))
     d = 0.5 * (0.3 - math.pi / 2)  # r - y = 0.3 kept, split evenly between roll and yaw
     torch.testing.assert_close(top, torch.tensor([[math.pi / 2 + d, math.pi / 2, -d]]), atol=1e-5, rtol=0)
+
+
+def test_close_lasts_until_the_jaw_settles():
+    cfg = ExpertConfig()
+    ex = ScriptedExpert(1, 1, cfg)
+    p = (0.45, 0.0, -0.2)
+    g = [[_grasp(p, DOWN, Y)]]
+    q = _ee_quat_for(DOWN, Y)
+    ex(_obs(g, ee_p=(p[0], p[1], p[2] + cfg.pre_grasp), ee_q=q))
+    ex(_obs(g, ee_p=p, ee_q=q))
+    assert ex.phase.tolist() == [3]
+    jaw = -1.5
+    for _ in range(cfg.close_steps + 4):  # the jaw still swings: keep closing
+        jaw += 0.1
+        ex(_obs(g, ee_p=p, ee_q=q, gripper=jaw))
+        assert ex.phase.tolist() == [3]
+    ex(_obs(g, ee_p=p, ee_q=q, gripper=jaw + 0.005))  # settled on the object: lift
+    assert ex.phase.tolist() == [4]
+    # a jaw that never settles is lifted after close_max_steps
+    ex2 = ScriptedExpert(1, 1, cfg)
+    ex2(_obs(g, ee_p=(p[0], p[1], p[2] + cfg.pre_grasp), ee_q=q))
+    ex2(_obs(g, ee_p=p, ee_q=q))
+    for i in range(cfg.close_max_steps + 1):
+        ex2(_obs(g, ee_p=p, ee_q=q, gripper=-1.5 + 0.05 * (i % 2)))
+    assert ex2.phase.tolist() == [4]

@@ -49,7 +49,13 @@ class ExpertConfig:
     """Pre-grasp point this far [m] behind the grasp along its approach axis."""
     pre_tol: float = 0.04
     grasp_tol: float = 0.02
-    close_steps: int = 6
+    close_steps: int = 3
+    """Close for at least this many steps, then until the jaw has settled (``grip_settle``)."""
+    close_max_steps: int = 20
+    grip_settle: float = 0.02
+    """The jaw has settled when its joint moved by less than this [rad] in one high-level step: the soft drive
+    (Kp 5) takes 0.5-1.5 s to close on an object, and lifting after a fixed 6 steps (0.9 s) dragged objects whose
+    jaw was still swinging (gripper at -1.1 rad of -1.57 open) off the platform."""
     empty_grip: float = 0.02
     """After closing, a gripper joint within this [rad] of its closed limit holds nothing: open and retry."""
     lift_height: float = 0.2
@@ -144,6 +150,7 @@ class ScriptedExpert:
         """Last call's EE errors per world: to the pre-grasp point [m], to the grasp point [m], orientation [rad]."""
         self.plat_p = torch.full((num_envs, 3), float("nan"))
         self.plat_v = torch.zeros(num_envs, 3)
+        self.grip_q = torch.full((num_envs,), float("nan"))
 
     def reset(self, mask: torch.Tensor) -> None:
         """Forget the state of the worlds in ``mask`` (N,) bool (new episodes)."""
@@ -156,6 +163,7 @@ class ScriptedExpert:
         self.retries = torch.where(mask, 0, self.retries)
         self.plat_p = torch.where(mask[:, None], float("nan"), self.plat_p)
         self.plat_v = torch.where(mask[:, None], 0.0, self.plat_v)
+        self.grip_q = torch.where(mask, float("nan"), self.grip_q)
 
     def _pick(self, grasps: torch.Tensor, ee_x: torch.Tensor, ee_z: torch.Tensor) -> torch.Tensor:
         """Index of the best admissible grasp per world, -1 when none.
@@ -238,7 +246,11 @@ class ScriptedExpert:
         up = torch.tensor([0.0, 0.0, c.hover])
         pre_goal = torch.where((err_pre > c.hover_radius)[:, None], pre + up, pre)
         self.timer = torch.where(ph == 3, self.timer + 1, torch.zeros_like(self.timer))
-        ph = torch.where((ph == 3) & (self.timer > c.close_steps), torch.full_like(ph, 4), ph)
+        gq = t[:, kb.T_GRIPPER_Q]
+        settled = (gq - self.grip_q).abs() < c.grip_settle  # False on the first step (NaN)
+        self.grip_q = gq.clone()
+        closed = ((self.timer > c.close_steps) & settled) | (self.timer > c.close_max_steps)
+        ph = torch.where((ph == 3) & closed, torch.full_like(ph, 4), ph)
         self.phase = ph
         rise = torch.where((ph == 4) & (self.lift_z < c.lift_height), c.lift_rate, 0.0)
         self.lift_z = torch.where(ph == 4, self.lift_z + rise, torch.zeros_like(self.lift_z))
