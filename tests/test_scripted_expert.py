@@ -228,3 +228,24 @@ def test_close_lasts_until_the_jaw_settles():
     for i in range(cfg.close_max_steps + 1):
         ex2(_obs(g, ee_p=p, ee_q=q, gripper=-1.5 + 0.05 * (i % 2)))
     assert ex2.phase.tolist() == [4]
+
+
+def test_base_keeps_still_while_reaching_unless_the_object_is_out_of_its_band():
+    cfg = ExpertConfig()
+    g = [[_grasp((0.45, 0.0, -0.2), DOWN, Y)]]
+    # approaching (far): the base walks
+    ex = ScriptedExpert(1, 1, cfg)
+    a = ex(_obs(g, obj_p=(1.5, 0.0, -0.2)))
+    assert ex.phase.tolist() == [0] and a[0, 7] > 0.5
+    # reaching, the object a little off the stand-off distance and bearing: no base command
+    ex = ScriptedExpert(1, 1, cfg)
+    off = (cfg.stand_off + 0.5 * cfg.reach_band, 0.1, -0.2)
+    a = ex(_obs(g, obj_p=off))
+    a = ex(_obs(g, obj_p=off))
+    assert ex.phase.tolist() == [1] and a[0, 7:9].abs().max() == 0
+    # reaching, the object beyond the band: the base corrects
+    far = (cfg.stand_off + 2.0 * cfg.reach_band, 0.0, -0.2)
+    ex = ScriptedExpert(1, 1, ExpertConfig(reach_start=2.0))
+    ex(_obs(g, obj_p=far))
+    a = ex(_obs(g, obj_p=far))
+    assert ex.phase.tolist() == [1] and a[0, 7] > 0.2

@@ -77,6 +77,15 @@ class ExpertConfig:
     hover: float = 0.08
     hover_radius: float = 0.12
     """While farther than ``hover_radius`` [m] from the pre-grasp point, aim ``hover`` [m] above it."""
+    reach_band: float = 0.2
+    bearing_band: float = 0.6
+    """While reaching (phases 1-4) the base corrects its distance only beyond ``reach_band`` [m] from
+    ``stand_off`` and its heading only beyond ``bearing_band`` [rad]: base commands near the object make the LLP
+    step, and the trunk's sway knocked the objects off the platform (level 0, close start: 2.3 cm median
+    platform motion in the robot frame per step and 8 of 10 episodes off the platform, 0.8 cm and 10 of 28 with
+    the base still)."""
+    follow_band: float = 0.15
+    """While reaching, platform speeds [m/s] below this are not followed (see ``reach_band``)."""
     stall_steps: int = 8
     """Go on to the next phase after this many steps within twice its tolerance (the IK's residual error)."""
 
@@ -202,8 +211,16 @@ class ScriptedExpert:
         act = torch.zeros(n, kb.N_HL_ACTIONS)
         # base: stand off in front of the object, facing it, matching the platform's velocity
         bearing = torch.atan2(obj_p[:, 1], obj_p[:, 0])
-        act[:, 7] = c.vx_gain * (obj_p[:, 0] - c.stand_off) + self.plat_v[:, 0] + t[:, kb.T_BASE_VEL][:, 0]
-        act[:, 8] = c.yaw_gain * bearing
+        reaching = self.phase >= 1
+        off = obj_p[:, 0] - c.stand_off
+        off = torch.where(reaching & (off.abs() < c.reach_band), torch.zeros_like(off), off)
+        turn = torch.where(reaching & (bearing.abs() < c.bearing_band), torch.zeros_like(bearing), bearing)
+        # the platform's own forward speed (its velocity relative to the robot plus the robot's), matched while
+        # reaching only when it really moves: at rest the estimate is the trunk's sway
+        follow = self.plat_v[:, 0] + t[:, kb.T_BASE_VEL][:, 0]
+        follow = torch.where(reaching & (follow.abs() < c.follow_band), torch.zeros_like(follow), follow)
+        act[:, 7] = c.vx_gain * off + follow
+        act[:, 8] = c.yaw_gain * turn
         dist = obj_p[:, :2].norm(dim=1)
         ee_x, ee_z = _quat_axes(t[:, kb.T_EE_QUAT])
         # grasp choice, kept for the episode once made
