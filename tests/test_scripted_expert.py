@@ -84,7 +84,7 @@ def _ee_quat_for(ax, az):
 
 
 def test_pre_grasp_waits_for_orientation_then_grasp_close_lift():
-    cfg = ExpertConfig(stall_steps=1000)
+    cfg = ExpertConfig(stall_steps=1000, settle_steps=0)
     ex = ScriptedExpert(1, 1, cfg)
     p = (0.45, 0.0, -0.2)
     grasps = [[_grasp(p, DOWN, Y)]]
@@ -113,7 +113,7 @@ def test_pre_grasp_waits_for_orientation_then_grasp_close_lift():
 
 
 def test_far_from_the_pre_grasp_the_goal_passes_above_it():
-    cfg = ExpertConfig()
+    cfg = ExpertConfig(settle_steps=0)
     ex = ScriptedExpert(1, 1, cfg)
     p = (0.45, 0.0, -0.2)
     a = ex(_obs([[_grasp(p, FWD, Z)]], ee_p=(0.2, 0.0, 0.3)))
@@ -123,7 +123,7 @@ def test_far_from_the_pre_grasp_the_goal_passes_above_it():
 
 
 def test_lead_uses_the_platform_velocity_not_the_object():
-    cfg = ExpertConfig()
+    cfg = ExpertConfig(settle_steps=0)
     ex = ScriptedExpert(1, 1, cfg)
     p = (0.45, 0.0, -0.2)
     g = [[_grasp(p, DOWN, Y)]]
@@ -150,7 +150,7 @@ def _at_lift(cfg):
 
 
 def test_jaws_closed_on_nothing_retry_from_the_pre_grasp():
-    cfg = ExpertConfig()
+    cfg = ExpertConfig(settle_steps=0)
     ex, g, p, q = _at_lift(cfg)
     a = ex(_obs(g, ee_p=p, ee_q=q, gripper=-0.3))  # holding: keeps lifting
     assert ex.phase.tolist() == [4] and a[0, 6] < 0
@@ -159,7 +159,7 @@ def test_jaws_closed_on_nothing_retry_from_the_pre_grasp():
 
 
 def test_turned_away_on_the_way_in_retry():
-    cfg = ExpertConfig(stall_steps=1000)
+    cfg = ExpertConfig(stall_steps=1000, settle_steps=0)
     ex = ScriptedExpert(1, 1, cfg)
     p = (0.45, 0.0, -0.2)
     g = [[_grasp(p, DOWN, Y)]]
@@ -206,7 +206,7 @@ def test_nearest_rpy_is_the_same_rotation_and_no_farther_from_the_reference():
 
 
 def test_close_lasts_until_the_jaw_settles():
-    cfg = ExpertConfig()
+    cfg = ExpertConfig(settle_steps=0)
     ex = ScriptedExpert(1, 1, cfg)
     p = (0.45, 0.0, -0.2)
     g = [[_grasp(p, DOWN, Y)]]
@@ -231,7 +231,7 @@ def test_close_lasts_until_the_jaw_settles():
 
 
 def test_base_keeps_still_while_reaching_unless_the_object_is_out_of_its_band():
-    cfg = ExpertConfig()
+    cfg = ExpertConfig(settle_steps=0)
     g = [[_grasp((0.45, 0.0, -0.2), DOWN, Y)]]
     # approaching (far): the base walks
     ex = ScriptedExpert(1, 1, cfg)
@@ -245,7 +245,21 @@ def test_base_keeps_still_while_reaching_unless_the_object_is_out_of_its_band():
     assert ex.phase.tolist() == [1] and a[0, 7:9].abs().max() == 0
     # reaching, the object beyond the band: the base corrects
     far = (cfg.stand_off + 2.0 * cfg.reach_band, 0.0, -0.2)
-    ex = ScriptedExpert(1, 1, ExpertConfig(reach_start=2.0))
+    ex = ScriptedExpert(1, 1, ExpertConfig(reach_start=2.0, settle_steps=0))
     ex(_obs(g, obj_p=far))
     a = ex(_obs(g, obj_p=far))
     assert ex.phase.tolist() == [1] and a[0, 7] > 0.2
+
+
+def test_arm_stays_tucked_while_the_robot_settles_after_a_reset():
+    cfg = ExpertConfig(settle_steps=3)
+    ex = ScriptedExpert(1, 1, cfg)
+    g = [[_grasp((0.45, 0.0, -0.2), DOWN, Y)]]
+    for _ in range(cfg.settle_steps):
+        a = ex(_obs(g))
+        assert ex.phase.tolist() == [0] and a[0, 0:6].abs().max() == 0
+    ex(_obs(g))
+    assert ex.phase.tolist() == [1]
+    ex.reset(torch.tensor([True]))
+    ex(_obs(g))
+    assert ex.phase.tolist() == [0]

@@ -77,6 +77,10 @@ class ExpertConfig:
     hover: float = 0.08
     hover_radius: float = 0.12
     """While farther than ``hover_radius`` [m] from the pre-grasp point, aim ``hover`` [m] above it."""
+    settle_steps: int = 5
+    """Keep the arm tucked for this many high-level steps after a reset: the robot drops onto the terrain from
+    its spawn height, and reaching at once tipped it (level 0, close start: the trunk rolled 0.1-0.25 rad in the
+    first step and 2 of 16 robots rolled over while reaching)."""
     reach_band: float = 0.2
     bearing_band: float = 0.6
     """While reaching (phases 1-4) the base corrects its distance only beyond ``reach_band`` [m] from
@@ -151,6 +155,8 @@ class ScriptedExpert:
         self.phase = torch.zeros(num_envs, dtype=torch.long)
         self.choice = torch.full((num_envs,), -1, dtype=torch.long)
         self.timer = torch.zeros(num_envs, dtype=torch.long)
+        self.age = torch.zeros(num_envs, dtype=torch.long)
+        """High-level steps since the episode started, per world."""
         self.lift_z = torch.zeros(num_envs)
         self.stall = torch.zeros(num_envs, dtype=torch.long)
         self.retries = torch.zeros(num_envs, dtype=torch.long)
@@ -167,6 +173,7 @@ class ScriptedExpert:
         self.phase = torch.where(mask, 0, self.phase)
         self.choice = torch.where(mask, -1, self.choice)
         self.timer = torch.where(mask, 0, self.timer)
+        self.age = torch.where(mask, 0, self.age)
         self.lift_z = torch.where(mask, 0.0, self.lift_z)
         self.stall = torch.where(mask, 0, self.stall)
         self.retries = torch.where(mask, 0, self.retries)
@@ -224,7 +231,8 @@ class ScriptedExpert:
         dist = obj_p[:, :2].norm(dim=1)
         ee_x, ee_z = _quat_axes(t[:, kb.T_EE_QUAT])
         # grasp choice, kept for the episode once made
-        need = (self.choice < 0) & (dist < c.reach_start)
+        self.age = self.age + 1
+        need = (self.choice < 0) & (dist < c.reach_start) & (self.age > c.settle_steps)
         if need.any():
             self.choice = torch.where(need, self._pick(g, ee_x, ee_z), self.choice)
         has = self.choice >= 0
