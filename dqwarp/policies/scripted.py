@@ -49,6 +49,8 @@ class ExpertConfig:
     """Pre-grasp point this far [m] behind the grasp along its approach axis."""
     pre_tol: float = 0.04
     grasp_tol: float = 0.02
+    descent_step: float = 0.02
+    """Largest goal step [m] per high-level step from the pre-grasp onto the grasp."""
     close_steps: int = 3
     """Close for at least this many steps, then until the jaw has settled (``grip_settle``)."""
     close_max_steps: int = 20
@@ -284,6 +286,9 @@ class ScriptedExpert:
         lift_goal = goal_p + torch.stack([torch.zeros(n), torch.zeros(n), rise], 1)
         want = torch.where((ph == 4)[:, None], lift_goal, want)
         dp = torch.where((ph >= 1)[:, None], want - goal_p, torch.zeros_like(goal_p))
+        # the last centimetres onto the grasp slowly, so that the EE follows its goal closely
+        n_dp = dp.norm(dim=1, keepdim=True).clamp(min=1e-9)
+        dp = torch.where((ph == 2)[:, None], dp * (c.descent_step / n_dp).clamp(max=1.0), dp)
         act[:, 0:3] = dp
         dr = torch.where((ph >= 1)[:, None], _wrap(rpy - goal_r), torch.zeros_like(goal_r))
         act[:, 3:6] = torch.where((ph >= 3)[:, None], torch.zeros_like(dr), dr)
