@@ -109,6 +109,7 @@ def evaluate_llp(
     import torch
     from tqdm import tqdm
 
+    from dqwarp.kernels import locomotion as kl
     from dqwarp.tasks.locomotion import LocomotionTask, make_locomotion_cfg
     from dqwarp.terrain import make_terrain_cfg
 
@@ -145,6 +146,7 @@ def evaluate_llp(
             with torch.inference_mode():
                 actions = policy(obs)
             cmd = task.commands_t.clone()
+            walking = obs["policy"][:, kl.PROPRIO_WALKING] > 0.5  # the kernels' is_walking rule of these commands
             goal_p = task.ee_goal_t.clone()
             goal_q = torch.from_numpy(task._ee_goal_quat.numpy())
             obs, _, dones, extras = task.step(actions)
@@ -153,7 +155,6 @@ def evaluate_llp(
             q = task.world.root_pose[:, 3:7]
             v = _rotate_inv(q, task.world.root_vel[:, :3])
             w = _rotate_inv(q, task.world.root_vel[:, 3:6])
-            walking = (cmd[:, 0].abs() > 0.2) | (cmd[:, 1].abs() > 0.5)
             sel = m & walking
             vx_err.append((cmd[sel, 0] - v[sel, 0]).numpy())
             fwd, bwd = sel & (cmd[:, 0] > 0.2), sel & (cmd[:, 0] < -0.2)

@@ -16,6 +16,8 @@ N_LEG = 12
 N_ARM = 6
 N_TERMS = 14
 PROPRIO_DIM = 67
+PROPRIO_WALKING = PROPRIO_DIM - 1
+"""Column of the walking flag (:func:`is_walking` of the commands, 1.0 or 0.0) in the ``policy`` observation."""
 PRIV_DIM = 21
 
 _vec_terms = wp.types.vector(length=N_TERMS, dtype=float)
@@ -658,7 +660,7 @@ def compute_locomotion_obs_kernel(
     for f in range(4):
         proprio[env_id, k + f] = wp.sin(2.0 * wp.pi * (gait_phase[env_id] + trot_offset(f)))
     k += 4
-    proprio[env_id, k] = wp.where(walking, 1.0, 0.0)
+    proprio[env_id, PROPRIO_WALKING] = wp.where(walking, 1.0, 0.0)
 
     n_hist = history.shape[1]
     for t in range(n_hist):
