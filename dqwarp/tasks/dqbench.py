@@ -414,8 +414,9 @@ class BenchTask:
         )
         self._robot_fell_t.zero_()
         self._goal_to_world()
-        for _ in range(c.ll_steps[self._hl_step % len(c.ll_steps)]):
-            self._goal_to_world(hold_if_standing=True)
+        for i in range(c.ll_steps[self._hl_step % len(c.ll_steps)]):
+            if i > 0:  # the walking worlds' goal follows the trunk; the first step has it from the decision
+                self._goal_to_world(hold_if_standing=True)
             low.compute_obs(low._none)
             with torch.inference_mode():
                 a = self.llp(low.obs)
