@@ -1003,14 +1003,16 @@ def stack_grasp_banks(
     the mask marks the first occurrences.
 
     Returns:
-        Poses (n_objects, k, 7) float32 (position [m], quaternion (x, y, z, w), object frame) and the mask of
-        original entries (n_objects, k) bool.
+        Poses (n_objects, k, 7) float32 (position [m], quaternion (x, y, z, w), object frame), the mask of
+        original entries (n_objects, k) bool and the grasp widths (n_objects, k) float32 [m].
     """
     poses = np.zeros((len(object_ids), k, 7), dtype=np.float32)
     original = np.zeros((len(object_ids), k), dtype=bool)
+    widths = np.zeros((len(object_ids), k), dtype=np.float32)
     for i, object_id in enumerate(object_ids):
         bank = load_grasp_bank(object_id, grasps_dir)
         idx = np.arange(k) % bank.count
         poses[i] = bank.poses[idx]
         original[i] = np.arange(k) < bank.count
-    return poses, original
+        widths[i] = bank.widths[idx]
+    return poses, original, widths

@@ -32,7 +32,7 @@ N_HL_ACTIONS = 9
 close), base forward velocity (1) [m/s], yaw rate (1) [rad/s]."""
 PROPRIO_DIM = 67
 TEACHER_DIM = 19 + PROPRIO_DIM
-GRASP_FEATURES = 10
+GRASP_FEATURES = 11
 """Per grasp candidate: position (3), approach axis (3), closing axis (3) in the robot frame, valid flag (1)."""
 
 # columns of the ``teacher`` group (layout: compute_bench_obs_kernel), for host-side readers (the scripted expert,
@@ -317,6 +317,7 @@ def compute_bench_obs_kernel(
     last_action: wp.array2d[float],
     grasp_poses: wp.array2d[wp.transform],
     grasp_valid: wp.array2d[wp.float32],
+    grasp_width: wp.array2d[wp.float32],
     # output
     teacher: wp.array2d[float],
     proprio: wp.array2d[float],
@@ -330,7 +331,8 @@ def compute_bench_obs_kernel(
     (3) and rpy (3), gripper joint [rad] (1) and command (1: closed), base commands (2), roll and pitch (2), base
     angular velocity (3, base frame), leg and arm joint positions minus default (18, policy order), their velocities
     x 0.05 (18), last high-level action (9).
-    ``grasps`` (N, K, GRASP_FEATURES): each bank grasp re-posed with the object's current pose.
+    ``grasps`` (N, K, GRASP_FEATURES): each bank grasp re-posed with the object's current pose: position (3),
+    approach axis (3), closing axis (3), valid (1), width [m] (1, the separation of its two contacts).
     """
     env_id = wp.tid()
     f = _frame(root_pose, env_id, arm_base_offset)
@@ -414,3 +416,4 @@ def compute_bench_obs_kernel(
             grasps[env_id, c, 3 + i] = ax[i]
             grasps[env_id, c, 6 + i] = az[i]
         grasps[env_id, c, 9] = grasp_valid[env_id, c]
+        grasps[env_id, c, 10] = grasp_width[env_id, c]

@@ -5,7 +5,7 @@ import pytest
 import torch
 import warp as wp
 
-from dqwarp.grasps import quat_xyzw_to_matrix, repose_grasps
+from dqwarp.grasps import load_grasp_bank, quat_xyzw_to_matrix, repose_grasps
 from dqwarp.kernels import dqbench as kb
 from dqwarp.tasks.dqbench import EPISODE_FIELDS, BenchTask, make_bench_cfg
 
@@ -63,6 +63,9 @@ def test_goal_frame_and_grasps_match_numpy(task):
         np.testing.assert_allclose(g[i, :, 0:3], (pw - origin) @ rot, atol=1e-4)
         ax = np.einsum("kij,j->ki", quat_xyzw_to_matrix(qw), [1.0, 0.0, 0.0])
         np.testing.assert_allclose(g[i, :, 3:6], ax @ rot, atol=1e-4)
+        # the width of each grasp (the bank's contact separation) does not depend on the pose
+        bank_w = load_grasp_bank(task.object_ids[i]).widths
+        np.testing.assert_allclose(g[i, :, 10], bank_w[np.arange(task.num_grasps) % len(bank_w)], atol=1e-6)
 
 
 def test_partial_reset_leaves_other_worlds_untouched(task):

@@ -185,8 +185,9 @@ def test_committed_banks_load_with_documented_shapes():
         assert np.isfinite(bank.poses).all()
         assert (np.linalg.norm(bank.positions, axis=1) < 0.4).all(), "EE targets near the object"
         assert (bank.widths <= 0.080 + 1e-6).all() and (np.diff(bank.scores) <= 1e-6).all()
-    poses, original = grasps.stack_grasp_banks(ids)
+    poses, original, widths = grasps.stack_grasp_banks(ids)
     assert poses.shape == (43, 30, 7) and original.shape == (43, 30) and original[:, 0].all()
+    assert widths.shape == (43, 30) and (widths > 0).all() and (widths <= 0.080 + 1e-6).all()
     with pytest.raises(FileNotFoundError, match="build_grasp_banks"):
         grasps.load_grasp_bank("no_such_object")
 

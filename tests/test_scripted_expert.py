@@ -9,8 +9,8 @@ from dqwarp.kernels import dqbench as kb
 from dqwarp.policies.scripted import ExpertConfig, ScriptedExpert, _nearest_rpy, _quat_axes, _rpy_from_axes
 
 
-def _grasp(p, ax, az, valid=1.0):
-    return list(p) + list(ax) + list(az) + [valid]
+def _grasp(p, ax, az, valid=1.0, width=0.03):
+    return list(p) + list(ax) + list(az) + [valid, width]
 
 
 def _obs(grasps, obj_p=(0.45, 0.0, -0.2), ee_p=(0.46, 0.0, 0.25), ee_q=(0.0, 0.0, 0.0, 1.0), plat_p=None, gripper=-0.3):

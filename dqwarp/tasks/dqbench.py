@@ -12,7 +12,7 @@ Observation groups (``TensorDict``, batch ``num_envs``; all in the robot frame: 
 * ``"teacher"`` (N, 86): object pose and velocity, platform position, base velocity, then ``"proprio"``.
 * ``"proprio"`` (N, 67): what the student may see besides images (EE pose, EE goal, gripper, commands, attitude,
   joints, last action).
-* ``"grasps"`` (N, K * 10): the object's K bank grasps (``assets_usd/grasps``) re-posed with its current pose.
+* ``"grasps"`` (N, K * 11): the object's K bank grasps (``assets_usd/grasps``) re-posed with its current pose.
 * ``"object_feature"`` (N, F): slot for the object's point-cloud feature (zeros until the teacher fills it).
 * ``"images"`` (N, 12, 54, 96): depth + mask of the two cameras, 3 frames, 4-frame delay (when ``render``).
 """
@@ -210,10 +210,11 @@ class BenchTask:
         self._teacher = z(n, kb.TEACHER_DIM)
         self._proprio = z(n, kb.PROPRIO_DIM)
         ids = [o.ycb_id for o in world.objects]
-        poses, valid = stack_grasp_banks(ids)
+        poses, valid, widths = stack_grasp_banks(ids)
         self.num_grasps = k = poses.shape[1]
         self._grasp_poses = wp.array(poses.reshape(n, k, 7), dtype=wp.transform, device=dev)
         self._grasp_valid = wp.array(valid.astype(np.float32), dtype=wp.float32, device=dev)
+        self._grasp_width = wp.array(widths, dtype=wp.float32, device=dev)
         self._grasps = z(n, k, kb.GRASP_FEATURES)
         self._object_feature = z(n, cfg.object_feature_dim)
         spawn_p = world.spawn_platform.numpy()
@@ -339,6 +340,7 @@ class BenchTask:
                 self._last_action,
                 self._grasp_poses,
                 self._grasp_valid,
+                self._grasp_width,
             ],
             outputs=[self._teacher, self._proprio, self._grasps],
             device=self.device_wp,
