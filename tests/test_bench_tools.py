@@ -1,6 +1,6 @@
-"""Smoke tests of tools/bench_throughput.py, tools/profile_steps.py and tools/probe_expert.py: run each at a tiny
-size as a subprocess (with a time limit) and check that the JSON has the documented keys and positive numbers. No
-figure is checked against a speed: the machine may be busy."""
+"""Smoke tests of tools/bench_throughput.py, tools/profile_steps.py, tools/probe_expert.py and tools/llp_speed.py:
+run each at a tiny size as a subprocess (with a time limit) and check that the JSON has the documented keys and
+positive numbers. No figure is checked against a speed: the machine may be busy."""
 
 from __future__ import annotations
 
@@ -133,3 +133,12 @@ def test_probe_expert_smoke(tmp_path):
     assert sum(s["max_phase_histogram"].values()) == s["finished_episodes"] == len(rep["episodes"])
     assert math.isfinite(s["sway_median_m"]) and 0.0 <= s["sway_median_m"] <= s["sway_p90_m"]
     assert rep["config"]["hold_base"] is True and rep["llp_checkpoint"]
+
+
+def test_llp_speed_smoke(tmp_path):
+    out = tmp_path / "speed.json"
+    _run("llp_speed.py", "--worlds", "2", "--speeds", "0.5", "--seconds", "0.1", "--settle-s", "0", "--json", str(out))
+    rep = json.loads(out.read_text())
+    (row,) = rep["rows"]
+    assert row["command_mps"] == 0.5 and math.isfinite(row["mean_speed_mps"]) and row["world_std_mps"] >= 0
+    assert 0 <= row["falls"] <= 2 * 5

@@ -1,0 +1,110 @@
+"""How fast does an LLP checkpoint walk when told to? Mean forward speed per commanded speed.
+
+``python tools/llp_speed.py [--checkpoint checkpoints/llp/model.pt] [--speeds 0.6 -0.6 0.3] [--worlds 32]
+[--seconds 3] [--settle-s 1] [--terrain rough] [--seed 5] [--json OUT]``
+
+For each commanded forward speed (yaw rate 0, never resampled, no standing commands, no pushes) it runs the
+checkpoint's policy in ``--worlds`` worlds for ``--settle-s`` + ``--seconds`` and reports the mean forward velocity
+of the trunk in its heading frame [m/s] over the last ``--seconds``, with the worlds' spread and the falls. A
+direct look at what ``vx_rms_error`` summarises: a policy that stands still scores about 0 here whatever its
+command. The task fields the checkpoint was trained with come from its ``config.json`` (``dqwarp.eval``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def measure(args: argparse.Namespace) -> dict:
+    import torch
+
+    from dqwarp.eval import load_llp_policy, trained_task_overrides
+    from dqwarp.tasks.locomotion import LocomotionTask, make_locomotion_cfg
+    from dqwarp.terrain import make_terrain_cfg
+
+    torch.set_num_threads(1)
+    over = trained_task_overrides(args.checkpoint)
+    for key in ("cmd_period_s", "vx_range", "yaw_range", "stand_prob", "push_interval_s"):
+        over.pop(key, None)
+    rows = []
+    for vx in args.speeds:
+        cfg = make_locomotion_cfg(
+            **over,
+            num_envs=args.worlds,
+            seed=args.seed,
+            terrain=make_terrain_cfg(mode=args.terrain),
+            push_interval_s=0.0,
+            terrain_curriculum=False,
+            vx_range=(vx, vx),
+            yaw_range=(0.0, 0.0),
+            stand_prob=0.0,
+            cmd_period_s=1.0e6,
+        )
+        task = LocomotionTask(cfg)
+        policy = load_llp_policy(task, args.checkpoint)
+        obs = task.get_observations()
+        settle = round(args.settle_s / task.control_dt)
+        steps = settle + round(args.seconds / task.control_dt)
+        speeds, falls = [], 0
+        for s in range(steps):
+            with torch.inference_mode():
+                actions = policy(obs)
+            obs, _, dones, extras = task.step(actions)
+            falls += int((dones & ~extras["time_outs"].bool()).sum())
+            if s >= settle:
+                q = task.world.root_pose[:, 3:7].numpy()
+                v = task.world.root_vel[:, :3].numpy()
+                x, y, z, w = q.T
+                yaw = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+                speeds.append(np.cos(yaw) * v[:, 0] + np.sin(yaw) * v[:, 1])
+        per_world = np.mean(speeds, axis=0)
+        rows.append(
+            {
+                "command_mps": vx,
+                "mean_speed_mps": float(per_world.mean()),
+                "world_std_mps": float(per_world.std()),
+                "falls": falls,
+            }
+        )
+    return {"checkpoint": str(args.checkpoint), "config": {k: str(v) for k, v in vars(args).items()}, "rows": rows}
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--checkpoint", type=Path, default=REPO / "checkpoints" / "llp" / "model.pt")
+    ap.add_argument("--speeds", type=float, nargs="+", default=[0.6, -0.6, 0.3], help="commanded vx [m/s]")
+    ap.add_argument("--worlds", type=int, default=32)
+    ap.add_argument("--seconds", type=float, default=3.0, help="measured time [s] after the settling time")
+    ap.add_argument("--settle-s", type=float, default=1.0, help="time [s] before measuring")
+    ap.add_argument("--terrain", choices=("rough", "flat"), default="rough")
+    ap.add_argument("--seed", type=int, default=5)
+    ap.add_argument("--json", type=Path, default=None)
+    args = ap.parse_args(argv)
+    if args.worlds < 1 or args.seconds <= 0 or args.settle_s < 0:
+        raise SystemExit("--worlds must be >= 1, --seconds > 0, --settle-s >= 0")
+    if not args.checkpoint.is_file():
+        raise SystemExit(f"checkpoint not found: {args.checkpoint}")
+    if any(not math.isfinite(v) or abs(v) > 2.0 for v in args.speeds):
+        raise SystemExit("--speeds must be finite, within +-2 m/s")
+    out = measure(args)
+    for r in out["rows"]:
+        print(
+            f"command {r['command_mps']:+.2f} m/s: mean forward speed {r['mean_speed_mps']:+.3f} m/s "
+            f"(worlds' std {r['world_std_mps']:.3f}), falls {r['falls']}"
+        )
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(out, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
