@@ -33,7 +33,8 @@ close), base forward velocity (1) [m/s], yaw rate (1) [rad/s]."""
 PROPRIO_DIM = 67
 TEACHER_DIM = 19 + PROPRIO_DIM
 GRASP_FEATURES = 11
-"""Per grasp candidate: position (3), approach axis (3), closing axis (3) in the robot frame, valid flag (1)."""
+"""Per grasp candidate: position (3), approach axis (3), closing axis (3) in the robot frame, valid flag (1),
+width [m] (1)."""
 
 # columns of the ``teacher`` group (layout: compute_bench_obs_kernel), for host-side readers (the scripted expert,
 # tools/probe_expert.py)
