@@ -163,8 +163,6 @@ class ScriptedExpert:
         self.stall = torch.zeros(num_envs, dtype=torch.long)
         self.retries = torch.zeros(num_envs, dtype=torch.long)
         """Retries of the current episode per world (back to the pre-grasp)."""
-        self.errors = torch.zeros(num_envs, 3)
-        """Last call's EE errors per world: to the pre-grasp point [m], to the grasp point [m], orientation [rad]."""
         self.plat_p = torch.full((num_envs, 3), float("nan"))
         self.plat_v = torch.zeros(num_envs, 3)
         self.grip_q = torch.full((num_envs,), float("nan"))
@@ -249,7 +247,6 @@ class ScriptedExpert:
         err_t = (ee_p - target).norm(dim=1)
         # orientation error [rad]: the larger of the approach and closing axes' misalignments
         orn = torch.maximum(_angle(ax, ee_x), _angle(az, ee_z))
-        self.errors = torch.stack([err_pre, err_t, orn], 1)
         ph = self.phase
         # a phase ends on its tolerances (pre-grasp: position and orientation; grasp: position); the pre-grasp
         # also after ``stall_steps`` within twice them (the IK's residual error)
