@@ -137,6 +137,33 @@ def reward_track_ee(p: wp.vec3, p_ref: wp.vec3) -> float:
     return wp.exp(-2.0 * (wp.abs(d[0]) + wp.abs(d[1]) + wp.abs(d[2])))
 
 
+@wp.func
+def gait_prior(
+    foot: int, joint: int, phase: float, duration: float, vx_cmd: float, yaw_cmd: float, lift: float, stride: float
+) -> float:
+    """Offset [rad] of the gait prior (a trajectory generator under the policy) for joint ``joint`` (0 hip, 1 thigh,
+    2 calf) of foot ``foot`` (FR, FL, RR, RL) at gait ``phase`` while walking.
+
+    Swing (clock phase of the foot in ``[duration, 1)``): the thigh flexes by ``lift * s`` and the calf by
+    ``-2 lift * s`` with ``s = sin(pi (p - duration) / (1 - duration))``, which raises the foot about 8 cm at
+    ``lift = 0.15``. Stride: the thigh swings by ``-A cos(2 pi p)`` with ``A = stride * (vx + s_f 0.2 yaw)``
+    [rad; stride in rad per m/s], ``s_f = +1`` for the right feet: the foot moves back during stance and forward
+    during swing, farther on the outer side of a turn (0.2 m: the feet's lateral offset from the trunk's axis).
+    """
+    p = phase + trot_offset(foot)
+    p = p - wp.floor(p)
+    if joint == 0:
+        return 0.0
+    s = 0.0
+    if p >= duration:
+        s = wp.sin(wp.pi * (p - duration) / (1.0 - duration))
+    if joint == 2:
+        return -2.0 * lift * s
+    side = wp.where(foot == 0 or foot == 2, 1.0, -1.0)
+    amp = stride * (vx_cmd + side * 0.2 * yaw_cmd)
+    return lift * s - amp * wp.cos(2.0 * wp.pi * p)
+
+
 @wp.kernel
 def apply_leg_actions_kernel(
     actions: wp.array2d[float],
@@ -145,17 +172,29 @@ def apply_leg_actions_kernel(
     motor_strength: wp.array2d[float],
     policy_to_newton: wp.array[int],
     clip: float,
+    gait_phase: wp.array[float],
+    commands: wp.array2d[float],
+    gait_duration: float,
+    prior_lift: float,
+    prior_stride: float,
     # output
     leg_actions: wp.array2d[float],
     joint_target: wp.array2d[float],
 ):
-    """Leg targets [rad] = default + clip(a) * scale * motor strength, written in Newton order."""
+    """Leg targets [rad] = default + clip(a) * scale * motor strength (+ the gait prior while walking, see
+    :func:`gait_prior`; off when both its amplitudes are 0), written in Newton order."""
     env_id = wp.tid()
+    vx_cmd = commands[env_id, 0]
+    yaw_cmd = commands[env_id, 1]
+    walking = is_walking(vx_cmd, yaw_cmd)
     for i in range(N_LEG):
         a = wp.clamp(actions[env_id, i], -clip, clip)
         leg_actions[env_id, i] = a
         j = policy_to_newton[i]
-        joint_target[env_id, j] = default_pos[j] + a * action_scale[i] * motor_strength[env_id, i]
+        q = default_pos[j] + a * action_scale[i] * motor_strength[env_id, i]
+        if walking:
+            q += gait_prior(i // 3, i % 3, gait_phase[env_id], gait_duration, vx_cmd, yaw_cmd, prior_lift, prior_stride)
+        joint_target[env_id, j] = q
 
 
 @wp.func
@@ -463,7 +502,7 @@ def compute_locomotion_step_kernel(
         if gap < 0.015:
             contact = 1.0
         first = contact > 0.5 and foot_contact[env_id, f] < 0.5 and foot_air_time[env_id, f] > 0.0
-        if first and walking:
+        if first and walking and f < 2:  # front feet, as the original's feet_air_time
             air_reward += foot_air_time[env_id, f] - 0.5
         if contact > 0.5:
             foot_air_time[env_id, f] = 0.0

@@ -161,7 +161,7 @@ def test_reward_terms_match_numpy_reference():
             vf = body_qd[b, :3] + np.cross(body_qd[b, 3:], pf - com_w)
             contact = float(pf[2] - 0.04 - ground[e] < 0.015)
             first = contact > 0.5 and contact0[e, f] < 0.5 and air0[e, f] > 0
-            if first and walking:
+            if first and walking and f < 2:
                 air_r += air0[e, f] - 0.5
             swing += (1 - c_des) * contact
             stance += c_des * (1 - math.exp(-(vf[2] ** 2) / 0.5))
@@ -441,3 +441,59 @@ def test_commands_small_ones_zeroed_and_stand_probability():
     assert np.all(_sample_commands(1.0) == 0.0)
     half = np.all(_sample_commands(0.5) == 0.0, axis=1).mean()
     assert 0.45 < half < 0.65  # 0.5 + 0.5 * 0.125
+
+
+def _ref_gait_prior(f, j, phase, dur, vx, yaw, lift, stride):
+    p = (phase + (0.5 if f in (1, 2) else 0.0)) % 1.0
+    if j == 0:
+        return 0.0
+    s = math.sin(math.pi * (p - dur) / (1 - dur)) if p >= dur else 0.0
+    if j == 2:
+        return -2 * lift * s
+    side = 1.0 if f in (0, 2) else -1.0
+    return lift * s - stride * (vx + side * 0.2 * yaw) * math.cos(2 * math.pi * p)
+
+
+@pytest.mark.parametrize("lift,stride", [(0.0, 0.0), (0.2, 0.5)])
+def test_leg_actions_with_gait_prior_match_numpy_reference(lift, stride):
+    n, nj = 32, 19
+    acts = RNG.normal(0, 3, (n, 12)).astype(np.float32)
+    default = RNG.normal(0, 0.5, nj).astype(np.float32)
+    scale = np.tile([0.4, 0.45, 0.45], 4).astype(np.float32)
+    motor = RNG.uniform(0.7, 1.3, (n, 12)).astype(np.float32)
+    p2n = RNG.permutation(nj)[:12].astype(np.int32)
+    phase = RNG.uniform(0, 1, n).astype(np.float32)
+    cmd = np.stack([RNG.choice([0.0, 0.1, 0.5, -0.6], n), RNG.choice([0.0, 0.8, -0.3], n)], 1).astype(np.float32)
+    clip, dur = 2.0, 0.5
+    target = np.zeros((n, nj), np.float32)
+    out_a, out_t = wp.zeros((n, 12), dtype=float), wp.array(target, dtype=float)
+    wp.launch(
+        kl.apply_leg_actions_kernel,
+        dim=n,
+        inputs=[
+            wp.array(acts, dtype=float),
+            wp.array(default, dtype=float),
+            wp.array(scale, dtype=float),
+            wp.array(motor, dtype=float),
+            wp.array(p2n, dtype=int),
+            clip,
+            wp.array(phase, dtype=float),
+            wp.array(cmd, dtype=float),
+            dur,
+            lift,
+            stride,
+        ],
+        outputs=[out_a, out_t],
+    )
+    for e in range(n):
+        walking = abs(cmd[e, 0]) > 0.2 or abs(cmd[e, 1]) > 0.5
+        for i in range(12):
+            a = np.clip(acts[e, i], -clip, clip)
+            q = default[p2n[i]] + a * scale[i] * motor[e, i]
+            if walking:
+                q += _ref_gait_prior(i // 3, i % 3, phase[e], dur, cmd[e, 0], cmd[e, 1], lift, stride)
+            target[e, p2n[i]] = q
+    np.testing.assert_allclose(out_a.numpy(), np.clip(acts, -clip, clip), atol=1e-6)
+    np.testing.assert_allclose(out_t.numpy(), target, atol=1e-5)
+    if lift == 0.0 and stride == 0.0:  # off: the plain PD offsets
+        np.testing.assert_allclose(out_t.numpy()[:, p2n], default[p2n] + out_a.numpy() * scale * motor, atol=1e-5)

@@ -1,13 +1,15 @@
 """How fast does an LLP checkpoint walk when told to? Mean forward speed per commanded speed.
 
 ``python tools/llp_speed.py [--checkpoint checkpoints/llp/model.pt] [--speeds 0.6 -0.6 0.3] [--worlds 32]
-[--seconds 3] [--settle-s 1] [--terrain rough] [--seed 5] [--json OUT]``
+[--seconds 3] [--settle-s 1] [--terrain rough] [--seed 5] [--set key=value ...] [--zero-policy] [--json OUT]``
 
 For each commanded forward speed (yaw rate 0, never resampled, no standing commands, no pushes) it runs the
 checkpoint's policy in ``--worlds`` worlds for ``--settle-s`` + ``--seconds`` and reports the mean forward velocity
 of the trunk in its heading frame [m/s] over the last ``--seconds``, with the worlds' spread and the falls. A
 direct look at what ``vx_rms_error`` summarises: a policy that stands still scores about 0 here whatever its
 command. The task fields the checkpoint was trained with come from its ``config.json`` (``dqwarp.eval``).
+``--zero-policy`` replaces the policy by zero actions (what the task's gait prior alone does, with
+``--set gait_prior_lift=0.15``); ``--set`` overrides task fields as in ``dqwarp.train``.
 """
 
 from __future__ import annotations
@@ -23,17 +25,27 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 
 
+def _zero_policy(num_envs: int, num_actions: int):
+    """Policy returning zero actions (N, A) whatever the observation."""
+    import torch
+
+    zeros = torch.zeros(num_envs, num_actions)
+    return lambda obs: zeros
+
+
 def measure(args: argparse.Namespace) -> dict:
     import torch
 
     from dqwarp.eval import load_llp_policy, trained_task_overrides
-    from dqwarp.tasks.locomotion import LocomotionTask, make_locomotion_cfg
+    from dqwarp.tasks.locomotion import LocomotionConfig, LocomotionTask, make_locomotion_cfg
     from dqwarp.terrain import make_terrain_cfg
+    from dqwarp.train import parse_overrides
 
     torch.set_num_threads(1)
     over = trained_task_overrides(args.checkpoint)
     for key in ("cmd_period_s", "vx_range", "yaw_range", "stand_prob", "push_interval_s"):
         over.pop(key, None)
+    over.update(parse_overrides(args.set, LocomotionConfig))
     rows = []
     for vx in args.speeds:
         cfg = make_locomotion_cfg(
@@ -49,7 +61,10 @@ def measure(args: argparse.Namespace) -> dict:
             cmd_period_s=1.0e6,
         )
         task = LocomotionTask(cfg)
-        policy = load_llp_policy(task, args.checkpoint)
+        if args.zero_policy:
+            policy = _zero_policy(task.num_envs, task.num_actions)
+        else:
+            policy = load_llp_policy(task, args.checkpoint)
         obs = task.get_observations()
         settle = round(args.settle_s / task.control_dt)
         steps = settle + round(args.seconds / task.control_dt)
@@ -86,6 +101,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--settle-s", type=float, default=1.0, help="time [s] before measuring")
     ap.add_argument("--terrain", choices=("rough", "flat"), default="rough")
     ap.add_argument("--seed", type=int, default=5)
+    ap.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a task field (JSON value)")
+    ap.add_argument("--zero-policy", action="store_true", help="zero actions instead of the checkpoint's policy")
     ap.add_argument("--json", type=Path, default=None)
     args = ap.parse_args(argv)
     if args.worlds < 1 or args.seconds <= 0 or args.settle_s < 0:

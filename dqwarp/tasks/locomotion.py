@@ -40,8 +40,8 @@ LOCO_REWARD_TERMS: tuple[tuple[str, float], ...] = (
     ("default_pose", 1.0),
     ("lin_vel_z", -1.5),
     ("base_height", -5.0),
-    ("swing_force", -0.2),
-    ("stance_vel", -0.2),
+    ("swing_force", -0.5),
+    ("stance_vel", -0.5),
     ("track_ee", 1.0),
     ("alive", 1.0),
 )
@@ -122,6 +122,12 @@ class LocomotionConfig:
     gait_freq_hz: float = 2.0
     gait_duration: float = 0.5
     gait_kappa: float = 0.07
+    gait_prior_lift: float = 0.0
+    """Thigh flexion [rad] at mid-swing of the gait prior (calf -2x; 0.15 lifts a foot about 8 cm), added to the
+    policy's leg targets while walking (:func:`dqwarp.kernels.locomotion.gait_prior`). 0: off (the original's
+    policies output the whole offset)."""
+    gait_prior_stride: float = 0.0
+    """Thigh stride amplitude of the gait prior per commanded speed [rad per m/s]; 0: no stride."""
     history_len: int = 10
     term_roll_pitch: float = 0.8
     term_height: float = 0.2
@@ -549,6 +555,11 @@ class LocomotionTask:
                 self._motor,
                 self._policy_to_newton,
                 c.action_clip,
+                self._gait_phase,
+                self._commands,
+                c.gait_duration,
+                c.gait_prior_lift,
+                c.gait_prior_stride,
             ],
             outputs=[self._leg_actions, self._target_wp],
             device=self.device_wp,
