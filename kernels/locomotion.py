@@ -144,11 +144,14 @@ def gait_prior(
     """Offset [rad] of the gait prior (a trajectory generator under the policy) for joint ``joint`` (0 hip, 1 thigh,
     2 calf) of foot ``foot`` (FR, FL, RR, RL) at gait ``phase`` while walking.
 
-    Swing (clock phase of the foot in ``[duration, 1)``): the thigh flexes by ``lift * s`` and the calf by
-    ``-2 lift * s`` with ``s = sin(pi (p - duration) / (1 - duration))``, which raises the foot about 8 cm at
-    ``lift = 0.15``. Stride: the thigh swings by ``-A cos(2 pi p)`` with ``A = stride * (vx + s_f 0.2 yaw)``
-    [rad; stride in rad per m/s], ``s_f = +1`` for the right feet: the foot moves back during stance and forward
-    during swing, farther on the outer side of a turn (0.2 m: the feet's lateral offset from the trunk's axis).
+    Swing (clock phase of the foot in ``[duration, 1)``): the calf flexes by ``-2 lift * s`` with
+    ``s = sin(pi (p - duration) / (1 - duration))``, which raises the foot about 10 cm at ``lift = 0.2``. The
+    thigh does not take part in the lift: flexing it by ``+-lift * s`` as well made the robot walk backwards under
+    zero actions (-0.36 / -0.25 m/s at +1 / -1 x lift, against -0.06 m/s calf-only; flat, no randomisation,
+    ``tools/llp_speed.py --zero-policy``). Stride: the thigh swings by ``-A cos(2 pi p)`` with
+    ``A = stride * (vx + s_f 0.2 yaw)`` [rad; stride in rad per m/s], ``s_f = +1`` for the right feet: the foot
+    moves back during stance and forward during swing, farther on the outer side of a turn (0.2 m: the feet's
+    lateral offset from the trunk's axis).
     """
     p = phase + trot_offset(foot)
     p = p - wp.floor(p)
@@ -161,7 +164,7 @@ def gait_prior(
         return -2.0 * lift * s
     side = wp.where(foot == 0 or foot == 2, 1.0, -1.0)
     amp = stride * (vx_cmd + side * 0.2 * yaw_cmd)
-    return lift * s - amp * wp.cos(2.0 * wp.pi * p)
+    return -amp * wp.cos(2.0 * wp.pi * p)
 
 
 @wp.kernel

@@ -451,7 +451,7 @@ def _ref_gait_prior(f, j, phase, dur, vx, yaw, lift, stride):
     if j == 2:
         return -2 * lift * s
     side = 1.0 if f in (0, 2) else -1.0
-    return lift * s - stride * (vx + side * 0.2 * yaw) * math.cos(2 * math.pi * p)
+    return -stride * (vx + side * 0.2 * yaw) * math.cos(2 * math.pi * p)
 
 
 @pytest.mark.parametrize("lift,stride", [(0.0, 0.0), (0.2, 0.5)])

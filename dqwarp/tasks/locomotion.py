@@ -123,9 +123,9 @@ class LocomotionConfig:
     gait_duration: float = 0.5
     gait_kappa: float = 0.07
     gait_prior_lift: float = 0.0
-    """Thigh flexion [rad] at mid-swing of the gait prior (calf -2x; 0.15 lifts a foot about 8 cm), added to the
-    policy's leg targets while walking (:func:`dqwarp.kernels.locomotion.gait_prior`). 0: off (the original's
-    policies output the whole offset)."""
+    """Swing lift of the gait prior [rad]: the calf flexes by 2x this at mid-swing (0.2 lifts a foot about 10 cm),
+    added to the policy's leg targets while walking (:func:`dqwarp.kernels.locomotion.gait_prior`). 0: off (the
+    original's policy outputs the whole offset)."""
     gait_prior_stride: float = 0.0
     """Thigh stride amplitude of the gait prior per commanded speed [rad per m/s]; 0: no stride."""
     history_len: int = 10
