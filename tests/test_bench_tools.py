@@ -142,3 +142,16 @@ def test_llp_speed_smoke(tmp_path):
     (row,) = rep["rows"]
     assert row["command_mps"] == 0.5 and math.isfinite(row["mean_speed_mps"]) and row["world_std_mps"] >= 0
     assert 0 <= row["falls"] <= 2 * 5
+
+
+def test_llp_speed_zero_policy_with_yaw_and_overrides(tmp_path):
+    out = tmp_path / "speed.json"
+    _run(
+        "llp_speed.py",
+        *("--worlds", "2", "--speeds", "0.5", "--yaw", "0.8", "--seconds", "0.1", "--settle-s", "0"),
+        *("--zero-policy", "--set", "gait_prior_lift=0.2", "--json", str(out)),
+    )
+    rep = json.loads(out.read_text())
+    (row,) = rep["rows"]
+    assert row["yaw_command_rad_s"] == 0.8 and math.isfinite(row["mean_yaw_rate_rad_s"])
+    assert rep["config"]["zero_policy"] == "True" and "gait_prior_lift=0.2" in rep["config"]["set"]

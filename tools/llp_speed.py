@@ -1,15 +1,16 @@
 """How fast does an LLP checkpoint walk when told to? Mean forward speed per commanded speed.
 
 ``python tools/llp_speed.py [--checkpoint checkpoints/llp/model.pt] [--speeds 0.6 -0.6 0.3] [--worlds 32]
-[--seconds 3] [--settle-s 1] [--terrain rough] [--seed 5] [--set key=value ...] [--zero-policy] [--json OUT]``
+[--yaw 0] [--seconds 3] [--settle-s 1] [--terrain rough] [--seed 5] [--set key=value ...] [--zero-policy] [--json OUT]``
 
-For each commanded forward speed (yaw rate 0, never resampled, no standing commands, no pushes) it runs the
-checkpoint's policy in ``--worlds`` worlds for ``--settle-s`` + ``--seconds`` and reports the mean forward velocity
-of the trunk in its heading frame [m/s] over the last ``--seconds``, with the worlds' spread and the falls. A
-direct look at what ``vx_rms_error`` summarises: a policy that stands still scores about 0 here whatever its
-command. The task fields the checkpoint was trained with come from its ``config.json`` (``dqwarp.eval``).
-``--zero-policy`` replaces the policy by zero actions (what the task's gait prior alone does, with
-``--set gait_prior_lift=0.15``); ``--set`` overrides task fields as in ``dqwarp.train``.
+For each commanded forward speed (yaw rate ``--yaw`` [rad/s], default 0; never resampled, no standing commands,
+no pushes) it runs the checkpoint's policy in ``--worlds`` worlds for ``--settle-s`` + ``--seconds`` and reports
+the mean forward velocity of the trunk in its heading frame [m/s] and its mean yaw rate [rad/s] over the last
+``--seconds``, with the worlds' spread and the falls. A direct look at what ``vx_rms_error`` summarises: a policy
+that stands still scores about 0 here whatever its command. The task fields the checkpoint was trained with come
+from its ``config.json`` (``dqwarp.eval``). ``--zero-policy`` replaces the policy by zero actions (what the task's
+gait prior alone does, with ``--set gait_prior_lift=0.2``); ``--set`` overrides task fields as in
+``dqwarp.train``.
 """
 
 from __future__ import annotations
@@ -56,7 +57,7 @@ def measure(args: argparse.Namespace) -> dict:
             push_interval_s=0.0,
             terrain_curriculum=False,
             vx_range=(vx, vx),
-            yaw_range=(0.0, 0.0),
+            yaw_range=(args.yaw, args.yaw),
             stand_prob=0.0,
             cmd_period_s=1.0e6,
         )
@@ -68,7 +69,7 @@ def measure(args: argparse.Namespace) -> dict:
         obs = task.get_observations()
         settle = round(args.settle_s / task.control_dt)
         steps = settle + round(args.seconds / task.control_dt)
-        speeds, falls = [], 0
+        speeds, yaw_rates, falls = [], [], 0
         for s in range(steps):
             with torch.inference_mode():
                 actions = policy(obs)
@@ -80,12 +81,15 @@ def measure(args: argparse.Namespace) -> dict:
                 x, y, z, w = q.T
                 yaw = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
                 speeds.append(np.cos(yaw) * v[:, 0] + np.sin(yaw) * v[:, 1])
+                yaw_rates.append(task.world.root_vel[:, 5].numpy())
         per_world = np.mean(speeds, axis=0)
         rows.append(
             {
                 "command_mps": vx,
+                "yaw_command_rad_s": args.yaw,
                 "mean_speed_mps": float(per_world.mean()),
                 "world_std_mps": float(per_world.std()),
+                "mean_yaw_rate_rad_s": float(np.mean(yaw_rates)),
                 "falls": falls,
             }
         )
@@ -96,6 +100,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--checkpoint", type=Path, default=REPO / "checkpoints" / "llp" / "model.pt")
     ap.add_argument("--speeds", type=float, nargs="+", default=[0.6, -0.6, 0.3], help="commanded vx [m/s]")
+    ap.add_argument("--yaw", type=float, default=0.0, help="commanded yaw rate [rad/s] with every speed")
     ap.add_argument("--worlds", type=int, default=32)
     ap.add_argument("--seconds", type=float, default=3.0, help="measured time [s] after the settling time")
     ap.add_argument("--settle-s", type=float, default=1.0, help="time [s] before measuring")
@@ -115,7 +120,8 @@ def main(argv: list[str] | None = None) -> int:
     for r in out["rows"]:
         print(
             f"command {r['command_mps']:+.2f} m/s: mean forward speed {r['mean_speed_mps']:+.3f} m/s "
-            f"(worlds' std {r['world_std_mps']:.3f}), falls {r['falls']}"
+            f"(worlds' std {r['world_std_mps']:.3f}), yaw command {r['yaw_command_rad_s']:+.2f} rad/s: mean yaw rate "
+            f"{r['mean_yaw_rate_rad_s']:+.3f} rad/s, falls {r['falls']}"
         )
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
