@@ -139,7 +139,15 @@ def reward_track_ee(p: wp.vec3, p_ref: wp.vec3) -> float:
 
 @wp.func
 def gait_prior(
-    foot: int, joint: int, phase: float, duration: float, vx_cmd: float, yaw_cmd: float, lift: float, stride: float
+    foot: int,
+    joint: int,
+    phase: float,
+    duration: float,
+    vx_cmd: float,
+    yaw_cmd: float,
+    lift: float,
+    stride: float,
+    turn: float,
 ) -> float:
     """Offset [rad] of the gait prior (a trajectory generator under the policy) for joint ``joint`` (0 hip, 1 thigh,
     2 calf) of foot ``foot`` (FR, FL, RR, RL) at gait ``phase`` while walking.
@@ -151,12 +159,14 @@ def gait_prior(
     ``tools/llp_speed.py --zero-policy``). Stride: the thigh swings by ``-A cos(2 pi p)`` with
     ``A = stride * (vx + s_f 0.2 yaw)`` [rad; stride in rad per m/s], ``s_f = +1`` for the right feet: the foot
     moves back during stance and forward during swing, farther on the outer side of a turn (0.2 m: the feet's
-    lateral offset from the trunk's axis).
+    lateral offset from the trunk's axis). Turn: the hip (abduction) swings by ``s_x turn yaw cos(2 pi p)``
+    [rad; turn in rad per rad/s], ``s_x = +1`` for the front feet and -1 for the rear ones: the feet sweep the arc
+    of a turn in place (front feet to the right and rear feet to the left during stance for a left turn).
     """
     p = phase + trot_offset(foot)
     p = p - wp.floor(p)
     if joint == 0:
-        return 0.0
+        return wp.where(foot < 2, 1.0, -1.0) * turn * yaw_cmd * wp.cos(2.0 * wp.pi * p)
     s = 0.0
     if p >= duration:
         s = wp.sin(wp.pi * (p - duration) / (1.0 - duration))
@@ -180,12 +190,13 @@ def apply_leg_actions_kernel(
     gait_duration: float,
     prior_lift: float,
     prior_stride: float,
+    prior_turn: float,
     # output
     leg_actions: wp.array2d[float],
     joint_target: wp.array2d[float],
 ):
     """Leg targets [rad] = default + clip(a) * scale * motor strength (+ the gait prior while walking, see
-    :func:`gait_prior`; off when both its amplitudes are 0), written in Newton order."""
+    :func:`gait_prior`; off when its amplitudes are 0), written in Newton order."""
     env_id = wp.tid()
     vx_cmd = commands[env_id, 0]
     yaw_cmd = commands[env_id, 1]
@@ -196,7 +207,17 @@ def apply_leg_actions_kernel(
         j = policy_to_newton[i]
         q = default_pos[j] + a * action_scale[i] * motor_strength[env_id, i]
         if walking:
-            q += gait_prior(i // 3, i % 3, gait_phase[env_id], gait_duration, vx_cmd, yaw_cmd, prior_lift, prior_stride)
+            q += gait_prior(
+                i // 3,
+                i % 3,
+                gait_phase[env_id],
+                gait_duration,
+                vx_cmd,
+                yaw_cmd,
+                prior_lift,
+                prior_stride,
+                prior_turn,
+            )
         joint_target[env_id, j] = q
 
 

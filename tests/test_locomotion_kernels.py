@@ -443,10 +443,10 @@ def test_commands_small_ones_zeroed_and_stand_probability():
     assert 0.45 < half < 0.65  # 0.5 + 0.5 * 0.125
 
 
-def _ref_gait_prior(f, j, phase, dur, vx, yaw, lift, stride):
+def _ref_gait_prior(f, j, phase, dur, vx, yaw, lift, stride, turn):
     p = (phase + (0.5 if f in (1, 2) else 0.0)) % 1.0
     if j == 0:
-        return 0.0
+        return (1.0 if f < 2 else -1.0) * turn * yaw * math.cos(2 * math.pi * p)
     s = math.sin(math.pi * (p - dur) / (1 - dur)) if p >= dur else 0.0
     if j == 2:
         return -2 * lift * s
@@ -454,8 +454,8 @@ def _ref_gait_prior(f, j, phase, dur, vx, yaw, lift, stride):
     return -stride * (vx + side * 0.2 * yaw) * math.cos(2 * math.pi * p)
 
 
-@pytest.mark.parametrize("lift,stride", [(0.0, 0.0), (0.2, 0.5)])
-def test_leg_actions_with_gait_prior_match_numpy_reference(lift, stride):
+@pytest.mark.parametrize("lift,stride,turn", [(0.0, 0.0, 0.0), (0.2, 0.5, 0.1)])
+def test_leg_actions_with_gait_prior_match_numpy_reference(lift, stride, turn):
     n, nj = 32, 19
     acts = RNG.normal(0, 3, (n, 12)).astype(np.float32)
     default = RNG.normal(0, 0.5, nj).astype(np.float32)
@@ -482,6 +482,7 @@ def test_leg_actions_with_gait_prior_match_numpy_reference(lift, stride):
             dur,
             lift,
             stride,
+            turn,
         ],
         outputs=[out_a, out_t],
     )
@@ -491,9 +492,9 @@ def test_leg_actions_with_gait_prior_match_numpy_reference(lift, stride):
             a = np.clip(acts[e, i], -clip, clip)
             q = default[p2n[i]] + a * scale[i] * motor[e, i]
             if walking:
-                q += _ref_gait_prior(i // 3, i % 3, phase[e], dur, cmd[e, 0], cmd[e, 1], lift, stride)
+                q += _ref_gait_prior(i // 3, i % 3, phase[e], dur, cmd[e, 0], cmd[e, 1], lift, stride, turn)
             target[e, p2n[i]] = q
     np.testing.assert_allclose(out_a.numpy(), np.clip(acts, -clip, clip), atol=1e-6)
     np.testing.assert_allclose(out_t.numpy(), target, atol=1e-5)
-    if lift == 0.0 and stride == 0.0:  # off: the plain PD offsets
+    if lift == stride == turn == 0.0:  # off: the plain PD offsets
         np.testing.assert_allclose(out_t.numpy()[:, p2n], default[p2n] + out_a.numpy() * scale * motor, atol=1e-5)

@@ -128,6 +128,8 @@ class LocomotionConfig:
     original's policy outputs the whole offset)."""
     gait_prior_stride: float = 0.0
     """Thigh stride amplitude of the gait prior per commanded speed [rad per m/s]; 0: no stride."""
+    gait_prior_turn: float = 0.0
+    """Hip (abduction) swing amplitude of the gait prior per commanded yaw rate [rad per rad/s]; 0: none."""
     history_len: int = 10
     term_roll_pitch: float = 0.8
     term_height: float = 0.2
@@ -560,6 +562,7 @@ class LocomotionTask:
                 c.gait_duration,
                 c.gait_prior_lift,
                 c.gait_prior_stride,
+                c.gait_prior_turn,
             ],
             outputs=[self._leg_actions, self._target_wp],
             device=self.device_wp,
