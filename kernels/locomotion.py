@@ -155,13 +155,16 @@ def gait_prior(
     Swing (clock phase of the foot in ``[duration, 1)``): the calf flexes by ``-2 lift * s`` with
     ``s = sin(pi (p - duration) / (1 - duration))``, which raises the foot about 10 cm at ``lift = 0.2``. The
     thigh does not take part in the lift: flexing it by ``+-lift * s`` as well made the robot walk backwards under
-    zero actions (-0.36 / -0.25 m/s at +1 / -1 x lift, against -0.06 m/s calf-only; flat, no randomisation,
-    ``tools/llp_speed.py --zero-policy``). Stride: the thigh swings by ``-A cos(2 pi p)`` with
-    ``A = stride * (vx + s_f 0.2 yaw)`` [rad; stride in rad per m/s], ``s_f = +1`` for the right feet: the foot
-    moves back during stance and forward during swing, farther on the outer side of a turn (0.2 m: the feet's
-    lateral offset from the trunk's axis). Turn: the hip (abduction) swings by ``s_x turn yaw cos(2 pi p)``
-    [rad; turn in rad per rad/s], ``s_x = +1`` for the front feet and -1 for the rear ones: the feet sweep the arc
-    of a turn in place (front feet to the right and rear feet to the left during stance for a left turn).
+    zero actions (-0.22 / -0.25 m/s at +1 / -1 x lift of 0.2, against -0.06 m/s calf-only; flat, no
+    randomisation, ``tools/llp_speed.py --zero-policy``; docs/llp_rewards.md).
+
+    Stride: the thigh swings by ``-A cos(2 pi p)`` with ``A = stride * (vx + s_f 0.2 yaw)`` [rad; stride in rad
+    per m/s], ``s_f = +1`` for the right feet: the foot moves back during stance and forward during swing, farther
+    on the outer side of a turn (0.2 m: the feet's lateral offset from the trunk's axis).
+
+    Turn: the hip (abduction) swings by ``s_x turn yaw cos(2 pi p)`` [rad; turn in rad per rad/s], ``s_x = +1``
+    for the front feet and -1 for the rear ones: the feet sweep the arc of a turn in place (front feet to the
+    right and rear feet to the left during stance for a left turn).
     """
     p = phase + trot_offset(foot)
     p = p - wp.floor(p)
