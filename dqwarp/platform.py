@@ -28,7 +28,7 @@ import warp as wp
 
 from dqwarp.kernels import platform as kp
 
-__all__ = ["PlatformConfig", "PlatformTrajectory", "make_platform_cfg", "measure_object_slide"]
+__all__ = ["PlatformConfig", "PlatformTrajectory", "make_platform_cfg", "measure_object_slide", "quat_yaw"]
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -256,7 +256,8 @@ class PlatformTrajectory:
         return f"PlatformTrajectory(num_worlds={self.num_worlds}, wall_margin={margin})"
 
 
-def _yaw(q: np.ndarray) -> np.ndarray:
+def quat_yaw(q: np.ndarray) -> np.ndarray:
+    """Yaw [rad] (rotation about world z, the heading) of quaternions ``q`` (..., 4) in (x, y, z, w) order."""
     x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
     return np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
 
@@ -332,7 +333,7 @@ def measure_object_slide(
     def rel() -> np.ndarray:
         pp, op = world.platform_pose.numpy(), world.object_pose.numpy()
         d = op[:, :3] - pp[:, :3]
-        c, s = np.cos(-_yaw(pp[:, 3:])), np.sin(-_yaw(pp[:, 3:]))
+        c, s = np.cos(-quat_yaw(pp[:, 3:])), np.sin(-quat_yaw(pp[:, 3:]))
         return np.stack([c * d[:, 0] - s * d[:, 1], s * d[:, 0] + c * d[:, 1], d[:, 2]], 1)
 
     settle = int(round(settle_s / control_dt))

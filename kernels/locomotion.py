@@ -159,8 +159,9 @@ def gait_prior(
     randomisation, ``tools/llp_speed.py --zero-policy``; docs/llp_rewards.md).
 
     Stride: the thigh swings by ``-A cos(2 pi p)`` with ``A = stride * (vx + s_f 0.2 yaw)`` [rad; stride in rad
-    per m/s], ``s_f = +1`` for the right feet: the foot moves back during stance and forward during swing, farther
-    on the outer side of a turn (0.2 m: the feet's lateral offset from the trunk's axis).
+    per m/s], ``s_f = +1`` for the right feet: with ``duration`` 0.5 (the default) the foot moves back during
+    stance and forward during swing, farther on the outer side of a turn (0.2 m: the feet's lateral offset from
+    the trunk's axis).
 
     Turn: the hip (abduction) swings by ``s_x turn yaw cos(2 pi p)`` [rad; turn in rad per rad/s], ``s_x = +1``
     for the front feet and -1 for the rear ones: the feet sweep the arc of a turn in place (front feet to the

@@ -38,6 +38,7 @@ def measure(args: argparse.Namespace) -> dict:
     import torch
 
     from dqwarp.eval import load_llp_policy, trained_task_overrides
+    from dqwarp.platform import quat_yaw
     from dqwarp.tasks.locomotion import LocomotionConfig, LocomotionTask, make_locomotion_cfg
     from dqwarp.terrain import make_terrain_cfg
     from dqwarp.train import parse_overrides
@@ -76,10 +77,8 @@ def measure(args: argparse.Namespace) -> dict:
             obs, _, dones, extras = task.step(actions)
             falls += int((dones & ~extras["time_outs"].bool()).sum())
             if s >= settle:
-                q = task.world.root_pose[:, 3:7].numpy()
+                yaw = quat_yaw(task.world.root_pose[:, 3:7].numpy())
                 v = task.world.root_vel[:, :3].numpy()
-                x, y, z, w = q.T
-                yaw = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
                 speeds.append(np.cos(yaw) * v[:, 0] + np.sin(yaw) * v[:, 1])
                 yaw_rates.append(task.world.root_vel[:, 5].numpy())
         per_world = np.mean(speeds, axis=0)
