@@ -52,6 +52,7 @@ _PER_EVAL_FIELDS = (
     "vx_range",
     "yaw_range",
     "stand_prob",
+    "object_friction",
 )
 """Task fields set by the evaluation protocol, not taken from the checkpoint's training config (a run trained on a
 command curriculum, e.g. forward speeds only, is still evaluated over the issue's full command ranges)."""
@@ -214,6 +215,7 @@ def evaluate_bench(
     platform_distance: float = 2.0,
     terrain: str = "rough",
     harness: bool = False,
+    object_friction: float | None = None,
     progress: bool = True,
 ):
     """Run DQ-Bench episodes and return their records (:class:`dqwarp.metrics.EpisodeRecord`).
@@ -233,6 +235,8 @@ def evaluate_bench(
             grasping from walking, a diagnostic, not the benchmark).
         terrain: ``"rough"`` (the benchmark's, 0-0.1 m) or ``"flat"`` (diagnostic).
         harness: Hold the trunk with a PD wrench (:attr:`dqwarp.tasks.dqbench.BenchConfig.harness`; diagnostic).
+        object_friction: Friction of the objects' shapes (diagnostic); ``None``: the task's default (the
+            original's 2.0, :attr:`dqwarp.tasks.locomotion.LocomotionConfig.object_friction`).
     """
     import torch
     from tqdm import tqdm
@@ -252,7 +256,11 @@ def evaluate_bench(
         raise SystemExit("--episodes must be >= 1 and --num-envs at least the number of levels")
     if platform_distance < 0.5:
         raise SystemExit(f"--platform-distance must be >= 0.5 m (the robot's half length), got {platform_distance}")
+    if object_friction is not None and object_friction <= 0.0:
+        raise SystemExit(f"--object-friction must be > 0, got {object_friction}")
     low = dataclasses.replace(BenchConfig().low, terrain=make_terrain_cfg(mode=terrain))
+    if object_friction is not None:
+        low = dataclasses.replace(low, object_friction=object_friction)
     splits = ("seen", "unseen") if objects == "all" else (objects,)
     col = {name: i for i, name in enumerate(EPISODE_FIELDS)}
     records = []
@@ -346,6 +354,12 @@ def main(argv: list[str] | None = None) -> int:
         action="store_true",
         help="bench: hold the trunk still with a PD wrench, leaving only the grasp (diagnostic, not the benchmark)",
     )
+    ap.add_argument(
+        "--object-friction",
+        type=float,
+        default=None,
+        help="bench: friction of the objects' shapes (diagnostic; default the original's 2.0)",
+    )
     ap.add_argument("--json", type=Path, default=None, help="write the report here")
     ap.add_argument("--no-progress", action="store_true", help="no progress bar")
     args = ap.parse_args(argv)
@@ -393,6 +407,7 @@ def _main_bench(args) -> int:
         platform_distance=args.platform_distance,
         terrain=args.terrain,
         harness=args.harness,
+        object_friction=args.object_friction,
         progress=not args.no_progress,
     )
     summary = summarize(records)
@@ -405,6 +420,7 @@ def _main_bench(args) -> int:
         "platform_distance_m": args.platform_distance,
         "terrain": args.terrain,
         "harness": args.harness,
+        "object_friction": args.object_friction,
         "wall_s": round(time.time() - t0, 1),
         "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
     }

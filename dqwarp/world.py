@@ -72,7 +72,12 @@ class WorldConfig:
     platform_max_force: float = 800.0
     """Bound on the platform's PD force [N]."""
     friction: float = 1.0
-    """Coulomb friction of robot, platform and object shapes."""
+    """Coulomb friction of the robot's and the ground's shapes (the LLP task randomises both per world)."""
+    platform_friction: float = 2.0
+    """Coulomb friction of the platform's shape: the original's 2.0 (ANCHORS.md 1.2)."""
+    object_friction: float = 2.0
+    """Coulomb friction of the object's shapes: the original's 2.0 on all of them (ANCHORS.md 1.2, 5). MuJoCo takes
+    the larger of two geoms' coefficients, so the object's sets its contacts with the jaws and the platform."""
     contact_gap: float = 0.0
     """Contact detection band [m] beyond touching. MuJoCo-Warp only reports the contacts inside the band (they exert
     no force), so a positive gap costs contact slots and narrow-phase work without changing the dynamics."""
@@ -256,7 +261,7 @@ class World:
                 lock_inertia=True,
             )
             hx, hy, hz = (0.5 * s for s in cfg.platform_size)
-            pcfg = newton.ModelBuilder.ShapeConfig(density=0.0, mu=cfg.friction, gap=cfg.contact_gap)
+            pcfg = newton.ModelBuilder.ShapeConfig(density=0.0, mu=cfg.platform_friction, gap=cfg.contact_gap)
             main.add_shape_box(plat, hx=hx, hy=hy, hz=hz, cfg=pcfg)
             i_box = cfg.platform_mass / 12.0
             main.body_inertia[plat] = wp.mat33(
@@ -286,7 +291,7 @@ class World:
                 label=f"object_{ob.ycb_id}",
                 lock_inertia=True,
             )
-            ocfg = newton.ModelBuilder.ShapeConfig(density=0.0, mu=cfg.friction, gap=cfg.contact_gap)
+            ocfg = newton.ModelBuilder.ShapeConfig(density=0.0, mu=cfg.object_friction, gap=cfg.contact_gap)
             for mesh in meshes:
                 main.add_shape_convex_hull(obj, mesh=mesh, cfg=ocfg)
             if cfg.terrain.mode != "flat":

@@ -84,3 +84,25 @@ def test_partial_reset_leaves_other_worlds_untouched(task):
 def test_config_rejects_bad_levels():
     with pytest.raises(ValueError, match="levels"):
         make_bench_cfg(levels=(5,))
+
+
+def test_object_and_platform_keep_the_originals_friction(task):
+    """The LLP's per-world friction randomisation writes the robot's and the ground's shapes only; the platform
+    and the object keep the original's 2.0 (ANCHORS.md 1.2)."""
+    m = task.world.model
+    mu = m.shape_material_mu.numpy()
+    body = m.shape_body.numpy()
+    labels = list(m.body_label)
+    kinds = {"platform": [], "object": [], "robot": []}
+    for s, b in enumerate(body):
+        if b < 0:
+            continue
+        name = labels[b].rsplit("/", 1)[-1]
+        kind = "platform" if name == "platform" else "object" if name.startswith("object_") else "robot"
+        kinds[kind].append(mu[s])
+    assert kinds["platform"] and kinds["object"] and kinds["robot"]
+    np.testing.assert_allclose(kinds["platform"], task.world.cfg.platform_friction)
+    np.testing.assert_allclose(kinds["object"], task.low.cfg.object_friction)
+    assert task.low.cfg.object_friction == 2.0
+    lo, hi = task.low.cfg.friction_range
+    assert lo <= min(kinds["robot"]) and max(kinds["robot"]) <= hi

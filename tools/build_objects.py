@@ -54,7 +54,7 @@ COACD_ARGS = {"threshold": 0.05, "max_convex_hull": 12, "seed": 0}
 MAX_HULL_VERTICES = 64
 MAX_RENDER_TRIANGLES = 2000
 DECIMALS = 6
-FRICTION = 1.0
+FRICTION = 2.0  # the original's object friction (ANCHORS.md 1.2); the simulation uses WorldConfig.object_friction
 RESTITUTION = 0.0
 # Render colour per analysis category (linear RGB).
 CATEGORY_COLORS = {

@@ -161,6 +161,9 @@ class LocomotionConfig:
     friction, only the robot's and the terrain's are randomised."""
     objects: tuple[str, ...] | str = "seen"
     """Objects of the worlds when ``with_objects`` (see :attr:`dqwarp.world.WorldConfig.objects`)."""
+    object_friction: float = 2.0
+    """Friction of the objects' shapes when ``with_objects`` (:attr:`dqwarp.world.WorldConfig.object_friction`, the
+    original's 2.0)."""
     platform_distance: float = 2.0
     """Distance [m] of the platform's start ahead of the robot's spawn when ``with_objects``."""
     external_commands: bool = False
@@ -203,6 +206,7 @@ class LocomotionTask:
             terrain=cfg.terrain,
             with_objects=cfg.with_objects,
             objects=cfg.objects,
+            object_friction=cfg.object_friction,
             platform_pos=(cfg.platform_distance, 0.0, 0.4),
             base_height=cfg.base_height,
             leg_kp=cfg.leg_kp,
