@@ -36,7 +36,7 @@ import time
 import traceback
 import weakref
 
-from dqwarp.tasks.locomotion import LocomotionConfig, step_log
+from dqwarp.tasks.locomotion import LocomotionConfig, reward_weights, step_log
 
 __all__ = ["ShardedTask", "WorkerError", "resolve_workers", "shard_sizes"]
 
@@ -54,8 +54,15 @@ class WorkerError(RuntimeError):
         worker_traceback: The traceback text the worker sent, or ``""``.
     """
 
-    def __init__(self, rank: int, pid: int | None, worlds: tuple[int, int], what: str, exitcode: int | None,
-                 worker_traceback: str = ""):
+    def __init__(
+        self,
+        rank: int,
+        pid: int | None,
+        worlds: tuple[int, int],
+        what: str,
+        exitcode: int | None,
+        worker_traceback: str = "",
+    ):
         self.rank, self.pid, self.worlds, self.exitcode = rank, pid, worlds, exitcode
         self.worker_traceback = worker_traceback
         if exitcode is not None and exitcode < 0:
@@ -251,7 +258,7 @@ class ShardedTask:
         self.num_actions = kl.N_LEG
         self.control_dt = 0.02
         self.max_episode_length = int(round(cfg.episode_s / self.control_dt))
-        self.reward_names = tuple(t[0] for t in cfg.reward_terms)
+        self.reward_names = reward_weights(cfg.reward_terms)[0]
         self.device = "cpu"
         self.step_timeout_s = step_timeout_s
         self.common_step_counter = 0

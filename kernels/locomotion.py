@@ -14,7 +14,7 @@ wp.set_module_options({"enable_backward": False})
 
 N_LEG = 12
 N_ARM = 6
-N_TERMS = 14
+N_TERMS = 16
 PROPRIO_DIM = 67
 PROPRIO_WALKING = PROPRIO_DIM - 1
 """Column of the walking flag (:func:`is_walking` of the commands, 1.0 or 0.0) in the ``policy`` observation."""
@@ -37,6 +37,8 @@ SWING_FORCE = 10
 STANCE_VEL = 11
 TRACK_EE = 12
 ALIVE = 13
+ROLL = 14
+HIP_POS = 15
 
 
 @wp.func
@@ -481,7 +483,7 @@ def compute_locomotion_step_kernel(
     time_out: wp.array[wp.bool],
     done: wp.array[wp.bool],
 ):
-    """Gait clock, foot contacts and air time, the 14 reward terms (weighted, times ``dt``), terminations.
+    """Gait clock, foot contacts and air time, the 16 reward terms (weighted, times ``dt``), terminations.
 
     With ``only_positive`` the total (not the logged terms) is clipped at 0, as legged_gym does, so that ending an
     episode early never pays; ``termination_penalty`` is added after the clip on a termination (legged_gym's
@@ -551,6 +553,7 @@ def compute_locomotion_step_kernel(
     tau2 = 0.0
     rate = 0.0
     dev = 0.0
+    hip = 0.0
     for i in range(N_LEG):
         j = policy_to_newton[i]
         tau = leg_kp * (joint_target[env_id, j] - dof_pos[env_id, j]) - leg_kd * dof_vel[env_id, j]
@@ -559,6 +562,8 @@ def compute_locomotion_step_kernel(
         da = leg_actions[env_id, i] - last_leg_actions[env_id, i]
         rate += da * da
         dev += wp.abs(dof_pos[env_id, j] - default_pos[j])
+        if i % 3 == 0:
+            hip += (dof_pos[env_id, j] - default_pos[j]) * (dof_pos[env_id, j] - default_pos[j])
     pe = wp.vec3(ee_pose[env_id, 0], ee_pose[env_id, 1], ee_pose[env_id, 2])
 
     r = _vec_terms()
@@ -576,6 +581,9 @@ def compute_locomotion_step_kernel(
     r[STANCE_VEL] = stance
     r[TRACK_EE] = reward_track_ee(pe, ee_goal_pos[env_id])
     r[ALIVE] = 1.0
+    rp = _roll_pitch(bq)
+    r[ROLL] = wp.abs(rp[0])
+    r[HIP_POS] = hip
     total = 0.0
     for k in range(N_TERMS):
         v = r[k] * weights[k] * dt
@@ -583,7 +591,6 @@ def compute_locomotion_step_kernel(
         total += v
     steps = episode_length[env_id] + 1
     episode_length[env_id] = steps
-    rp = _roll_pitch(bq)
     bad = nonfinite[env_id] or not wp.isfinite(total)
     term = bad or wp.abs(rp[0]) > term_roll_pitch or wp.abs(rp[1]) > term_roll_pitch or h < term_height
     tout = steps >= max_episode_steps

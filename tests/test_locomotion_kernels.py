@@ -170,6 +170,9 @@ def test_reward_terms_match_numpy_reference():
         ncoll += float(h < 0.25)
         j = p2n[:12]
         tau = np.clip(kp * (target[e, j] - dof_pos[e, j]) - kd * dof_vel[e, j], -effort[j], effort[j])
+        x, y, z, w = q
+        roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+        hips = j[0::3]  # policy order: (hip, thigh, calf) per leg
         ref = (
             np.array(
                 [
@@ -187,6 +190,8 @@ def test_reward_terms_match_numpy_reference():
                     stance,
                     math.exp(-2 * np.sum(np.abs(ee[e, :3] - goal[e]))),
                     1.0,
+                    abs(roll),
+                    np.sum((dof_pos[e, hips] - default[hips]) ** 2),
                 ]
             )
             * weights
@@ -197,6 +202,23 @@ def test_reward_terms_match_numpy_reference():
         np.testing.assert_allclose(out["rew"].numpy()[e], ref.sum() + penalty, rtol=2e-4, atol=1e-5)
     assert (out["ep"].numpy() == ep0 + 1).all()
     assert out["term"].numpy().any() and not out["term"].numpy().all()  # both branches of the penalty
+
+
+def test_reward_weights_by_name():
+    from dqwarp.tasks.locomotion import LOCO_REWARD_TERMS, reward_weights
+
+    names, w = reward_weights(LOCO_REWARD_TERMS)
+    assert len(names) == len(w) == kl.N_TERMS
+    assert names[kl.ROLL] == "roll" and names[kl.HIP_POS] == "hip_pos" and names[kl.ALIVE] == "alive"
+    # a run configured before a term existed: the missing terms get weight 0, order does not matter
+    old = [t for t in LOCO_REWARD_TERMS if t[0] not in ("roll", "hip_pos")][::-1]
+    names_old, w_old = reward_weights(old)
+    assert names_old == names
+    assert w_old[kl.ROLL] == 0.0 and w_old[kl.HIP_POS] == 0.0 and w_old[kl.ALIVE] == w[kl.ALIVE]
+    with pytest.raises(ValueError, match="unknown"):
+        reward_weights([("speed", 1.0)])
+    with pytest.raises(ValueError, match="twice"):
+        reward_weights([("alive", 1.0), ("alive", 2.0)])
 
 
 # ----------------------------------------------------------------------------- IK

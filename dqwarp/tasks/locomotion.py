@@ -27,7 +27,14 @@ from dqwarp.kernels import locomotion as kl
 from dqwarp.terrain import TerrainConfig, make_terrain_cfg
 from dqwarp.world import World, make_world_cfg
 
-__all__ = ["LOCO_REWARD_TERMS", "LocomotionConfig", "LocomotionTask", "make_locomotion_cfg", "step_log"]
+__all__ = [
+    "LOCO_REWARD_TERMS",
+    "LocomotionConfig",
+    "LocomotionTask",
+    "make_locomotion_cfg",
+    "reward_weights",
+    "step_log",
+]
 
 LOCO_REWARD_TERMS: tuple[tuple[str, float], ...] = (
     ("track_lin_vel", 2.0),
@@ -44,13 +51,44 @@ LOCO_REWARD_TERMS: tuple[tuple[str, float], ...] = (
     ("stance_vel", -0.5),
     ("track_ee", 1.0),
     ("alive", 1.0),
+    ("roll", -2.0),
+    ("hip_pos", -0.3),
 )
 """(name, weight) of each reward term, in kernel column order. Weights as in the paper's table (a term's sign is
 in its definition, costs negative, unless the table puts it on the weight), except ``action_rate``: the table's
 0.25 makes the exploration noise alone (std 0.8) cost about 4x the largest tracking reward, so the clipped total
 carried no signal (measured, docs/llp_rewards.md); dqwarp uses the original code's 0.015 (ANCHORS.md 2.4).
 ``alive`` is the original code's survival term (VBC leg stream ``alive 1.0``), not in the paper's table: without
-it a 0.55 M-step CPU run learned to fall ever faster (episode length 45 -> 17 steps)."""
+it a 0.55 M-step CPU run learned to fall ever faster (episode length 45 -> 17 steps). ``roll`` (|roll| [rad]) and
+``hip_pos`` (sum of the squared hip abduction offsets from the default pose [rad^2]) are the original code's leg-stream
+stabilisers with its weights (ANCHORS.md 2.4), not in the paper's table either: added in the sixth session against
+the walking policy's falls (forward dives with roll, docs/llp_rewards.md)."""
+
+
+def reward_weights(terms) -> tuple[tuple[str, ...], list[float]]:
+    """Kernel-ordered reward names and weights of a ``(name, weight)`` list.
+
+    Terms may come in any order; a term that is not listed gets weight 0 (a run configured before the term existed
+    trains and evaluates as it did).
+
+    Args:
+        terms: ``(name, weight)`` pairs, names from :data:`LOCO_REWARD_TERMS`.
+
+    Returns:
+        The names in kernel column order and their weights.
+
+    Raises:
+        ValueError: On an unknown or repeated name.
+    """
+    names = tuple(t[0] for t in LOCO_REWARD_TERMS)
+    given = [t[0] for t in terms]
+    unknown = sorted(set(given) - set(names))
+    if unknown:
+        raise ValueError(f"unknown reward term(s) {unknown}; known: {list(names)}")
+    if len(set(given)) != len(given):
+        raise ValueError(f"reward term listed twice in {given}")
+    w = dict((t[0], float(t[1])) for t in terms)
+    return names, [w.get(nm, 0.0) for nm in names]
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -229,11 +267,8 @@ class LocomotionTask:
         self._action_scale = wp.array(list(cfg.action_scale) * 4, dtype=float, device=dev)
         self._leg_kp = cfg.leg_kp if cfg.leg_kp is not None else jspec["FR_hip_joint"]["kp_Nm_per_rad"]
         self._leg_kd = cfg.leg_kd if cfg.leg_kd is not None else jspec["FR_hip_joint"]["kd_Nms_per_rad"]
-        names = [t[0] for t in cfg.reward_terms]
-        if len(names) != kl.N_TERMS:
-            raise ValueError(f"reward_terms must list {kl.N_TERMS} terms, got {len(names)}")
-        self.reward_names = tuple(names)
-        self._weights = wp.array([t[1] for t in cfg.reward_terms], dtype=float, device=dev)
+        self.reward_names, weights = reward_weights(cfg.reward_terms)
+        self._weights = wp.array(weights, dtype=float, device=dev)
 
         arm_axes = {nm: tuple(float(jspec[nm]["axis"] == a) for a in "XYZ") for nm in rc.ARM_JOINTS}
         self._arm_bodies = wp.array(
