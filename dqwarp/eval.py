@@ -216,6 +216,7 @@ def evaluate_bench(
     terrain: str = "rough",
     harness: bool = False,
     object_friction: float | None = None,
+    expert_overrides: dict | None = None,
     progress: bool = True,
 ):
     """Run DQ-Bench episodes and return their records (:class:`dqwarp.metrics.EpisodeRecord`).
@@ -237,13 +238,14 @@ def evaluate_bench(
         harness: Hold the trunk with a PD wrench (:attr:`dqwarp.tasks.dqbench.BenchConfig.harness`; diagnostic).
         object_friction: Friction of the objects' shapes (diagnostic); ``None``: the task's default (the
             original's 2.0, :attr:`dqwarp.tasks.locomotion.LocomotionConfig.object_friction`).
+        expert_overrides: Fields of :class:`dqwarp.policies.scripted.ExpertConfig` to change (diagnostic).
     """
     import torch
     from tqdm import tqdm
 
     from dqwarp.metrics import EpisodeRecord
     from dqwarp.objects import get_object
-    from dqwarp.policies.scripted import ScriptedExpert
+    from dqwarp.policies.scripted import ExpertConfig, ScriptedExpert
     from dqwarp.tasks.dqbench import EPISODE_FIELDS, BenchConfig, BenchTask, make_bench_cfg
     from dqwarp.terrain import make_terrain_cfg
 
@@ -279,7 +281,7 @@ def evaluate_bench(
                 harness=harness,
             )
             task = BenchTask(cfg)
-            expert = ScriptedExpert(task.num_envs, task.num_grasps)
+            expert = ScriptedExpert(task.num_envs, task.num_grasps, ExpertConfig(**(expert_overrides or {})))
             cats = [get_object(o).category for o in task.object_ids]
             got = {lv: 0 for lv in levels}
             obs = task.get_observations()
@@ -360,6 +362,12 @@ def main(argv: list[str] | None = None) -> int:
         default=None,
         help="bench: friction of the objects' shapes (diagnostic; default the original's 2.0)",
     )
+    ap.add_argument(
+        "--expert",
+        action="append",
+        metavar="KEY=VALUE",
+        help="bench: override a scripted-expert field (dqwarp.policies.scripted.ExpertConfig; JSON value)",
+    )
     ap.add_argument("--json", type=Path, default=None, help="write the report here")
     ap.add_argument("--no-progress", action="store_true", help="no progress bar")
     args = ap.parse_args(argv)
@@ -395,6 +403,10 @@ def _main_bench(args) -> int:
         raise SystemExit(f"--levels: unknown level(s) {bad}; valid are 0 (static), 1, 2, 3, 4")
     if args.out is None:
         raise SystemExit("--out DIR is required for the benchmark")
+    from dqwarp.policies.scripted import ExpertConfig
+    from dqwarp.train import parse_overrides
+
+    expert_overrides = parse_overrides(args.expert, ExpertConfig, flag="--expert")
     t0 = time.time()
     records = evaluate_bench(
         args.policy,
@@ -408,6 +420,7 @@ def _main_bench(args) -> int:
         terrain=args.terrain,
         harness=args.harness,
         object_friction=args.object_friction,
+        expert_overrides=expert_overrides,
         progress=not args.no_progress,
     )
     summary = summarize(records)
@@ -421,6 +434,7 @@ def _main_bench(args) -> int:
         "terrain": args.terrain,
         "harness": args.harness,
         "object_friction": args.object_friction,
+        "expert_overrides": expert_overrides,
         "wall_s": round(time.time() - t0, 1),
         "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
     }

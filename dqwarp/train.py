@@ -71,10 +71,11 @@ def llp_train_cfg(num_steps_per_env: int, save_interval: int) -> dict:
     }
 
 
-def parse_overrides(items: list[str] | None, cfg_cls) -> dict:
+def parse_overrides(items: list[str] | None, cfg_cls, flag: str = "--set") -> dict:
     """``["key=value", ...]`` -> keyword overrides of the frozen config dataclass ``cfg_cls``.
 
     Values are read as JSON (``leg_kp=150``, ``vx_range=[0,0.8]``, ``capture=false``); lists become tuples.
+    ``flag`` names the command-line option in the error message.
 
     Raises:
         SystemExit: on a malformed item or a field that ``cfg_cls`` does not have (the message lists the fields).
@@ -84,7 +85,7 @@ def parse_overrides(items: list[str] | None, cfg_cls) -> dict:
     for item in items or ():
         key, sep, raw = item.partition("=")
         if not sep or key not in fields:
-            raise SystemExit(f"--set {item!r}: expected key=value with key one of {sorted(fields)}")
+            raise SystemExit(f"{flag} {item!r}: expected key=value with key one of {sorted(fields)}")
         try:
             val = json.loads(raw)
         except json.JSONDecodeError:

@@ -98,3 +98,17 @@ def test_trained_overrides_keep_the_dynamics_not_the_protocol(tmp_path):
     assert out == {"leg_kp": 300.0, "action_scale": (0.4, 0.45, 0.45)}
     (tmp_path / "config.json").unlink()
     assert trained_task_overrides(ckpt) == {}
+
+
+@pytest.mark.parametrize(
+    ("extra", "message"),
+    [
+        (["--expert", "no_such_field=1"], "--expert 'no_such_field=1': expected key=value with key one of"),
+        (["--object-friction", "0"], "--object-friction must be > 0"),
+    ],
+)
+def test_bench_diagnostic_options_refuse_bad_values(tmp_path, extra, message):
+    from dqwarp.eval import main
+
+    with pytest.raises(SystemExit, match=message):
+        main(["--levels", "0", "--episodes", "1", "--num-envs", "1", "--out", str(tmp_path), *extra])
