@@ -215,7 +215,7 @@ def evaluate_bench(
     platform_distance: float = 2.0,
     terrain: str = "rough",
     harness: bool = False,
-    object_friction: float | None = None,
+    low_overrides: dict | None = None,
     expert_overrides: dict | None = None,
     progress: bool = True,
 ):
@@ -236,8 +236,9 @@ def evaluate_bench(
             grasping from walking, a diagnostic, not the benchmark).
         terrain: ``"rough"`` (the benchmark's, 0-0.1 m) or ``"flat"`` (diagnostic).
         harness: Hold the trunk with a PD wrench (:attr:`dqwarp.tasks.dqbench.BenchConfig.harness`; diagnostic).
-        object_friction: Friction of the objects' shapes (diagnostic); ``None``: the task's default (the
-            original's 2.0, :attr:`dqwarp.tasks.locomotion.LocomotionConfig.object_friction`).
+        low_overrides: Fields of the benchmark's low-level task configuration
+            (:attr:`dqwarp.tasks.dqbench.BenchConfig.low`, a :class:`~dqwarp.tasks.locomotion.LocomotionConfig`)
+            to change: friction, contact model (diagnostic).
         expert_overrides: Fields of :class:`dqwarp.policies.scripted.ExpertConfig` to change (diagnostic).
     """
     import torch
@@ -258,11 +259,7 @@ def evaluate_bench(
         raise SystemExit("--episodes must be >= 1 and --num-envs at least the number of levels")
     if platform_distance < 0.5:
         raise SystemExit(f"--platform-distance must be >= 0.5 m (the robot's half length), got {platform_distance}")
-    if object_friction is not None and object_friction <= 0.0:
-        raise SystemExit(f"--object-friction must be > 0, got {object_friction}")
-    low = dataclasses.replace(BenchConfig().low, terrain=make_terrain_cfg(mode=terrain))
-    if object_friction is not None:
-        low = dataclasses.replace(low, object_friction=object_friction)
+    low = dataclasses.replace(BenchConfig().low, terrain=make_terrain_cfg(mode=terrain), **(low_overrides or {}))
     splits = ("seen", "unseen") if objects == "all" else (objects,)
     col = {name: i for i, name in enumerate(EPISODE_FIELDS)}
     records = []
@@ -357,10 +354,10 @@ def main(argv: list[str] | None = None) -> int:
         help="bench: hold the trunk still with a PD wrench, leaving only the grasp (diagnostic, not the benchmark)",
     )
     ap.add_argument(
-        "--object-friction",
-        type=float,
-        default=None,
-        help="bench: friction of the objects' shapes (diagnostic; default the original's 2.0)",
+        "--set",
+        action="append",
+        metavar="KEY=VALUE",
+        help="bench: override a field of the benchmark's low-level task (LocomotionConfig; JSON value; diagnostic)",
     )
     ap.add_argument(
         "--expert",
@@ -373,6 +370,8 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     if args.stage == "bench":
         return _main_bench(args)
+    if args.set or args.expert:
+        raise SystemExit("--set and --expert are options of the benchmark (--stage bench)")
     episodes = 256 if args.episodes is None else args.episodes
     if episodes < 1:
         raise SystemExit("--episodes must be >= 1")
@@ -404,9 +403,11 @@ def _main_bench(args) -> int:
     if args.out is None:
         raise SystemExit("--out DIR is required for the benchmark")
     from dqwarp.policies.scripted import ExpertConfig
+    from dqwarp.tasks.locomotion import LocomotionConfig
     from dqwarp.train import parse_overrides
 
     expert_overrides = parse_overrides(args.expert, ExpertConfig, flag="--expert")
+    low_overrides = parse_overrides(args.set, LocomotionConfig)
     t0 = time.time()
     records = evaluate_bench(
         args.policy,
@@ -419,7 +420,7 @@ def _main_bench(args) -> int:
         platform_distance=args.platform_distance,
         terrain=args.terrain,
         harness=args.harness,
-        object_friction=args.object_friction,
+        low_overrides=low_overrides,
         expert_overrides=expert_overrides,
         progress=not args.no_progress,
     )
@@ -433,7 +434,7 @@ def _main_bench(args) -> int:
         "platform_distance_m": args.platform_distance,
         "terrain": args.terrain,
         "harness": args.harness,
-        "object_friction": args.object_friction,
+        "low_overrides": low_overrides,
         "expert_overrides": expert_overrides,
         "wall_s": round(time.time() - t0, 1),
         "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),

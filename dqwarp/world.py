@@ -100,6 +100,12 @@ class WorldConfig:
     """MuJoCo multi-point convex collision: several contacts per convex-convex pair instead of one. Without it a
     convex object hull rests on the platform on a single contact point and jitters (measured: up to 4 cm/s after
     1 s on 24 of the 43 objects); with it the objects come to rest."""
+    contact_cone: str = "pyramidal"
+    """MuJoCo friction cone, ``"pyramidal"`` (MuJoCo's default, what the LLP trains with) or ``"elliptic"``."""
+    impratio: float = 1.0
+    """MuJoCo's ratio of frictional to normal constraint impedance (MuJoCo's default 1). MuJoCo's friction is soft:
+    at 1 a contact below its friction limit still creeps, and a grasped object slides out of the jaws; MuJoCo
+    recommends elliptic cones with a larger ratio (about 10) for grasping."""
     capture: bool = True
     """Record the control step as a Warp graph and replay it (else: eager launches)."""
     with_objects: bool = True
@@ -120,6 +126,12 @@ def _validate(cfg: WorldConfig) -> None:
         raise ValueError(f"substeps must be even and >= 2, got {cfg.substeps}")
     if cfg.dt <= 0:
         raise ValueError(f"dt must be positive, got {cfg.dt}")
+    if min(cfg.friction, cfg.platform_friction, cfg.object_friction) <= 0.0:
+        raise ValueError("friction, platform_friction and object_friction must be > 0")
+    if cfg.contact_cone not in ("pyramidal", "elliptic"):
+        raise ValueError(f"contact_cone must be 'pyramidal' or 'elliptic', got {cfg.contact_cone!r}")
+    if not cfg.impratio >= 1.0:
+        raise ValueError(f"impratio must be >= 1, got {cfg.impratio}")
     dev = str(cfg.device)
     if dev != "cpu" and not dev.startswith("cuda"):
         raise ValueError(f"unknown device {dev!r}: valid are {_VALID_DEVICES_HINT}")
@@ -321,6 +333,8 @@ class World:
             iterations=cfg.solver_iterations,
             ls_iterations=cfg.ls_iterations,
             enable_multiccd=cfg.multiccd,
+            cone=cfg.contact_cone,
+            impratio=cfg.impratio,
         )
         self.state_0, self.state_1 = model.state(), model.state()
         self.control = model.control()

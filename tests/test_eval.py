@@ -104,7 +104,7 @@ def test_trained_overrides_keep_the_dynamics_not_the_protocol(tmp_path):
     ("extra", "message"),
     [
         (["--expert", "no_such_field=1"], "--expert 'no_such_field=1': expected key=value with key one of"),
-        (["--object-friction", "0"], "--object-friction must be > 0"),
+        (["--set", "friction=1"], "--set 'friction=1': expected key=value with key one of"),
     ],
 )
 def test_bench_diagnostic_options_refuse_bad_values(tmp_path, extra, message):

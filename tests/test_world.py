@@ -85,3 +85,23 @@ def test_nonfinite_world_is_flagged_and_reset():
 def test_bad_device_is_refused():
     with pytest.raises(ValueError, match="valid"):
         World(make_world_cfg(device="tpu", with_objects=False))
+
+
+@pytest.mark.parametrize(
+    ("field", "value", "message"),
+    [
+        ("contact_cone", "soft", "contact_cone"),
+        ("impratio", 0.5, "impratio"),
+        ("object_friction", 0.0, "friction"),
+    ],
+)
+def test_bad_contact_settings_are_refused(field, value, message):
+    with pytest.raises(ValueError, match=message):
+        World(make_world_cfg(with_objects=False, **{field: value}))
+
+
+def test_contact_model_reaches_the_solver():
+    w = World(make_world_cfg(num_worlds=1, with_objects=False, contact_cone="elliptic", impratio=10.0, capture=False))
+    opt = w.solver.mjw_model.opt
+    assert int(opt.cone) == 1  # mjCONE_ELLIPTIC
+    assert float(opt.impratio_invsqrt.numpy().ravel()[0]) == pytest.approx(10.0**-0.5)

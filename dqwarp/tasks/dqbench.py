@@ -109,6 +109,8 @@ class BenchConfig:
             ik_max_orn_error=0.2,
             gripper_kp=5.0,
             gripper_kd=2.5,
+            contact_cone="elliptic",
+            contact_impratio=50.0,
         )
     )
     """Low-level task settings (worlds, seed, objects, commands and resets are set by this task). The LLP's own
@@ -122,7 +124,11 @@ class BenchConfig:
     (joints 30-50 cm short of goals that the same IK, run kinematically, reaches). The gripper drive is the
     original high-level environment's (Kp U[2, 5] there, 5 here; Kd 2.5) instead of the low-level asset's 400 / 40:
     the stiff jaw slammed shut in one high-level step and flung light objects out (018_plum), the soft one closes
-    in about 0.6 s and squeezes (about 2.5 N m at a 5 cm width)."""
+    in about 0.6 s and squeezes (about 2.5 N m at a 5 cm width). Contacts use MuJoCo's elliptic friction cones
+    with an impedance ratio of 50 (the LLP trains at MuJoCo's defaults, pyramidal and 1): MuJoCo's soft friction
+    let grasped objects creep out of the jaws; on the close-start diagnostic (level 0, 32 episodes) GSR went
+    from 15.6 % (pyramidal, 1) to 28.1 % (elliptic, 10), 43.8 % (50) and 40.6 % (200), and the LLP walks as before
+    under it (``docs/dqbench.md``, "Session 6")."""
     platform_distance: float = 2.0
     """Platform start ahead of the robot [m] (the original: 2 m). Closer starts test grasping without walking."""
     capture: bool = True
@@ -163,8 +169,10 @@ class BenchTask:
         self.num_actions = kb.N_HL_ACTIONS
         self.max_episode_length = cfg.max_steps
         ckpt = cfg.llp_checkpoint or str(DEFAULT_LLP_CHECKPOINT)
-        # the leg policy's settings come from its training run; the arm IK is not learned and stays this task's
-        trained = {k: v for k, v in trained_task_overrides(ckpt).items() if not k.startswith(("ik_", "gripper_"))}
+        # the leg policy's settings come from its training run; the arm IK, the gripper and the contact model are
+        # not learned and stay this task's
+        own = ("ik_", "gripper_", "contact_")
+        trained = {k: v for k, v in trained_task_overrides(ckpt).items() if not k.startswith(own)}
         low_cfg = dataclasses.replace(cfg.low, **trained)
         low_cfg = dataclasses.replace(
             low_cfg,

@@ -202,6 +202,9 @@ class LocomotionConfig:
     object_friction: float = 2.0
     """Friction of the objects' shapes when ``with_objects`` (:attr:`dqwarp.world.WorldConfig.object_friction`, the
     original's 2.0)."""
+    contact_cone: str = "pyramidal"
+    contact_impratio: float = 1.0
+    """MuJoCo friction cone and impedance ratio (:attr:`dqwarp.world.WorldConfig.contact_cone`, ``impratio``)."""
     platform_distance: float = 2.0
     """Distance [m] of the platform's start ahead of the robot's spawn when ``with_objects``."""
     external_commands: bool = False
@@ -245,6 +248,8 @@ class LocomotionTask:
             with_objects=cfg.with_objects,
             objects=cfg.objects,
             object_friction=cfg.object_friction,
+            contact_cone=cfg.contact_cone,
+            impratio=cfg.contact_impratio,
             platform_pos=(cfg.platform_distance, 0.0, 0.4),
             base_height=cfg.base_height,
             leg_kp=cfg.leg_kp,
