@@ -52,7 +52,6 @@ _PER_EVAL_FIELDS = (
     "vx_range",
     "yaw_range",
     "stand_prob",
-    "object_friction",
 )
 """Task fields set by the evaluation protocol, not taken from the checkpoint's training config (a run trained on a
 command curriculum, e.g. forward speeds only, is still evaluated over the issue's full command ranges)."""

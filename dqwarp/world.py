@@ -102,7 +102,7 @@ class WorldConfig:
     1 s on 24 of the 43 objects); with it the objects come to rest."""
     contact_cone: str = "pyramidal"
     """MuJoCo friction cone, ``"pyramidal"`` (MuJoCo's default, what the LLP trains with) or ``"elliptic"``."""
-    impratio: float = 1.0
+    contact_impratio: float = 1.0
     """MuJoCo's ratio of frictional to normal constraint impedance (MuJoCo's default 1). MuJoCo's friction is soft:
     at 1 a contact below its friction limit still creeps, and a grasped object slides out of the jaws; MuJoCo
     recommends elliptic cones with a larger ratio (about 10) for grasping."""
@@ -130,8 +130,8 @@ def _validate(cfg: WorldConfig) -> None:
         raise ValueError("friction, platform_friction and object_friction must be > 0")
     if cfg.contact_cone not in ("pyramidal", "elliptic"):
         raise ValueError(f"contact_cone must be 'pyramidal' or 'elliptic', got {cfg.contact_cone!r}")
-    if not cfg.impratio >= 1.0:
-        raise ValueError(f"impratio must be >= 1, got {cfg.impratio}")
+    if not cfg.contact_impratio >= 1.0:
+        raise ValueError(f"contact_impratio must be >= 1, got {cfg.contact_impratio}")
     dev = str(cfg.device)
     if dev != "cpu" and not dev.startswith("cuda"):
         raise ValueError(f"unknown device {dev!r}: valid are {_VALID_DEVICES_HINT}")
@@ -334,7 +334,7 @@ class World:
             ls_iterations=cfg.ls_iterations,
             enable_multiccd=cfg.multiccd,
             cone=cfg.contact_cone,
-            impratio=cfg.impratio,
+            impratio=cfg.contact_impratio,
         )
         self.state_0, self.state_1 = model.state(), model.state()
         self.control = model.control()

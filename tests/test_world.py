@@ -91,7 +91,7 @@ def test_bad_device_is_refused():
     ("field", "value", "message"),
     [
         ("contact_cone", "soft", "contact_cone"),
-        ("impratio", 0.5, "impratio"),
+        ("contact_impratio", 0.5, "contact_impratio"),
         ("object_friction", 0.0, "friction"),
     ],
 )
@@ -101,7 +101,9 @@ def test_bad_contact_settings_are_refused(field, value, message):
 
 
 def test_contact_model_reaches_the_solver():
-    w = World(make_world_cfg(num_worlds=1, with_objects=False, contact_cone="elliptic", impratio=10.0, capture=False))
+    w = World(
+        make_world_cfg(num_worlds=1, with_objects=False, contact_cone="elliptic", contact_impratio=10.0, capture=False)
+    )
     opt = w.solver.mjw_model.opt
     assert int(opt.cone) == 1  # mjCONE_ELLIPTIC
     assert float(opt.impratio_invsqrt.numpy().ravel()[0]) == pytest.approx(10.0**-0.5)

@@ -169,9 +169,9 @@ class BenchTask:
         self.num_actions = kb.N_HL_ACTIONS
         self.max_episode_length = cfg.max_steps
         ckpt = cfg.llp_checkpoint or str(DEFAULT_LLP_CHECKPOINT)
-        # the leg policy's settings come from its training run; the arm IK, the gripper and the contact model are
-        # not learned and stay this task's
-        own = ("ik_", "gripper_", "contact_")
+        # the leg policy's settings come from its training run; the arm IK, the gripper, the contact model and the
+        # objects' friction are not learned and stay this task's
+        own = ("ik_", "gripper_", "contact_", "object_friction")
         trained = {k: v for k, v in trained_task_overrides(ckpt).items() if not k.startswith(own)}
         low_cfg = dataclasses.replace(cfg.low, **trained)
         low_cfg = dataclasses.replace(

@@ -204,7 +204,8 @@ class LocomotionConfig:
     original's 2.0)."""
     contact_cone: str = "pyramidal"
     contact_impratio: float = 1.0
-    """MuJoCo friction cone and impedance ratio (:attr:`dqwarp.world.WorldConfig.contact_cone`, ``impratio``)."""
+    """MuJoCo friction cone and impedance ratio (:attr:`dqwarp.world.WorldConfig.contact_cone`,
+    ``contact_impratio``)."""
     platform_distance: float = 2.0
     """Distance [m] of the platform's start ahead of the robot's spawn when ``with_objects``."""
     external_commands: bool = False
@@ -249,7 +250,7 @@ class LocomotionTask:
             objects=cfg.objects,
             object_friction=cfg.object_friction,
             contact_cone=cfg.contact_cone,
-            impratio=cfg.contact_impratio,
+            contact_impratio=cfg.contact_impratio,
             platform_pos=(cfg.platform_distance, 0.0, 0.4),
             base_height=cfg.base_height,
             leg_kp=cfg.leg_kp,
