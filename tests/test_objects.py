@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from dqwarp import objects
+from dqwarp.world import WorldConfig
 
 REPO = Path(__file__).resolve().parents[1]
 FACTS_PATH = REPO.parent / "shared" / "reference" / "ycb_objects.json"
@@ -108,7 +109,10 @@ def test_usd_files_have_rigid_body_layout(specs, facts):
             assert UsdGeom.Imageable(part).ComputePurpose() == UsdGeom.Tokens.guide
             material, _ = UsdShade.MaterialBindingAPI(part).ComputeBoundMaterial("physics")
             physics = UsdPhysics.MaterialAPI(material.GetPrim())
-            assert physics.GetStaticFrictionAttr().Get() == 1.0 and physics.GetDynamicFrictionAttr().Get() == 1.0
+            # the original's object friction (ANCHORS.md 1.2), the value the simulation uses by default
+            friction = WorldConfig().object_friction
+            assert physics.GetStaticFrictionAttr().Get() == friction
+            assert physics.GetDynamicFrictionAttr().Get() == friction
             assert physics.GetRestitutionAttr().Get() == 0.0
 
 
