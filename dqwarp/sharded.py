@@ -37,6 +37,7 @@ import traceback
 import weakref
 
 from dqwarp.tasks.locomotion import LocomotionConfig, reward_weights, step_log
+from dqwarp.tasks.obs_buffers import ObsSnapshots
 
 __all__ = ["ShardedTask", "WorkerError", "resolve_workers", "shard_sizes"]
 
@@ -293,6 +294,7 @@ class ShardedTask:
             batch_size=[n],
             device="cpu",
         )
+        self._obs_out = ObsSnapshots(self.obs)  # what get_observations() / step() return
         self.extras: dict = {"time_outs": self.time_outs_t, "log": {}}
 
         # the finalizer holds the process and pipe lists, not self: close() at gc and at interpreter exit
@@ -336,8 +338,9 @@ class ShardedTask:
         return tuple(p.pid for p in self._procs)
 
     def get_observations(self):
-        """Current observations (the same TensorDict every call)."""
-        return self.obs
+        """Current observations: a snapshot of the working buffers ``self.obs``, unchanged by the next ``step()``
+        (see :mod:`dqwarp.tasks.obs_buffers`)."""
+        return self._obs_out.publish()
 
     def step(self, actions):
         """One 20 ms control step of every world. Returns ``(obs, rewards (N,), dones (N,), extras)``.
@@ -356,7 +359,7 @@ class ShardedTask:
             raise
         self.extras["log"] = step_log(self.reward_names, self.reward_terms_t, self.terrain_level_t)
         self.common_step_counter += 1
-        return self.obs, self.rewards_t, self.dones_t, self.extras
+        return self._obs_out.publish(), self.rewards_t, self.dones_t, self.extras
 
     # ------------------------------------------------------------------ lifetime
     def close(self) -> None:

@@ -42,6 +42,15 @@ def test_groups_shapes_and_finite(task):
     assert task.last_episode.shape == (N, len(EPISODE_FIELDS))
 
 
+def test_returned_observations_survive_the_next_step(task):
+    obs = task.get_observations()
+    before = obs.clone()
+    out, *_ = task.step(torch.zeros(N, task.num_actions))
+    for k in obs.keys():
+        assert torch.equal(obs[k], before[k]) and torch.equal(out[k], task.obs[k]), k
+    assert not torch.equal(out["proprio"], before["proprio"])
+
+
 def test_goal_frame_and_grasps_match_numpy(task):
     walk = torch.zeros(N, task.num_actions)
     walk[:, 7] = 0.3  # walking: the world goal follows the trunk every low-level step

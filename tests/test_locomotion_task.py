@@ -31,7 +31,41 @@ def test_create_step_shapes_and_finite(task):
     assert set(extras["log"]) == {f"reward/{name}" for name in task.reward_names} | {"curriculum/terrain_level"}
     for v in obs.values():
         assert torch.isfinite(v).all()
-    assert obs is task.get_observations()  # the same views every step
+
+
+def test_returned_observations_survive_the_next_step(task):
+    """rsl-rl keeps the TensorDict given to act() and copies it after step(): step() must not overwrite it."""
+    obs = task.get_observations()
+    before = obs.clone()
+    for k in obs.keys():
+        assert torch.equal(obs[k], task.obs[k])  # a copy of the working buffers
+    out, *_ = task.step(torch.rand(N, task.num_actions) - 0.5)
+    assert out is not obs
+    for k in obs.keys():
+        assert torch.equal(obs[k], before[k]), k
+        assert torch.equal(out[k], task.obs[k]), k
+    assert not torch.equal(out["policy"], before["policy"])
+
+
+def test_ppo_stores_the_observations_its_actions_were_drawn_from(task):
+    """Through rsl-rl's own PPO.act / process_env_step: storage slot t holds the observations of step t."""
+    from rsl_rl.runners import OnPolicyRunner
+
+    from dqwarp.train import llp_train_cfg
+
+    runner = OnPolicyRunner(task, llp_train_cfg(num_steps_per_env=3, save_interval=10), log_dir=None, device="cpu")
+    alg = runner.alg
+    obs = task.get_observations()
+    seen = []
+    with torch.inference_mode():
+        for _ in range(3):
+            seen.append(obs.clone())
+            actions = alg.act(obs)
+            obs, rew, dones, extras = task.step(actions)
+            alg.process_env_step(obs, rew, dones, extras)
+    for t, expect in enumerate(seen):
+        for k in ("policy", "history", "privileged"):
+            assert torch.equal(alg.storage.observations[t][k], expect[k]), (t, k)
 
 
 def test_partial_reset_leaves_other_worlds_untouched(task):

@@ -128,7 +128,12 @@ def test_sharded_matches_one_process(sharded):
             # bitwise: every world's physics, RNG streams and reward are independent of the other worlds
             torch.testing.assert_close(g[k], w[k], rtol=0, atol=0, msg=lambda m, t=t, k=k: f"step {t}, {k}: {m}")
     assert sharded.extras["time_outs"] is sharded.time_outs_t  # the same shared tensor every step
-    assert sharded.get_observations() is sharded.obs
+    # what it hands out is a snapshot of the shared buffers that the next step leaves alone (rsl-rl keeps it)
+    obs = sharded.get_observations()
+    before = obs.clone()
+    out, *_ = sharded.step(torch.zeros(N, sharded.num_actions))
+    for k in obs.keys():
+        assert torch.equal(obs[k], before[k]) and torch.equal(out[k], sharded.obs[k]), k
 
 
 def test_close_reaps_every_worker(sharded):

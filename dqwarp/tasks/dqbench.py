@@ -30,6 +30,7 @@ from dqwarp import b1z1_constants as rc
 from dqwarp.kernels import dqbench as kb
 from dqwarp.kernels import world as kw
 from dqwarp.tasks.locomotion import LocomotionConfig, LocomotionTask, make_locomotion_cfg
+from dqwarp.tasks.obs_buffers import ObsSnapshots
 
 __all__ = ["BenchConfig", "BenchTask", "EPISODE_FIELDS", "make_bench_cfg"]
 
@@ -264,6 +265,7 @@ class BenchTask:
             self.renderer = DepthMaskRenderer(world)
             groups["images"] = self.renderer.images
         self.obs = TensorDict(groups, batch_size=[n], device=self.device)
+        self._obs_out = ObsSnapshots(self.obs)  # what get_observations() / step() return
         self.extras: dict = {"time_outs": self.time_outs_t, "log": {}}
         self.episode_length_buf = self.counts_t[:, kb.C_STEP]
         self._hl_step = 0
@@ -387,8 +389,9 @@ class BenchTask:
 
     # ------------------------------------------------------------------ VecEnv
     def get_observations(self):
-        """Current observations (the same TensorDict every call)."""
-        return self.obs
+        """Current observations: a snapshot of the working buffers ``self.obs``, unchanged by the next ``step()``
+        (see :mod:`dqwarp.tasks.obs_buffers`)."""
+        return self._obs_out.publish()
 
     def step(self, actions):
         """One high-level step (``ll_steps`` low-level steps). Returns ``(obs, rewards (N,), dones (N,), extras)``.
@@ -482,7 +485,7 @@ class BenchTask:
         self.time_outs_t.copy_(f[:, kb.F_TIME_OUT].bool() & done)
         self.extras["log"] = {"bench/success": f[:, kb.F_SUCCESS].float().mean()}
         self.reset(self._done)
-        return self.obs, self.rewards_t, self.dones_t, self.extras
+        return self._obs_out.publish(), self.rewards_t, self.dones_t, self.extras
 
     @property
     def object_ids(self) -> list[str]:

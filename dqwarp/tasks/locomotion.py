@@ -24,6 +24,7 @@ import warp as wp
 
 from dqwarp import b1z1_constants as rc
 from dqwarp.kernels import locomotion as kl
+from dqwarp.tasks.obs_buffers import ObsSnapshots
 from dqwarp.terrain import TerrainConfig, make_terrain_cfg
 from dqwarp.world import World, make_world_cfg
 
@@ -371,6 +372,7 @@ class LocomotionTask:
             batch_size=[n],
             device=self.device,
         )
+        self._obs_out = ObsSnapshots(self.obs)  # what get_observations() / step() return
         self.extras: dict = {"time_outs": self.time_outs_t, "log": {}}
         self.cfg_dict = dataclasses.asdict(cfg)
 
@@ -585,8 +587,9 @@ class LocomotionTask:
 
     # ------------------------------------------------------------------ VecEnv
     def get_observations(self):
-        """Current observations (the same TensorDict every call)."""
-        return self.obs
+        """Current observations: a snapshot of the working buffers ``self.obs``, unchanged by the next ``step()``
+        (see :mod:`dqwarp.tasks.obs_buffers`)."""
+        return self._obs_out.publish()
 
     def step(self, actions):
         """One 20 ms control step. Returns ``(obs, rewards (N,), dones (N,), extras)``."""
@@ -671,7 +674,7 @@ class LocomotionTask:
             self.compute_obs(self._none)
             self.extras["log"] = step_log(self.reward_names, self.reward_terms_t, self.terrain_level_t)
             self.common_step_counter += 1
-            return self.obs, self.rewards_t, self.dones_t, self.extras
+            return self._obs_out.publish(), self.rewards_t, self.dones_t, self.extras
         if self._curriculum:
             wp.launch(
                 kl.update_terrain_level_kernel,
@@ -688,7 +691,7 @@ class LocomotionTask:
         self.common_step_counter += 1
         if self._push_steps > 0 and self.common_step_counter % self._push_steps == 0:
             self._push()
-        return self.obs, self.rewards_t, self.dones_t, self.extras
+        return self._obs_out.publish(), self.rewards_t, self.dones_t, self.extras
 
     def reset(self, mask: wp.array) -> None:
         """Reset the masked worlds (N,) ``wp.bool`` and refresh their observations (for owners with
