@@ -33,8 +33,9 @@ def llp_train_cfg(num_steps_per_env: int, save_interval: int) -> dict:
 
     One change: the learning rate adapts to the KL divergence (rsl-rl's ``adaptive`` schedule, target 0.01) instead
     of staying fixed at 2e-4. The original's batch was 6144 worlds x 24 steps; at 128 worlds the fixed rate moved the
-    policy too far per update (surrogate loss about -0.017) and the episode length collapsed from 133 to 31 steps
-    in two CPU runs (runs v3, resumed at iteration 175 with a termination penalty)."""
+    policy too far per update and the episode length collapsed in two CPU runs (runs v1-v3). Those runs, and every
+    run up to v16, trained on observations shifted by one step (fixed in :mod:`dqwarp.tasks.obs_buffers`); under the
+    adaptive schedule that mismatch held the rate at its 1e-5 floor."""
     return {
         "num_steps_per_env": num_steps_per_env,
         "save_interval": save_interval,
@@ -94,6 +95,57 @@ def parse_overrides(items: list[str] | None, cfg_cls, flag: str = "--set") -> di
     return out
 
 
+def saved_task_fields(config_json: Path, exclude=()) -> dict:
+    """Task fields recorded in a run folder's ``config.json`` (its ``"task"``), as config keyword overrides.
+
+    Args:
+        config_json: the file ``dqwarp.train`` wrote into the run folder.
+        exclude: field names to leave out (the nested ``terrain`` is always left out: it is built from its mode).
+
+    Returns:
+        ``{field: value}`` for the :class:`~dqwarp.tasks.locomotion.LocomotionConfig` fields the file holds, lists
+        as tuples; empty when the file does not exist.
+    """
+    from dqwarp.tasks.locomotion import LocomotionConfig
+
+    path = Path(config_json)
+    if not path.is_file():
+        return {}
+    task = json.loads(path.read_text()).get("task", {})
+    known = {f.name for f in dataclasses.fields(LocomotionConfig)} - {"terrain", *exclude}
+    out = {}
+    for key, val in task.items():
+        if key in known:
+            if isinstance(val, list):
+                val = tuple(tuple(v) if isinstance(v, list) else v for v in val)
+            out[key] = val
+    return out
+
+
+def _resumed_settings(args: argparse.Namespace, run_dir: Path) -> tuple[argparse.Namespace, dict]:
+    """On ``--resume``, what the command line leaves unsaid comes from the run's ``config.json``: the preset, the
+    number of worlds, the terrain, the seed and every task field (``--set`` still overrides a field)."""
+    from dqwarp.tasks.locomotion import LocomotionConfig
+
+    path = run_dir / "config.json"
+    saved = json.loads(path.read_text()) if args.resume and path.is_file() else {}
+    task = saved.get("task", {})
+    args = argparse.Namespace(**vars(args))
+    args.preset = args.preset or saved.get("preset", "smoke")
+    args.num_envs = args.num_envs or task.get("num_envs")
+    args.terrain = args.terrain or task.get("terrain", {}).get("mode", "rough")
+    args.seed = task.get("seed", 0) if args.seed is None else args.seed
+    fields = saved_task_fields(path, exclude=("num_envs", "device", "seed", "world_offset")) if saved else {}
+    given = parse_overrides(args.set, LocomotionConfig)
+    if saved:
+        print(
+            f"[dqwarp.train] resuming with {path}'s task config ({len(fields)} fields); "
+            f"overridden on the command line: {sorted(given) or 'none'}",
+            flush=True,
+        )
+    return args, {**fields, **given}
+
+
 def _latest_checkpoint(run_dir: Path) -> Path | None:
     ckpts = sorted(run_dir.glob("model_*.pt"), key=lambda p: int(re.findall(r"\d+", p.stem)[-1]))
     return ckpts[-1] if ckpts else None
@@ -106,19 +158,20 @@ def train_llp(args: argparse.Namespace) -> Path:
     from tqdm import tqdm
 
     from dqwarp.sharded import resolve_workers
-    from dqwarp.tasks.locomotion import LocomotionConfig, LocomotionTask, make_locomotion_cfg
+    from dqwarp.tasks.locomotion import LocomotionTask, make_locomotion_cfg
     from dqwarp.terrain import make_terrain_cfg
 
     workers = resolve_workers(args.workers)
+    # without --run-dir every run gets a fresh folder, so that the quickstart can be run again
+    run_dir = Path(args.run_dir or f"runs/llp_{args.preset or 'smoke'}_{time.strftime('%Y%m%d-%H%M%S')}").resolve()
+    if run_dir.exists() and any(run_dir.glob("model_*.pt")) and not args.resume:
+        raise SystemExit(f"{run_dir} already holds checkpoints: pass --resume to continue, or another --run-dir")
+    args, task_fields = _resumed_settings(args, run_dir)
     preset = dict(PRESETS[args.preset])
     if args.num_envs:
         preset["num_envs"] = args.num_envs
     if args.iterations:
         preset["iterations"] = args.iterations
-    # without --run-dir every run gets a fresh folder, so that the quickstart can be run again
-    run_dir = Path(args.run_dir or f"runs/llp_{args.preset}_{time.strftime('%Y%m%d-%H%M%S')}").resolve()
-    if run_dir.exists() and any(run_dir.glob("model_*.pt")) and not args.resume:
-        raise SystemExit(f"{run_dir} already holds checkpoints: pass --resume to continue, or another --run-dir")
     run_dir.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(args.seed)
     task_cfg = make_locomotion_cfg(
@@ -126,9 +179,10 @@ def train_llp(args: argparse.Namespace) -> Path:
         device=args.device,
         seed=args.seed,
         terrain=make_terrain_cfg(mode=args.terrain),
-        **parse_overrides(args.set, LocomotionConfig),
+        **task_fields,
     )
     train_cfg = llp_train_cfg(preset["num_steps_per_env"], preset["save_interval"])
+    previous = json.loads((run_dir / "config.json").read_text()) if (run_dir / "config.json").is_file() else {}
     resolved = {
         "stage": "llp",
         "preset": args.preset,
@@ -137,6 +191,11 @@ def train_llp(args: argparse.Namespace) -> Path:
         "task": dataclasses.asdict(task_cfg),
         "train": train_cfg,
         "command": " ".join(sys.argv),
+        # every start of this run folder, oldest first (a resume rewrites the rest of this file)
+        "commands": [
+            *previous.get("commands", [previous["command"]] if "command" in previous else []),
+            " ".join(sys.argv),
+        ],
     }
     (run_dir / "config.json").write_text(json.dumps(resolved, indent=1, default=str))
     print(f"[dqwarp.train] llp: {preset['num_envs']} envs on {args.device}, run dir {run_dir}", flush=True)
@@ -191,19 +250,29 @@ def _parser() -> argparse.ArgumentParser:
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
     ap.add_argument("--stage", choices=STAGES, default="all", help="stage to train")
-    ap.add_argument("--preset", choices=tuple(PRESETS), default="smoke", help="scale of the run")
+    ap.add_argument(
+        "--preset", choices=tuple(PRESETS), default=None, help="scale of the run (default: smoke, or the resumed run's)"
+    )
     ap.add_argument("--device", default="cpu", help="'cpu' or a CUDA device such as 'cuda:0'")
     ap.add_argument("--run-dir", default=None, help="run folder (default: a new runs/<stage>_<preset>_<time>)")
     ap.add_argument("--resume", action="store_true", help="continue from the newest checkpoint in --run-dir")
-    ap.add_argument("--num-envs", type=int, default=None, help="override the preset's number of worlds")
+    ap.add_argument(
+        "--num-envs", type=int, default=None, help="override the preset's number of worlds (or the resumed run's)"
+    )
     ap.add_argument("--iterations", type=int, default=None, help="override the preset's PPO iterations")
-    ap.add_argument("--terrain", choices=("rough", "flat"), default="rough", help="terrain of the LLP task")
-    ap.add_argument("--seed", type=int, default=0, help="random seed")
+    ap.add_argument(
+        "--terrain",
+        choices=("rough", "flat"),
+        default=None,
+        help="terrain of the LLP task (default: rough, or the resumed run's)",
+    )
+    ap.add_argument("--seed", type=int, default=None, help="random seed (default: 0, or the resumed run's)")
     ap.add_argument(
         "--set",
         action="append",
         metavar="KEY=VALUE",
-        help="override a field of the task config (JSON value), e.g. --set leg_kp=150; repeatable",
+        help="override a field of the task config (JSON value), e.g. --set leg_kp=150; repeatable. With --resume "
+        "the run's config.json gives every field not set here",
     )
     ap.add_argument(
         "--workers",

@@ -1,5 +1,6 @@
 """The low-level task as an rsl-rl VecEnv: shapes, finiteness, partial resets, no allocation, training smoke."""
 
+import json
 import subprocess
 import sys
 
@@ -107,11 +108,21 @@ def test_smoke_training_through_the_runner_and_resume(tmp_path):
         str(run),
         "--no-progress",
     ]
-    r = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    r = subprocess.run([*cmd, "--seed", "3", "--set", "stand_prob=0.5"], capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
     assert (run / "config.json").is_file() and (run / "model_2.pt").is_file()
     again = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
     assert again.returncode != 0 and "--resume" in again.stderr + again.stdout
+    # a bare --resume continues with the run's own task config; --set still overrides a field
+    r = subprocess.run(
+        [*cmd, "--resume", "--iterations", "5", "--set", "push_vel=0.25"], capture_output=True, text=True, timeout=600
+    )
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
+    saved = json.loads((run / "config.json").read_text())
+    assert saved["task"]["stand_prob"] == 0.5 and saved["task"]["push_vel"] == 0.25
+    assert saved["task"]["seed"] == 3 and saved["task"]["num_envs"] == 8
+    assert len(saved["commands"]) == 2 and "--resume" in saved["commands"][1]
+    assert "resumed from" in r.stdout and (run / "model_4.pt").is_file()  # iterations 3 and 4
     r = subprocess.run(cmd + ["--resume", "--iterations", "5"], capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
     assert "resumed from" in r.stdout
