@@ -63,20 +63,9 @@ def trained_task_overrides(checkpoint: Path) -> dict:
     Fields that belong to the evaluation (:data:`_PER_EVAL_FIELDS`: worlds, seed, terrain, pushes, curriculum,
     command ranges) are left out; a checkpoint without a ``config.json`` gets the defaults.
     """
-    from dqwarp.tasks.locomotion import LocomotionConfig
+    from dqwarp.train import saved_task_fields
 
-    path = Path(checkpoint).with_name("config.json")
-    if not path.is_file():
-        return {}
-    task = json.loads(path.read_text()).get("task", {})
-    known = {f.name for f in dataclasses.fields(LocomotionConfig)}
-    out = {}
-    for key, val in task.items():
-        if key in known and key not in _PER_EVAL_FIELDS:
-            if isinstance(val, list):
-                val = tuple(tuple(v) if isinstance(v, list) else v for v in val)
-            out[key] = val
-    return out
+    return saved_task_fields(Path(checkpoint).with_name("config.json"), exclude=_PER_EVAL_FIELDS)
 
 
 def load_llp_policy(task, checkpoint: Path):
