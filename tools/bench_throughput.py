@@ -67,6 +67,8 @@ JSON keys (top level):
 from __future__ import annotations
 
 import argparse
+import contextlib
+import ctypes
 import json
 import os
 import platform
@@ -94,11 +96,23 @@ def rnd(x: float, nd: int = 1) -> float:
     return round(float(x), nd)
 
 
+@contextlib.contextmanager
 def quiet():
-    """Send stdout to stderr (rsl-rl prints the policy network when loading it; stdout is the JSON)."""
-    import contextlib
-
-    return contextlib.redirect_stdout(sys.stderr)
+    """Send stdout to stderr, Python's and file descriptor 1 (rsl-rl prints the policy network when loading it,
+    MuJoCo-Warp's kernels print solver warnings with the C library's printf; stdout is the JSON)."""
+    libc = ctypes.CDLL(None)
+    sys.stdout.flush()
+    libc.fflush(None)
+    saved = os.dup(1)
+    os.dup2(2, 1)
+    try:
+        with contextlib.redirect_stdout(sys.stderr):
+            yield
+    finally:
+        sys.stdout.flush()
+        libc.fflush(None)  # what the kernels printed goes to stderr before fd 1 is restored
+        os.dup2(saved, 1)
+        os.close(saved)
 
 
 def sync() -> None:
@@ -400,17 +414,18 @@ def main(argv: list[str] | None = None) -> int:
     t_start = time.perf_counter()
     rows = []
     dt = substeps = None
-    for n in args.worlds:
-        row = {"worlds": n, "build_s": {}}
-        bench_low_level(n, args, row)
-        dt, substeps = row.pop("_dt")
-        row["high_level"] = None
-        if not args.skip_hl:
-            bench_high_level(n, args, row)
-        row["ratios"] = ratios(row)
-        rows.append(row)
-        print(f"[bench_throughput] {n} worlds done ({time.perf_counter() - t_start:.0f} s)", file=sys.stderr,
-              flush=True)
+    with quiet():
+        for n in args.worlds:
+            row = {"worlds": n, "build_s": {}}
+            bench_low_level(n, args, row)
+            dt, substeps = row.pop("_dt")
+            row["high_level"] = None
+            if not args.skip_hl:
+                bench_high_level(n, args, row)
+            row["ratios"] = ratios(row)
+            rows.append(row)
+            print(f"[bench_throughput] {n} worlds done ({time.perf_counter() - t_start:.0f} s)", file=sys.stderr,
+                  flush=True)
     try:
         cpus_available = len(os.sched_getaffinity(0))
     except AttributeError:
