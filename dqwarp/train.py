@@ -122,9 +122,13 @@ def saved_task_fields(config_json: Path, exclude=()) -> dict:
     return out
 
 
-def _resumed_settings(args: argparse.Namespace, run_dir: Path) -> tuple[argparse.Namespace, dict]:
+def _resumed_settings(args: argparse.Namespace, run_dir: Path) -> tuple[argparse.Namespace, dict, dict]:
     """On ``--resume``, what the command line leaves unsaid comes from the run's ``config.json``: the preset, the
-    number of worlds, the terrain, the seed and every task field (``--set`` still overrides a field)."""
+    number of worlds, the terrain, the seed and every task field (``--set`` still overrides a field).
+
+    Returns:
+        ``(args completed, task field overrides, the saved config.json or {} when not resuming)``.
+    """
     from dqwarp.tasks.locomotion import LocomotionConfig
 
     path = run_dir / "config.json"
@@ -143,7 +147,7 @@ def _resumed_settings(args: argparse.Namespace, run_dir: Path) -> tuple[argparse
             f"overridden on the command line: {sorted(given) or 'none'}",
             flush=True,
         )
-    return args, {**fields, **given}
+    return args, {**fields, **given}, saved
 
 
 def _latest_checkpoint(run_dir: Path) -> Path | None:
@@ -166,7 +170,7 @@ def train_llp(args: argparse.Namespace) -> Path:
     run_dir = Path(args.run_dir or f"runs/llp_{args.preset or 'smoke'}_{time.strftime('%Y%m%d-%H%M%S')}").resolve()
     if run_dir.exists() and any(run_dir.glob("model_*.pt")) and not args.resume:
         raise SystemExit(f"{run_dir} already holds checkpoints: pass --resume to continue, or another --run-dir")
-    args, task_fields = _resumed_settings(args, run_dir)
+    args, task_fields, previous = _resumed_settings(args, run_dir)
     preset = dict(PRESETS[args.preset])
     if args.num_envs:
         preset["num_envs"] = args.num_envs
@@ -182,7 +186,6 @@ def train_llp(args: argparse.Namespace) -> Path:
         **task_fields,
     )
     train_cfg = llp_train_cfg(preset["num_steps_per_env"], preset["save_interval"])
-    previous = json.loads((run_dir / "config.json").read_text()) if (run_dir / "config.json").is_file() else {}
     resolved = {
         "stage": "llp",
         "preset": args.preset,
@@ -191,7 +194,7 @@ def train_llp(args: argparse.Namespace) -> Path:
         "task": dataclasses.asdict(task_cfg),
         "train": train_cfg,
         "command": " ".join(sys.argv),
-        # every start of this run folder, oldest first (a resume rewrites the rest of this file)
+        # every start of this run, oldest first (a resume rewrites the rest of this file)
         "commands": [
             *previous.get("commands", [previous["command"]] if "command" in previous else []),
             " ".join(sys.argv),

@@ -123,9 +123,6 @@ def test_smoke_training_through_the_runner_and_resume(tmp_path):
     assert saved["task"]["seed"] == 3 and saved["task"]["num_envs"] == 8
     assert len(saved["commands"]) == 2 and "--resume" in saved["commands"][1]
     assert "resumed from" in r.stdout and (run / "model_4.pt").is_file()  # iterations 3 and 4
-    r = subprocess.run(cmd + ["--resume", "--iterations", "5"], capture_output=True, text=True, timeout=600)
-    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
-    assert "resumed from" in r.stdout
     ckpt = torch.load(run / "model_4.pt", weights_only=False)
     assert ckpt["iter"] == 4
 

@@ -191,8 +191,7 @@ def bench_low_level(n: int, args, row: dict) -> None:
     t0 = time.perf_counter()
     task = LocomotionTask(cfg)
     row["build_s"]["low_level"] = rnd(time.perf_counter() - t0)
-    with quiet():
-        policy = load_llp_policy(task, args.checkpoint)
+    policy = load_llp_policy(task, args.checkpoint)
     sharded = None
     if args.workers > 1 and n >= args.workers:
         t0 = time.perf_counter()
@@ -278,8 +277,7 @@ def bench_high_level(n: int, args, row: dict) -> None:
 
     cfg = bench_task_cfg(n, args.checkpoint, args.terrain, args.seed)
     t0 = time.perf_counter()
-    with quiet():  # it loads the LLP
-        task = BenchTask(cfg)
+    task = BenchTask(cfg)
     row["build_s"]["high_level"] = rnd(time.perf_counter() - t0)
     if args.hl_policy == "scripted":
         from dqwarp.policies.scripted import ScriptedExpert

@@ -23,7 +23,6 @@ class ObsSnapshots:
     """
 
     def __init__(self, work) -> None:
-        self.work = work
         self._snaps = (work.clone(), work.clone())
         self._pairs = tuple(tuple((snap[k], work[k]) for k in work.keys()) for snap in self._snaps)
         self._i = 0
