@@ -11,7 +11,10 @@ Metrics (all over control steps before each world's first termination in an epis
 * ``vx_rms_error`` [m/s]: RMS of ``c_vx - v_x`` (base frame), over steps with a walking command;
   ``vx_rms_error_forward`` / ``_backward`` over those with ``c_vx > 0.2`` / ``< -0.2`` (a run trained on a
   forward-only curriculum shows it there).
-* ``yaw_rate_rms_error`` [rad/s]: RMS of ``c_yaw - w_z``, over steps with a walking command.
+* ``yaw_rate_rms_error`` [rad/s]: RMS of ``c_yaw - w_z``, over steps with a walking command;
+  ``yaw_rate_mean_error`` its mean (a turning bias shows there, e.g. a drift to one side).
+* ``vy_rms`` [m/s]: RMS of the lateral velocity ``v_y`` (base frame) over steps with a walking command (the
+  commands never ask for one: crabwise walking).
 * ``ee_pos_error_median_stand`` / ``_walk`` [m]: median distance of the EE point to its goal, standing / walking,
   after the first second of the episode, over steps whose goal is **reachable**: between ``REACH_M`` = (0.2, 0.75) m
   from the arm's shoulder joint (the stretched Z1 reaches 0.88 m; the sampled goal sphere extends beyond it).
@@ -119,7 +122,7 @@ def evaluate_llp(
     rounds = -(-episodes // num_envs)
     T = task.max_episode_length
     vx_err, yaw_err, ee_stand, ee_walk, ee_all, orn = [], [], [], [], [], []
-    vx_err_fwd, vx_err_bwd = [], []
+    vx_err_fwd, vx_err_bwd, vy = [], [], []
     reach_n = reach_ok = 0
     shoulder = task.world.body_index["link02"]
     falls = done_eps = 0
@@ -150,6 +153,7 @@ def evaluate_llp(
             vx_err_fwd.append((cmd[fwd, 0] - v[fwd, 0]).numpy())
             vx_err_bwd.append((cmd[bwd, 0] - v[bwd, 0]).numpy())
             yaw_err.append((cmd[sel, 1] - w[sel, 2]).numpy())
+            vy.append(v[sel, 1].numpy())
             if t >= 50:
                 d = (task.world.ee_pose[:, :3] - goal_p).norm(dim=1)
                 reach = (goal_p - task.world.body_q[:, shoulder, :3]).norm(dim=1)
@@ -175,6 +179,8 @@ def evaluate_llp(
         "vx_rms_error_forward": rms(cat(vx_err_fwd)),
         "vx_rms_error_backward": rms(cat(vx_err_bwd)),
         "yaw_rate_rms_error": rms(cat(yaw_err)),
+        "yaw_rate_mean_error": float(np.mean(cat(yaw_err))) if cat(yaw_err).size else float("nan"),
+        "vy_rms": rms(cat(vy)),
         "ee_pos_error_median_stand": med(cat(ee_stand)),
         "ee_pos_error_median_walk": med(cat(ee_walk)),
         "ee_orn_error_median": med(cat(orn)),

@@ -17,7 +17,7 @@ import sys
 import time
 from pathlib import Path
 
-__all__ = ["PRESETS", "llp_train_cfg", "main", "parse_overrides"]
+__all__ = ["PRESETS", "SYMMETRY", "llp_train_cfg", "main", "parse_overrides", "reweighted"]
 
 PRESETS = {
     "smoke": {"num_envs": 8, "iterations": 3, "num_steps_per_env": 8, "save_interval": 2},
@@ -28,14 +28,32 @@ STAGES = ("llp", "teacher", "student", "all")
 _NOT_BUILT = {"teacher": "the privileged teacher with the Grasp Fusion Module", "student": "the vision student"}
 
 
-def llp_train_cfg(num_steps_per_env: int, save_interval: int) -> dict:
+SYMMETRY = ("off", "augment", "loss")
+MIRROR_LOSS_COEFF = 1.0
+
+
+def llp_train_cfg(num_steps_per_env: int, save_interval: int, symmetry: str = "off") -> dict:
     """rsl-rl ``OnPolicyRunner`` config of the LLP (PPO numbers from the original, ANCHORS.md section 2.6).
 
     One change: the learning rate adapts to the KL divergence (rsl-rl's ``adaptive`` schedule, target 0.01) instead
     of staying fixed at 2e-4. The original's batch was 6144 worlds x 24 steps; at 128 worlds the fixed rate moved the
     policy too far per update and the episode length collapsed in two CPU runs (runs v1-v3). Those runs, and every
     run up to v16, trained on observations shifted by one step (fixed in :mod:`dqwarp.tasks.obs_buffers`); under the
-    adaptive schedule that mismatch held the rate at its 1e-5 floor."""
+    adaptive schedule that mismatch held the rate at its 1e-5 floor.
+
+    ``symmetry`` (one of :data:`SYMMETRY`) turns on rsl-rl's symmetry extension with the left-right mirror of
+    :mod:`dqwarp.symmetry`: ``augment`` appends the mirrored samples to every mini-batch, ``loss`` adds the mirror
+    loss (coefficient :data:`MIRROR_LOSS_COEFF`) instead."""
+    if symmetry not in SYMMETRY:
+        raise ValueError(f"symmetry {symmetry!r}: expected one of {SYMMETRY}")
+    sym = None
+    if symmetry != "off":
+        sym = {
+            "data_augmentation_func": "dqwarp.symmetry:mirror_llp",
+            "use_data_augmentation": symmetry == "augment",
+            "use_mirror_loss": symmetry == "loss",
+            "mirror_loss_coeff": MIRROR_LOSS_COEFF if symmetry == "loss" else 0.0,
+        }
     return {
         "num_steps_per_env": num_steps_per_env,
         "save_interval": save_interval,
@@ -55,6 +73,7 @@ def llp_train_cfg(num_steps_per_env: int, save_interval: int) -> dict:
             "max_grad_norm": 1.0,
             "value_loss_coef": 1.0,
             "use_clipped_value_loss": True,
+            "symmetry_cfg": sym,
         },
         "actor": {
             "class_name": "MLPModel",
@@ -139,8 +158,12 @@ def _resumed_settings(args: argparse.Namespace, run_dir: Path) -> tuple[argparse
     args.num_envs = args.num_envs or task.get("num_envs")
     args.terrain = args.terrain or task.get("terrain", {}).get("mode", "rough")
     args.seed = task.get("seed", 0) if args.seed is None else args.seed
+    args.symmetry = args.symmetry or saved.get("symmetry", "off")
     fields = saved_task_fields(path, exclude=("num_envs", "device", "seed", "world_offset")) if saved else {}
     given = parse_overrides(args.set, LocomotionConfig)
+    if args.weight:
+        base = given.get("reward_terms", fields.get("reward_terms", LocomotionConfig.reward_terms))
+        given["reward_terms"] = reweighted(base, args.weight)
     if saved:
         print(
             f"[dqwarp.train] resuming with {path}'s task config ({len(fields)} fields); "
@@ -148,6 +171,29 @@ def _resumed_settings(args: argparse.Namespace, run_dir: Path) -> tuple[argparse
             flush=True,
         )
     return args, {**fields, **given}, saved
+
+
+def reweighted(terms, items: list[str]) -> tuple[tuple[str, float], ...]:
+    """``terms`` (``((name, weight), ...)``) with the weights that ``["name=weight", ...]`` give changed (a term
+    of :data:`~dqwarp.tasks.locomotion.LOCO_REWARD_TERMS` that ``terms`` lacks, e.g. one added after the run was
+    configured, is added).
+
+    Raises:
+        SystemExit: on a malformed item, a weight that is not a number, or a name ``terms`` does not have.
+    """
+    from dqwarp.tasks.locomotion import LOCO_REWARD_TERMS
+
+    out = {str(n): float(w) for n, w in terms}
+    known = [n for n, _ in LOCO_REWARD_TERMS]
+    for item in items:
+        name, sep, raw = item.partition("=")
+        if not sep or name not in known:
+            raise SystemExit(f"--weight {item!r}: expected name=weight with name one of {known}")
+        try:
+            out[name] = float(raw)
+        except ValueError:
+            raise SystemExit(f"--weight {item!r}: {raw!r} is not a number") from None
+    return tuple(out.items())
 
 
 def _latest_checkpoint(run_dir: Path) -> Path | None:
@@ -185,12 +231,13 @@ def train_llp(args: argparse.Namespace) -> Path:
         terrain=make_terrain_cfg(mode=args.terrain),
         **task_fields,
     )
-    train_cfg = llp_train_cfg(preset["num_steps_per_env"], preset["save_interval"])
+    train_cfg = llp_train_cfg(preset["num_steps_per_env"], preset["save_interval"], args.symmetry)
     resolved = {
         "stage": "llp",
         "preset": args.preset,
         "iterations": preset["iterations"],
         "workers": workers,
+        "symmetry": args.symmetry,
         "task": dataclasses.asdict(task_cfg),
         "train": train_cfg,
         "command": " ".join(sys.argv),
@@ -276,6 +323,20 @@ def _parser() -> argparse.ArgumentParser:
         metavar="KEY=VALUE",
         help="override a field of the task config (JSON value), e.g. --set leg_kp=150; repeatable. With --resume "
         "the run's config.json gives every field not set here",
+    )
+    ap.add_argument(
+        "--symmetry",
+        choices=SYMMETRY,
+        default=None,
+        help="left-right mirror in PPO (dqwarp.symmetry): 'augment' adds the mirrored samples to every mini-batch, "
+        "'loss' adds a mirror loss (default: off, or the resumed run's)",
+    )
+    ap.add_argument(
+        "--weight",
+        action="append",
+        metavar="TERM=WEIGHT",
+        help="change one reward term's weight, e.g. --weight track_yaw=1.0 (repeatable; the other terms keep theirs, "
+        "from the resumed run's config.json or the defaults)",
     )
     ap.add_argument(
         "--workers",

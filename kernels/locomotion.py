@@ -14,7 +14,7 @@ wp.set_module_options({"enable_backward": False})
 
 N_LEG = 12
 N_ARM = 6
-N_TERMS = 16
+N_TERMS = 17
 PROPRIO_DIM = 67
 PROPRIO_WALKING = PROPRIO_DIM - 1
 """Column of the walking flag (:func:`is_walking` of the commands, 1.0 or 0.0) in the ``policy`` observation."""
@@ -39,6 +39,7 @@ TRACK_EE = 12
 ALIVE = 13
 ROLL = 14
 HIP_POS = 15
+LIN_VEL_Y = 16
 
 
 @wp.func
@@ -126,6 +127,12 @@ def cost_ang_vel_xy(w_body: wp.vec3) -> float:
 @wp.func
 def cost_lin_vel_z(v_body: wp.vec3) -> float:
     return v_body[2] * v_body[2]
+
+
+@wp.func
+def cost_lin_vel_y(v_body: wp.vec3) -> float:
+    """Squared lateral velocity of the trunk [m^2/s^2] (base frame; the commands never ask for one)."""
+    return v_body[1] * v_body[1]
 
 
 @wp.func
@@ -483,7 +490,7 @@ def compute_locomotion_step_kernel(
     time_out: wp.array[wp.bool],
     done: wp.array[wp.bool],
 ):
-    """Gait clock, foot contacts and air time, the 16 reward terms (weighted, times ``dt``), terminations.
+    """Gait clock, foot contacts and air time, the 17 reward terms (weighted, times ``dt``), terminations.
 
     With ``only_positive`` the total (not the logged terms) is clipped at 0, as legged_gym does, so that ending an
     episode early never pays; ``termination_penalty`` is added after the clip on a termination (legged_gym's
@@ -584,7 +591,8 @@ def compute_locomotion_step_kernel(
     rp = _roll_pitch(bq)
     r[ROLL] = wp.abs(rp[0])
     r[HIP_POS] = hip
-    total = 0.0
+    r[LIN_VEL_Y] = cost_lin_vel_y(v_body)
+    total = wp.float32(0.0)  # a dynamic variable: the loop over N_TERMS > 16 is not unrolled
     for k in range(N_TERMS):
         v = r[k] * weights[k] * dt
         reward_terms[env_id, k] = v

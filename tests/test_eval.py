@@ -12,6 +12,8 @@ from dqwarp.eval import DEFAULT_LLP_CHECKPOINT
 KEYS = (
     "vx_rms_error",
     "yaw_rate_rms_error",
+    "yaw_rate_mean_error",
+    "vy_rms",
     "ee_pos_error_median_stand",
     "ee_pos_error_median_walk",
     "ee_orn_error_median",

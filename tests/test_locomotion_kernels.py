@@ -192,6 +192,7 @@ def test_reward_terms_match_numpy_reference():
                     1.0,
                     abs(roll),
                     np.sum((dof_pos[e, hips] - default[hips]) ** 2),
+                    v_b[1] ** 2,
                 ]
             )
             * weights

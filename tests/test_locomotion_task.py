@@ -10,7 +10,7 @@ import torch
 import warp as wp
 
 from dqwarp.kernels import locomotion as kl
-from dqwarp.tasks.locomotion import LocomotionTask, make_locomotion_cfg
+from dqwarp.tasks.locomotion import LOCO_REWARD_TERMS, LocomotionTask, make_locomotion_cfg
 
 N = 4
 
@@ -108,12 +108,14 @@ def test_smoke_training_through_the_runner_and_resume(tmp_path):
         str(run),
         "--no-progress",
     ]
-    r = subprocess.run([*cmd, "--seed", "3", "--set", "stand_prob=0.5"], capture_output=True, text=True, timeout=600)
+    first = [*cmd, "--seed", "3", "--set", "stand_prob=0.5", "--symmetry", "augment", "--weight", "track_yaw=0.75"]
+    r = subprocess.run(first, capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
     assert (run / "config.json").is_file() and (run / "model_2.pt").is_file()
+    assert "Mean symmetry loss" in r.stdout
     again = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
     assert again.returncode != 0 and "--resume" in again.stderr + again.stdout
-    # a bare --resume continues with the run's own task config; --set still overrides a field
+    # a bare --resume continues with the run's own task config and symmetry; --set still overrides a field
     r = subprocess.run(
         [*cmd, "--resume", "--iterations", "5", "--set", "push_vel=0.25"], capture_output=True, text=True, timeout=600
     )
@@ -121,6 +123,9 @@ def test_smoke_training_through_the_runner_and_resume(tmp_path):
     saved = json.loads((run / "config.json").read_text())
     assert saved["task"]["stand_prob"] == 0.5 and saved["task"]["push_vel"] == 0.25
     assert saved["task"]["seed"] == 3 and saved["task"]["num_envs"] == 8
+    assert saved["symmetry"] == "augment" and saved["train"]["algorithm"]["symmetry_cfg"]["use_data_augmentation"]
+    weights = dict(saved["task"]["reward_terms"])
+    assert weights["track_yaw"] == 0.75 and weights["track_lin_vel"] == dict(LOCO_REWARD_TERMS)["track_lin_vel"]
     assert len(saved["commands"]) == 2 and "--resume" in saved["commands"][1]
     assert "resumed from" in r.stdout and (run / "model_4.pt").is_file()  # iterations 3 and 4
     ckpt = torch.load(run / "model_4.pt", weights_only=False)
@@ -171,3 +176,16 @@ def test_curriculum_levels_start_low_and_are_logged():
     assert t._heights.numpy().max(axis=(1, 2)).max() <= t.cfg.terrain_init_level_max / 9 * 0.1 + 1e-6
     _, _, _, extras = t.step(torch.zeros(N, t.num_actions))
     assert float(extras["log"]["curriculum/terrain_level"]) == pytest.approx(lv.mean())
+
+
+def test_weight_overrides_change_one_term_and_refuse_bad_input():
+    from dqwarp.train import reweighted
+
+    out = dict(reweighted(LOCO_REWARD_TERMS, ["track_yaw=1.5", "roll=-1"]))
+    assert out["track_yaw"] == 1.5 and out["roll"] == -1.0
+    assert {k: v for k, v in out.items() if k not in ("track_yaw", "roll")} == {
+        k: v for k, v in LOCO_REWARD_TERMS if k not in ("track_yaw", "roll")
+    }
+    for bad, message in (("nope=1", "name one of"), ("track_yaw", "name=weight"), ("track_yaw=x", "not a number")):
+        with pytest.raises(SystemExit, match=message):
+            reweighted(LOCO_REWARD_TERMS, [bad])

@@ -218,17 +218,23 @@ class ScriptedExpert:
         act = torch.zeros(n, kb.N_HL_ACTIONS)
         # base: stand off in front of the object, facing it, matching the platform's velocity
         bearing = torch.atan2(obj_p[:, 1], obj_p[:, 0])
+        dist = obj_p[:, :2].norm(dim=1)
         reaching = self.phase >= 1
-        off = obj_p[:, 0] - c.stand_off
+        # on the way: the distance along the bearing, walked only as far as the robot faces the object (turn
+        # first); while reaching: the forward offset
+        approach = (dist - c.stand_off) * torch.cos(bearing).clamp(min=0.0)
+        off = torch.where(reaching, obj_p[:, 0] - c.stand_off, approach)
         off = torch.where(reaching & (off.abs() < c.reach_band), torch.zeros_like(off), off)
         turn = torch.where(reaching & (bearing.abs() < c.bearing_band), torch.zeros_like(bearing), bearing)
-        # the platform's own forward speed (its velocity relative to the robot plus the robot's), matched while
+        # the platform's own forward speed: its velocity relative to the robot's frame, plus the robot's, plus the
+        # frame's rotation (omega x p; without it, turning toward an object 2 m to the side read as the platform
+        # moving at 1 m/s, and the forward command flipped between its limits every step). Matched while
         # reaching only when it really moves: at rest the estimate is the trunk's sway
-        follow = self.plat_v[:, 0] + t[:, kb.T_BASE_VEL][:, 0]
+        w_z = t[:, kb.T_BASE_ANG_VEL][:, 2]
+        follow = self.plat_v[:, 0] + t[:, kb.T_BASE_VEL][:, 0] - w_z * pp[:, 1]
         follow = torch.where(reaching & (follow.abs() < c.follow_band), torch.zeros_like(follow), follow)
         act[:, 7] = c.vx_gain * off + follow
         act[:, 8] = c.yaw_gain * turn
-        dist = obj_p[:, :2].norm(dim=1)
         ee_x, ee_z = _quat_axes(t[:, kb.T_EE_QUAT])
         # grasp choice, kept for the episode once made
         self.age = self.age + 1

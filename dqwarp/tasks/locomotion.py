@@ -54,6 +54,7 @@ LOCO_REWARD_TERMS: tuple[tuple[str, float], ...] = (
     ("alive", 1.0),
     ("roll", -2.0),
     ("hip_pos", -0.3),
+    ("lin_vel_y", 0.0),
 )
 """(name, weight) of each reward term, in kernel column order. Weights as in the paper's table (a term's sign is
 in its definition, costs negative, unless the table puts it on the weight), except ``action_rate``: the table's
@@ -63,7 +64,11 @@ carried no signal (measured, docs/llp_rewards.md); dqwarp uses the original code
 it a 0.55 M-step CPU run learned to fall ever faster (episode length 45 -> 17 steps). ``roll`` (|roll| [rad]) and
 ``hip_pos`` (sum of the squared hip abduction offsets from the default pose [rad^2]) are the original code's leg-stream
 stabilisers with its weights (ANCHORS.md 2.4), not in the paper's table either: added in the sixth session against
-the walking policy's falls (forward dives with roll, docs/llp_rewards.md)."""
+the walking policy's falls (forward dives with roll, docs/llp_rewards.md). ``lin_vel_y`` (squared lateral
+velocity [m^2/s^2]) is in neither: the commands have no lateral component and ``track_lin_vel`` scores only the
+forward one, so a policy may walk crabwise unpunished (iteration 4000 drifted sideways at 0.4-0.8 m/s while walking
+forward in DQ-Bench, session 8). Its default weight is 0, as in the original; ``--weight lin_vel_y=-2`` turns it
+on (docs/llp_rewards.md)."""
 
 
 def reward_weights(terms) -> tuple[tuple[str, ...], list[float]]:
