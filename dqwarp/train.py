@@ -28,7 +28,7 @@ STAGES = ("llp", "teacher", "student", "all")
 _NOT_BUILT = {"teacher": "the privileged teacher with the Grasp Fusion Module", "student": "the vision student"}
 
 
-SYMMETRY = ("off", "augment", "loss")
+SYMMETRY = ("off", "augment", "loss", "both")
 MIRROR_LOSS_COEFF = 1.0
 
 
@@ -43,16 +43,19 @@ def llp_train_cfg(num_steps_per_env: int, save_interval: int, symmetry: str = "o
 
     ``symmetry`` (one of :data:`SYMMETRY`) turns on rsl-rl's symmetry extension with the left-right mirror of
     :mod:`dqwarp.symmetry`: ``augment`` appends the mirrored samples to every mini-batch, ``loss`` adds the mirror
-    loss (coefficient :data:`MIRROR_LOSS_COEFF`) instead."""
+    loss (coefficient :data:`MIRROR_LOSS_COEFF`) instead, ``both`` does both. The augmentation alone does not make
+    an asymmetric policy symmetric: the mirrored samples reuse the originals' old log-probabilities, so their PPO
+    ratios are clipped while the policy disagrees with its mirror (resumed from iteration 4450 with ``augment``,
+    the logged mirror loss grew from 0.16 to 0.27 in 100 iterations, session 8)."""
     if symmetry not in SYMMETRY:
         raise ValueError(f"symmetry {symmetry!r}: expected one of {SYMMETRY}")
     sym = None
     if symmetry != "off":
         sym = {
             "data_augmentation_func": "dqwarp.symmetry:mirror_llp",
-            "use_data_augmentation": symmetry == "augment",
-            "use_mirror_loss": symmetry == "loss",
-            "mirror_loss_coeff": MIRROR_LOSS_COEFF if symmetry == "loss" else 0.0,
+            "use_data_augmentation": symmetry in ("augment", "both"),
+            "use_mirror_loss": symmetry in ("loss", "both"),
+            "mirror_loss_coeff": MIRROR_LOSS_COEFF if symmetry in ("loss", "both") else 0.0,
         }
     return {
         "num_steps_per_env": num_steps_per_env,
@@ -329,7 +332,7 @@ def _parser() -> argparse.ArgumentParser:
         choices=SYMMETRY,
         default=None,
         help="left-right mirror in PPO (dqwarp.symmetry): 'augment' adds the mirrored samples to every mini-batch, "
-        "'loss' adds a mirror loss (default: off, or the resumed run's)",
+        "'loss' adds a mirror loss, 'both' does both (default: off, or the resumed run's)",
     )
     ap.add_argument(
         "--weight",

@@ -23,7 +23,7 @@ Outcome definitions (one evaluation per high-level step, after its low-level ste
 
 import warp as wp
 
-from dqwarp.kernels.locomotion import _quat_from_rpy, _roll_pitch, _yaw_quat
+from dqwarp.kernels.locomotion import _quat_from_rpy, _roll_pitch, _yaw_quat, is_walking
 
 wp.set_module_options({"enable_backward": False})
 
@@ -39,6 +39,7 @@ width [m] (1)."""
 # columns of the ``teacher`` group (layout: compute_bench_obs_kernel), for host-side readers (the scripted expert,
 # tools/probe_expert.py)
 T_OBJ_POS = slice(0, 3)
+T_OBJ_VEL = slice(7, 10)
 T_PLATFORM_POS = slice(13, 16)
 T_BASE_VEL = slice(16, 19)
 T_EE_POS = slice(19, 22)
@@ -119,8 +120,6 @@ def decode_hl_actions_kernel(
     goal_hi: wp.vec3,
     vx_max: float,
     yaw_max: float,
-    small_vx: float,
-    small_yaw: float,
     gripper_coord: int,
     coords_per_world: int,
     gripper_open: float,
@@ -135,8 +134,9 @@ def decode_hl_actions_kernel(
 ):
     """Apply one high-level action per world (``N_HL_ACTIONS``): accumulate the clipped EE-goal increments in the goal
     frame and clip the goal to the workspace box, set the gripper's joint target, clip the base commands and zero
-    them both when both are small (``|vx| <= small_vx`` and ``|yaw| <= small_yaw``; DQ's ``--small_value_set_zero``:
-    the LLP was trained with exact zeros for standing, never with small speeds)."""
+    them both when they do not make the LLP walk (:func:`~dqwarp.kernels.locomotion.is_walking`, the rule its
+    training zeroes commands by; DQ's ``--small_value_set_zero``): the LLP was trained with exact zeros for
+    standing and never saw a nonzero command with its walking flag off."""
     env_id = wp.tid()
     a0 = wp.clamp(actions[env_id, 0], -pos_clip, pos_clip)
     a1 = wp.clamp(actions[env_id, 1], -pos_clip, pos_clip)
@@ -161,7 +161,7 @@ def decode_hl_actions_kernel(
     flags[env_id, F_CLOSED] = wp.where(closed, 1, 0)
     vx = wp.clamp(actions[env_id, 7], -vx_max, vx_max)
     yaw = wp.clamp(actions[env_id, 8], -yaw_max, yaw_max)
-    if wp.abs(vx) <= small_vx and wp.abs(yaw) <= small_yaw:
+    if not is_walking(vx, yaw):
         vx = 0.0
         yaw = 0.0
     commands[env_id, 0] = vx

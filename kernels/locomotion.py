@@ -691,6 +691,7 @@ def compute_locomotion_obs_kernel(
     priv_params: wp.array2d[float],
     motor_strength: wp.array2d[float],
     reset_mask: wp.array[wp.bool],
+    shift: bool,
     # output
     last_leg_actions: wp.array2d[float],
     proprio: wp.array2d[float],
@@ -703,6 +704,9 @@ def compute_locomotion_obs_kernel(
     default, legs + arm, policy order [rad] (18); joint velocities x 0.05 (18); last leg actions (12); foot
     contacts (4); commands vx [m/s], yaw rate [rad/s] (2); end-effector goal relative to the arm base, base frame
     [m] (3); gait clock sin(2 pi phase_f) for 4 feet (4); walking flag (1).
+    History: with ``shift`` the frames move one back and the new one is the newest (a control step passed);
+    without, the new frame replaces the newest (the commands or the goal changed, time did not); worlds in
+    ``reset_mask`` get the new frame in every slot.
     Privileged: base linear velocity, base frame [m/s] (3); base height above terrain [m] (1); added base mass
     [kg], base COM offset [m] (3), friction (1) from ``priv_params`` (5); motor strength - 1 (12).
     """
@@ -750,7 +754,8 @@ def compute_locomotion_obs_kernel(
             if reset_mask[env_id]:
                 history[env_id, t, i] = proprio[env_id, i]
             elif t < n_hist - 1:
-                history[env_id, t, i] = history[env_id, t + 1, i]
+                if shift:
+                    history[env_id, t, i] = history[env_id, t + 1, i]
             else:
                 history[env_id, t, i] = proprio[env_id, i]
 

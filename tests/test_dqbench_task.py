@@ -115,3 +115,32 @@ def test_object_and_platform_keep_the_originals_friction(task):
     assert task.low.cfg.object_friction == 2.0
     lo, hi = task.low.cfg.friction_range
     assert lo <= min(kinds["robot"]) and max(kinds["robot"]) <= hi
+
+
+def test_the_llp_sees_one_history_frame_per_control_step(task):
+    """Each low-level step the LLP's history holds, one slot back, the frame it acted on the step before (the
+    task refreshes the newest frame with its commands and goal, and pushes only on a control step). Pushing on
+    the refresh as well fed the LLP every frame twice, and it barely turned (session 8)."""
+    from dqwarp.kernels import locomotion as kl
+
+    seen = []
+    llp = task.llp
+
+    def spy(obs):
+        seen.append((obs["policy"].clone(), obs["history"].view(N, -1, kl.PROPRIO_DIM).clone()))
+        return llp(obs)
+
+    task.llp = spy
+    try:
+        act = torch.zeros(N, task.num_actions)
+        act[:, 7] = 0.4  # walking, so that consecutive frames differ
+        for _ in range(2):
+            task.step(act)
+    finally:
+        task.llp = llp
+    assert len(seen) >= 14
+    for (frame, _), (_, history) in zip(seen[:-1], seen[1:], strict=True):
+        assert torch.equal(history[:, -2], frame)
+    for frame, history in seen:
+        assert torch.equal(history[:, -1], frame)
+        assert not torch.equal(history[:, -1], history[:, -2])

@@ -81,6 +81,11 @@ def test_partial_reset_leaves_other_worlds_untouched(task):
     assert not torch.equal(after[1], before[1])
     assert task.episode_length_buf[1] == 0
     assert torch.equal(task.obs["history"][[0, 2, 3]], hist_before[[0, 2, 3]])
+    # the public reset refreshes the observations: the reset world's history restarts, no other world's moves
+    task.reset(mask)
+    assert torch.equal(task.obs["history"][[0, 2, 3]], hist_before[[0, 2, 3]])
+    frames = task.obs["history"][1].view(task.cfg.history_len, -1)
+    assert torch.equal(frames, task.obs["policy"][1].expand_as(frames))
 
 
 def test_step_allocates_nothing_after_warmup(task):
@@ -189,3 +194,17 @@ def test_weight_overrides_change_one_term_and_refuse_bad_input():
     for bad, message in (("nope=1", "name one of"), ("track_yaw", "name=weight"), ("track_yaw=x", "not a number")):
         with pytest.raises(SystemExit, match=message):
             reweighted(LOCO_REWARD_TERMS, [bad])
+
+
+def test_command_timers_advance_one_control_step_per_step(task):
+    """The base command is held for cmd_period_s and the EE goal moves at its sampled pace: each step advances the
+    timers of the worlds that did not reset by one control step (the reset inside step() advanced them again)."""
+    task.step(torch.zeros(N, task.num_actions))
+    timer = task._cmd_timer.numpy().copy()
+    traj = task._ee_traj_t.numpy().copy()
+    _, _, dones, _ = task.step(torch.zeros(N, task.num_actions))
+    kept = ~dones.numpy() & (timer + task.control_dt < task.cfg.cmd_period_s)
+    assert kept.any()
+    np.testing.assert_allclose(task._cmd_timer.numpy()[kept], timer[kept] + task.control_dt, atol=1e-6)
+    moving = kept & (task._ee_traj_t.numpy() > traj)  # (not resampled this step)
+    np.testing.assert_allclose(task._ee_traj_t.numpy()[moving], traj[moving] + task.control_dt, atol=1e-6)

@@ -83,6 +83,10 @@ class ExpertConfig:
     """Keep the arm tucked for this many high-level steps after a reset: the robot drops onto the terrain from
     its spawn height, and reaching at once tipped it (level 0, close start: the trunk rolled 0.1-0.25 rad in the
     first step and 2 of 16 robots rolled over while reaching)."""
+    walk_bearing: float = 0.5
+    """On the way to the platform the forward command is scaled by ``1 - |bearing| / walk_bearing`` (at least 0):
+    the robot turns toward the object before it walks (walking while the object was 0.5-1 rad to the side took the
+    robot past it: the LLP turns less while walking, session 8)."""
     reach_band: float = 0.2
     bearing_band: float = 0.6
     """While reaching (phases 1-4) the base corrects its distance only beyond ``reach_band`` [m] from
@@ -92,6 +96,11 @@ class ExpertConfig:
     the base still)."""
     follow_band: float = 0.15
     """While reaching, platform speeds [m/s] below this are not followed (see ``reach_band``)."""
+    vx_step: float = 0.1
+    yaw_step: float = 0.2
+    """Largest change of the forward [m/s] and yaw-rate [rad/s] commands per high-level step (0.67 m/s^2, 1.3
+    rad/s^2): the LLP was trained on commands held for 3 s, and commands that jumped between their limits from one
+    step to the next tipped it over (session 8)."""
     stall_steps: int = 8
     """Go on to the next phase after this many steps within twice its tolerance (the IK's residual error)."""
 
@@ -166,6 +175,8 @@ class ScriptedExpert:
         self.plat_p = torch.full((num_envs, 3), float("nan"))
         self.plat_v = torch.zeros(num_envs, 3)
         self.grip_q = torch.full((num_envs,), float("nan"))
+        self.base_cmd = torch.zeros(num_envs, 2)
+        """The last base commands (vx [m/s], yaw rate [rad/s]), rate-limited."""
 
     def reset(self, mask: torch.Tensor) -> None:
         """Forget the state of the worlds in ``mask`` (N,) bool (new episodes)."""
@@ -180,6 +191,7 @@ class ScriptedExpert:
         self.plat_p = torch.where(mask[:, None], float("nan"), self.plat_p)
         self.plat_v = torch.where(mask[:, None], 0.0, self.plat_v)
         self.grip_q = torch.where(mask, float("nan"), self.grip_q)
+        self.base_cmd = torch.where(mask[:, None], 0.0, self.base_cmd)
 
     def _pick(self, grasps: torch.Tensor, ee_x: torch.Tensor, ee_z: torch.Tensor) -> torch.Tensor:
         """Index of the best admissible grasp per world, -1 when none.
@@ -222,16 +234,20 @@ class ScriptedExpert:
         reaching = self.phase >= 1
         # on the way: the distance along the bearing, walked only as far as the robot faces the object (turn
         # first); while reaching: the forward offset
-        approach = (dist - c.stand_off) * torch.cos(bearing).clamp(min=0.0)
+        facing = (1.0 - bearing.abs() / c.walk_bearing).clamp(min=0.0)
+        approach = (dist - c.stand_off) * facing
         off = torch.where(reaching, obj_p[:, 0] - c.stand_off, approach)
         off = torch.where(reaching & (off.abs() < c.reach_band), torch.zeros_like(off), off)
         turn = torch.where(reaching & (bearing.abs() < c.bearing_band), torch.zeros_like(bearing), bearing)
-        # the platform's own forward speed: its velocity relative to the robot's frame, plus the robot's, plus the
-        # frame's rotation (omega x p; without it, turning toward an object 2 m to the side read as the platform
-        # moving at 1 m/s, and the forward command flipped between its limits every step). Matched while
-        # reaching only when it really moves: at rest the estimate is the trunk's sway
+        # the platform's own forward speed. On the way, the object's velocity (it rides the platform untouched);
+        # while reaching, the platform's velocity relative to the robot's frame plus the robot's plus the frame's
+        # rotation (omega x p, small near the object). The finite difference alone read turning toward an object
+        # 2 m to the side as the platform moving at 1 m/s, and the rotation term amplifies the trunk's wobble
+        # (+-1 rad/s) by the object's lateral distance there (session 8). Matched while reaching only when it
+        # really moves: at rest the estimate is the trunk's sway
         w_z = t[:, kb.T_BASE_ANG_VEL][:, 2]
         follow = self.plat_v[:, 0] + t[:, kb.T_BASE_VEL][:, 0] - w_z * pp[:, 1]
+        follow = torch.where(reaching, follow, t[:, kb.T_OBJ_VEL][:, 0])
         follow = torch.where(reaching & (follow.abs() < c.follow_band), torch.zeros_like(follow), follow)
         act[:, 7] = c.vx_gain * off + follow
         act[:, 8] = c.yaw_gain * turn
@@ -297,5 +313,8 @@ class ScriptedExpert:
         act[:, 3:6] = torch.where((ph >= 3)[:, None], torch.zeros_like(dr), dr)
         act[:, 6] = torch.where(ph >= 3, -1.0, 1.0)
         # while holding, keep the base still relative to the object and stop turning
-        act[:, 7:9] = torch.where((ph >= 3)[:, None], act[:, 7:9] * 0.5, act[:, 7:9])
+        want_base = torch.where((ph >= 3)[:, None], act[:, 7:9] * 0.5, act[:, 7:9])
+        step = torch.tensor([c.vx_step, c.yaw_step])
+        self.base_cmd = self.base_cmd + torch.maximum(torch.minimum(want_base - self.base_cmd, step), -step)
+        act[:, 7:9] = self.base_cmd
         return act

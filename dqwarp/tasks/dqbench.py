@@ -76,10 +76,9 @@ class BenchConfig:
     init_goal_rpy: tuple[float, float, float] = (1.5708, 0.0, 0.0)
     vx_max: float = 0.45
     yaw_max: float = 0.6
-    small_vx: float = 0.15
-    small_yaw: float = 0.35
-    """Base commands are zeroed when ``|vx| <= small_vx`` [m/s] and ``|yaw| <= small_yaw`` [rad/s] (DQ's
-    ``--small_value_set_zero``): the LLP stands on exact zeros and never saw small speeds in training."""
+    """Base commands are clipped to ``|vx| <= vx_max`` [m/s] and ``|yaw| <= yaw_max`` [rad/s], and zeroed when they
+    would not make the LLP walk (:func:`~dqwarp.kernels.locomotion.is_walking`: ``|vx| <= 0.2`` and ``|yaw| <=
+    0.5``), as its training zeroes them."""
     lift_margin: float = 0.08
     """Success: the object's origin this high [m] above its resting height on the platform top."""
     hold_radius: float = 0.1
@@ -382,7 +381,7 @@ class BenchTask:
         cmds, _, _ = self.low.command_arrays
         wp.to_torch(cmds)[wp.to_torch(mask)] = 0.0
         self._goal_to_world()
-        self.low.compute_obs(mask)
+        self.low.compute_obs(mask, shift=False)  # the new goal and zero commands; no time passed
         self._compute_obs()
         if self.renderer is not None:
             self.renderer.reset(mask)
@@ -415,8 +414,6 @@ class BenchTask:
                 wp.vec3(*c.goal_hi),
                 c.vx_max,
                 c.yaw_max,
-                c.small_vx,
-                c.small_yaw,
                 self._gripper_coord,
                 w.coords_per_world,
                 self._gripper_open,
@@ -430,7 +427,7 @@ class BenchTask:
         for i in range(c.ll_steps[self._hl_step % len(c.ll_steps)]):
             if i > 0:  # the walking worlds' goal follows the trunk; the first step has it from the decision
                 self._goal_to_world(hold_if_standing=True)
-            low.compute_obs(low._none)
+            low.compute_obs(low._none, shift=False)  # this step's commands and goal; low.step pushed the frame
             with torch.inference_mode():
                 a = self.llp(low.obs)
             low.step(a)

@@ -487,7 +487,9 @@ class LocomotionTask:
             device=w.device,
         )
 
-    def _update_commands(self, mask: wp.array) -> None:
+    def _update_commands(self, mask: wp.array, dt: float) -> None:
+        """Advance the commands and EE goals by ``dt`` [s] (0: time stands still) and resample those of the worlds
+        in ``mask``."""
         c = self.cfg
         wp.launch(
             kl.update_commands_kernel,
@@ -498,7 +500,7 @@ class LocomotionTask:
                 self._heights,
                 self._half[0],
                 self._half[1],
-                self.control_dt,
+                dt,
                 c.cmd_period_s,
                 wp.vec2(*c.vx_range),
                 wp.vec2(*c.yaw_range),
@@ -559,9 +561,20 @@ class LocomotionTask:
         )
         w.reset(mask, resample_terrain=False)
         if not c.external_commands:
-            self._update_commands(mask)
+            # new commands for the reset worlds; no time passes for the others (advancing them here too ran
+            # every command timer at twice its rate: the base commands changed every 1.5 s, not every 3 s, up to
+            # session 8)
+            self._update_commands(mask, 0.0)
 
-    def compute_obs(self, mask: wp.array) -> None:
+    def compute_obs(self, mask: wp.array, shift: bool = True) -> None:
+        """Observations of the current state into the working buffers.
+
+        Args:
+            mask: Worlds (N,) ``wp.bool`` whose history restarts (every slot gets the current frame).
+            shift: Push the current frame into the history (once per control step); False replaces the newest
+                frame instead, for an owner that changed the commands or the EE goal between steps (the DQ-Bench
+                task): pushing there too fed the LLP a history with every frame twice.
+        """
         w = self.world
         wp.launch(
             kl.compute_locomotion_obs_kernel,
@@ -585,6 +598,7 @@ class LocomotionTask:
                 self._priv_params,
                 self._motor,
                 mask,
+                shift,
             ],
             outputs=[self._last_leg_actions, self._proprio, self._history, self._privileged],
             device=self.device_wp,
@@ -690,7 +704,7 @@ class LocomotionTask:
             )
         self._reset(self._done)
         if not c.external_commands:
-            self._update_commands(self._none)
+            self._update_commands(self._none, self.control_dt)
         self.compute_obs(self._done)
         self.extras["log"] = step_log(self.reward_names, self.reward_terms_t, self.terrain_level_t)
         self.common_step_counter += 1
@@ -702,7 +716,7 @@ class LocomotionTask:
         """Reset the masked worlds (N,) ``wp.bool`` and refresh their observations (for owners with
         ``auto_reset=False``; write their commands and EE goal afterwards when ``external_commands``)."""
         self._reset(mask)
-        self.compute_obs(mask)
+        self.compute_obs(mask, shift=False)  # no time passed for the other worlds
 
     @property
     def command_arrays(self) -> tuple[wp.array, wp.array, wp.array]:
