@@ -233,10 +233,11 @@ def test_close_lasts_until_the_jaw_settles():
 def test_base_keeps_still_while_reaching_unless_the_object_is_out_of_its_band():
     cfg = ExpertConfig(settle_steps=0)
     g = [[_grasp((0.45, 0.0, -0.2), DOWN, Y)]]
-    # approaching (far): the base walks
+    # approaching (far): the base walks, its command rising by at most vx_step per step
     ex = ScriptedExpert(1, 1, cfg)
-    a = ex(_obs(g, obj_p=(1.5, 0.0, -0.2)))
-    assert ex.phase.tolist() == [0] and a[0, 7] > 0.5
+    fwd = [ex(_obs(g, obj_p=(1.5, 0.0, -0.2)))[0, 7].item() for _ in range(6)]
+    assert ex.phase.tolist() == [0] and fwd[-1] > 0.5
+    assert max(abs(b - a) for a, b in zip([0.0, *fwd], fwd, strict=False)) <= cfg.vx_step + 1e-6
     # reaching, the object a little off the stand-off distance and bearing: no base command
     ex = ScriptedExpert(1, 1, cfg)
     off = (cfg.stand_off + 0.5 * cfg.reach_band, 0.1, -0.2)
@@ -246,8 +247,8 @@ def test_base_keeps_still_while_reaching_unless_the_object_is_out_of_its_band():
     # reaching, the object beyond the band: the base corrects
     far = (cfg.stand_off + 2.0 * cfg.reach_band, 0.0, -0.2)
     ex = ScriptedExpert(1, 1, ExpertConfig(reach_start=2.0, settle_steps=0))
-    ex(_obs(g, obj_p=far))
-    a = ex(_obs(g, obj_p=far))
+    for _ in range(4):
+        a = ex(_obs(g, obj_p=far))
     assert ex.phase.tolist() == [1] and a[0, 7] > 0.2
 
 
@@ -263,3 +264,39 @@ def test_arm_stays_tucked_while_the_robot_settles_after_a_reset():
     ex.reset(torch.tensor([True]))
     ex(_obs(g))
     assert ex.phase.tolist() == [0]
+
+
+def test_on_the_way_it_turns_before_walking_and_never_commands_a_standing_speed():
+    """Commands the task would zero (|vx| <= 0.2 and |yaw| <= 0.5) become the slowest walking ones."""
+    cfg = ExpertConfig(settle_steps=0, reach_start=0.1, vx_step=10.0, yaw_step=10.0)
+    g = [[_grasp((0.45, 0.0, -0.2), DOWN, Y)]]
+    # 0.15 m too far, straight ahead: a slow walk, not a zeroed command
+    a = ScriptedExpert(1, 1, cfg)(_obs(g, obj_p=(cfg.stand_off + 0.15, 0.0, -0.2)))
+    assert a[0, 7] == cfg.min_vx and a[0, 8] == 0
+    # 0.15 rad to the right, at the stand-off distance: a turn in place at the slowest turning rate
+    d = cfg.stand_off + 0.01
+    a = ScriptedExpert(1, 1, cfg)(_obs(g, obj_p=(d * math.cos(-0.15), d * math.sin(-0.15), -0.2)))
+    assert a[0, 8] == -cfg.min_yaw
+    # far and 0.6 rad to the side: turn first, no forward walk
+    a = ScriptedExpert(1, 1, cfg)(_obs(g, obj_p=(1.5 * math.cos(0.6), 1.5 * math.sin(0.6), -0.2)))
+    assert a[0, 7] == 0 and a[0, 8] > 0.5
+    # at the stand-off, facing it: stand
+    a = ScriptedExpert(1, 1, cfg)(_obs(g, obj_p=(cfg.stand_off, 0.0, -0.2)))
+    assert a[0, 7:9].abs().max() == 0
+
+
+def test_a_grasp_without_progress_is_given_up_and_another_chosen():
+    cfg = ExpertConfig(settle_steps=0, give_up_steps=4)
+    # two grasps; the EE never moves (an unreachable pre-grasp): the first choice is banned, the second taken
+    g = [[_grasp((0.45, 0.0, -0.2), DOWN, Y), _grasp((0.45, 0.0, -0.18), DOWN, Y)]]
+    ex = ScriptedExpert(1, 2, cfg)
+    ex(_obs(g))
+    first = ex.choice.item()
+    assert ex.phase.tolist() == [1]
+    for _ in range(cfg.give_up_steps + 1):
+        ex(_obs(g))
+    assert ex.banned[0, first] and ex.given_up.tolist() == [1]
+    ex(_obs(g))
+    assert ex.choice.item() == 1 - first and ex.phase.tolist() == [1]
+    ex.reset(torch.tensor([True]))
+    assert not ex.banned.any() and ex.given_up.tolist() == [0]

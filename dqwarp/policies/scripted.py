@@ -101,6 +101,19 @@ class ExpertConfig:
     """Largest change of the forward [m/s] and yaw-rate [rad/s] commands per high-level step (0.67 m/s^2, 1.3
     rad/s^2): the LLP was trained on commands held for 3 s, and commands that jumped between their limits from one
     step to the next tipped it over (session 8)."""
+    min_vx: float = 0.25
+    min_yaw: float = 0.55
+    """On the way to the platform, a base command that the task would zero (the LLP's standing zone, ``|vx| <=
+    0.2`` and ``|yaw| <= 0.5``) becomes the slowest walking one when worth a step: a turn of at least ``min_yaw``
+    [rad/s] while ``|yaw| > turn_tol``, else a walk of at least ``min_vx`` [m/s] while ``|vx| > walk_tol``. Without
+    it the robot stopped 0.2 m short or 0.2 rad off and never reached (session 8)."""
+    turn_tol: float = 0.2
+    walk_tol: float = 0.06
+    give_up_steps: int = 15
+    """Give a grasp up (ban it for the episode, walk back to choosing) when the EE got no closer to its pre-grasp or
+    grasp point by ``progress_m`` in this many high-level steps (2.25 s) of phases 1-2: the IK cannot get there
+    from where the robot stands."""
+    progress_m: float = 0.01
     stall_steps: int = 8
     """Go on to the next phase after this many steps within twice its tolerance (the IK's residual error)."""
 
@@ -177,6 +190,12 @@ class ScriptedExpert:
         self.grip_q = torch.full((num_envs,), float("nan"))
         self.base_cmd = torch.zeros(num_envs, 2)
         """The last base commands (vx [m/s], yaw rate [rad/s]), rate-limited."""
+        self.banned = torch.zeros(num_envs, num_grasps, dtype=torch.bool)
+        """Grasps given up in this episode."""
+        self.best_err = torch.full((num_envs,), float("inf"))
+        self.no_progress = torch.zeros(num_envs, dtype=torch.long)
+        self.given_up = torch.zeros(num_envs, dtype=torch.long)
+        """Grasps given up in this episode, per world."""
 
     def reset(self, mask: torch.Tensor) -> None:
         """Forget the state of the worlds in ``mask`` (N,) bool (new episodes)."""
@@ -192,9 +211,13 @@ class ScriptedExpert:
         self.plat_v = torch.where(mask[:, None], 0.0, self.plat_v)
         self.grip_q = torch.where(mask, float("nan"), self.grip_q)
         self.base_cmd = torch.where(mask[:, None], 0.0, self.base_cmd)
+        self.banned = torch.where(mask[:, None], False, self.banned)
+        self.best_err = torch.where(mask, float("inf"), self.best_err)
+        self.no_progress = torch.where(mask, 0, self.no_progress)
+        self.given_up = torch.where(mask, 0, self.given_up)
 
-    def _pick(self, grasps: torch.Tensor, ee_x: torch.Tensor, ee_z: torch.Tensor) -> torch.Tensor:
-        """Index of the best admissible grasp per world, -1 when none.
+    def _pick(self, grasps: torch.Tensor, ee_x: torch.Tensor, ee_z: torch.Tensor, banned=None) -> torch.Tensor:
+        """Index of the best admissible grasp per world, -1 when none (``banned`` (N, K) bool: excluded).
 
         Admissible: valid, approaching from the robot's side or from above (not from below), with the wrist centre
         within the arm's reach of the shoulder and in front of the arm base. Best: the approach axis closest to the
@@ -207,6 +230,8 @@ class ScriptedExpert:
         wrist = p - c.wrist_to_ee * ax
         r = (wrist - shoulder).norm(dim=-1)
         ok = valid & (ax[..., 0] > c.min_approach_x) & (ax[..., 2] < c.max_approach_z)
+        if banned is not None:
+            ok &= ~banned
         ok &= (r > c.wrist_reach[0]) & (r < c.wrist_reach[1]) & (wrist[..., 0] > 0.05)
         to_grasp = torch.nn.functional.normalize(p - shoulder, dim=-1)
         az = grasps[..., 6:9]
@@ -249,14 +274,19 @@ class ScriptedExpert:
         follow = self.plat_v[:, 0] + t[:, kb.T_BASE_VEL][:, 0] - w_z * pp[:, 1]
         follow = torch.where(reaching, follow, t[:, kb.T_OBJ_VEL][:, 0])
         follow = torch.where(reaching & (follow.abs() < c.follow_band), torch.zeros_like(follow), follow)
-        act[:, 7] = c.vx_gain * off + follow
-        act[:, 8] = c.yaw_gain * turn
+        vx = c.vx_gain * off + follow
+        yaw = c.yaw_gain * turn
+        standing = (vx.abs() <= 0.2) & (yaw.abs() <= 0.5) & ~reaching
+        turn_up = standing & (yaw.abs() > c.turn_tol)
+        walk_up = standing & ~turn_up & (vx.abs() > c.walk_tol)
+        act[:, 8] = torch.where(turn_up, torch.sign(yaw) * c.min_yaw, yaw)
+        act[:, 7] = torch.where(walk_up, torch.sign(vx) * c.min_vx, vx)
         ee_x, ee_z = _quat_axes(t[:, kb.T_EE_QUAT])
         # grasp choice, kept for the episode once made
         self.age = self.age + 1
         need = (self.choice < 0) & (dist < c.reach_start) & (self.age > c.settle_steps)
         if need.any():
-            self.choice = torch.where(need, self._pick(g, ee_x, ee_z), self.choice)
+            self.choice = torch.where(need, self._pick(g, ee_x, ee_z, self.banned), self.choice)
         has = self.choice >= 0
         self.phase = torch.where((self.phase == 0) & has, torch.ones_like(self.phase), self.phase)
         idx = self.choice.clamp(min=0)
@@ -270,16 +300,30 @@ class ScriptedExpert:
         # orientation error [rad]: the larger of the approach and closing axes' misalignments
         orn = torch.maximum(_angle(ax, ee_x), _angle(az, ee_z))
         ph = self.phase
-        # a phase ends on its tolerances (pre-grasp: position and orientation; grasp: position); the pre-grasp
-        # also after ``stall_steps`` within twice them (the IK's residual error)
+        # a phase ends on its tolerances (pre-grasp: position and orientation; grasp: position), or after
+        # ``stall_steps`` within twice them (the IK's residual error; on a moving platform the swaying trunk kept
+        # 8 of 16 grasps at level 1 between 2 and 4 cm from the point until the episode timed out, session 8)
         err = torch.where(ph == 1, err_pre, err_t)
         tol = torch.where(ph == 1, c.pre_tol, c.grasp_tol)
         orn_ok = (ph != 1) | (orn < c.orn_tol)
-        near = (ph == 1) & (err < 2.0 * tol) & (orn < 2.0 * c.orn_tol)
+        near = ((ph == 1) | (ph == 2)) & (err < 2.0 * tol) & ((ph == 2) | (orn < 2.0 * c.orn_tol))
         self.stall = torch.where(near, self.stall + 1, torch.zeros_like(self.stall))
         advance = ((ph == 1) | (ph == 2)) & (((err < tol) & orn_ok) | (self.stall >= c.stall_steps))
         ph = torch.where(advance, ph + 1, ph)
         self.stall = torch.where(advance, 0, self.stall)
+        # no progress toward the pre-grasp or grasp point: ban this grasp and choose again
+        moving_in = (ph == 1) | (ph == 2)
+        better = err < self.best_err - c.progress_m
+        self.best_err = torch.where(moving_in & ~advance, torch.where(better, err, self.best_err), float("inf"))
+        self.no_progress = torch.where(moving_in & ~advance & ~better, self.no_progress + 1, 0)
+        give_up = self.no_progress >= c.give_up_steps
+        if give_up.any():
+            rows = torch.nonzero(give_up).flatten()
+            self.banned[rows, self.choice[rows]] = True
+            self.choice = torch.where(give_up, -1, self.choice)
+            ph = torch.where(give_up, 0, ph)
+            self.no_progress = torch.where(give_up, 0, self.no_progress)
+            self.given_up += give_up.long()
         # retries: back to the pre-grasp when the EE turned away from the grasp on the way in (a jaw caught the
         # object), or when the jaws closed on nothing (the gripper joint at its closed limit after closing)
         turned = (ph == 2) & (orn > 2.0 * c.orn_tol)
@@ -288,6 +332,8 @@ class ScriptedExpert:
         ph = torch.where(retry, torch.ones_like(ph), ph)
         self.stall = torch.where(retry, 0, self.stall)
         self.retries += retry.long()
+        self.best_err = torch.where(retry, float("inf"), self.best_err)
+        self.no_progress = torch.where(retry, 0, self.no_progress)
         # on the way to the pre-grasp, pass above it (the arm must not sweep the object off the platform)
         up = torch.tensor([0.0, 0.0, c.hover])
         pre_goal = torch.where((err_pre > c.hover_radius)[:, None], pre + up, pre)
