@@ -167,16 +167,19 @@ def test_second_attempt_or_reapproach_is_not_one_shot():
 
 
 def test_decode_accumulates_clipped_increments_in_the_workspace():
-    n = 3
+    n = 4
     actions = np.array(
         [
             [0.5, -0.01, 0.0, 0.3, 0.0, -0.05, 1.0, 2.0, -3.0],
             [0.01, 0.0, -0.5, 0.0, 0.0, 0.0, -1.0, -0.1, 0.2],  # small speeds: zeroed
-            [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.1, 0.5],  # small vx, yaw above 0.35: kept
+            [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.1, 0.55],  # small vx, yaw above 0.5 (the LLP walks): kept
+            [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.18, 0.4],  # the LLP would not walk (DQ's 0.15 / 0.35 kept it)
         ],
         np.float32,
     )
-    goal = wp.array(np.array([[0.78, 0.0, 0.0], [0.4, 0.0, -0.58], [0.4, 0.0, 0.0]], np.float32), dtype=wp.vec3)
+    goal = wp.array(
+        np.array([[0.78, 0.0, 0.0], [0.4, 0.0, -0.58], [0.4, 0.0, 0.0], [0.4, 0.0, 0.0]], np.float32), dtype=wp.vec3
+    )
     rpy = wp.zeros(n, dtype=wp.vec3)
     cmds = wp.zeros((n, 2), dtype=float)
     coords = 10
@@ -194,8 +197,6 @@ def test_decode_accumulates_clipped_increments_in_the_workspace():
             wp.vec3(0.8, 0.7, 0.6),
             0.45,
             0.6,
-            0.15,
-            0.35,
             3,
             coords,
             OPEN_Q,
@@ -203,12 +204,15 @@ def test_decode_accumulates_clipped_increments_in_the_workspace():
         ],
         outputs=[goal, rpy, cmds, target, flags, last],
     )
-    np.testing.assert_allclose(goal.numpy(), [[0.8, -0.01, 0.0], [0.41, 0.0, -0.6], [0.4, 0.0, 0.0]], atol=1e-6)
-    np.testing.assert_allclose(rpy.numpy(), [[0.1, 0.0, -0.05], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]], atol=1e-6)
-    np.testing.assert_allclose(cmds.numpy(), [[0.45, -0.6], [0.0, 0.0], [0.1, 0.5]], atol=1e-6)
+    np.testing.assert_allclose(
+        goal.numpy(), [[0.8, -0.01, 0.0], [0.41, 0.0, -0.6], [0.4, 0.0, 0.0], [0.4, 0.0, 0.0]], atol=1e-6
+    )
+    np.testing.assert_allclose(rpy.numpy()[0], [0.1, 0.0, -0.05], atol=1e-6)
+    np.testing.assert_allclose(rpy.numpy()[1:], 0.0, atol=1e-6)
+    np.testing.assert_allclose(cmds.numpy(), [[0.45, -0.6], [0.0, 0.0], [0.1, 0.55], [0.0, 0.0]], atol=1e-6)
     t = target.numpy().reshape(n, coords)
     assert t[0, 3] == pytest.approx(OPEN_Q) and t[1, 3] == pytest.approx(CLOSED_Q)
-    assert flags.numpy()[:, kb.F_CLOSED].tolist() == [0, 1, 0]
+    assert flags.numpy()[:, kb.F_CLOSED].tolist() == [0, 1, 0, 0]
     np.testing.assert_array_equal(last.numpy(), actions)
 
 
