@@ -106,13 +106,14 @@ class ExpertConfig:
     """On the way to the platform, a base command that the task would zero (the LLP's standing zone, ``|vx| <=
     0.2`` and ``|yaw| <= 0.5``) becomes the slowest walking one when worth a step: a turn of at least ``min_yaw``
     [rad/s] while ``|yaw| > turn_tol``, else a walk of at least ``min_vx`` [m/s] while ``|vx| > walk_tol``. Without
-    it the robot stopped 0.2 m short or 0.2 rad off and never reached (session 8)."""
+    it a robot stopped 0.2 m short of the distance where a grasp became admissible and stood there to the end of
+    the episode (session 8)."""
     turn_tol: float = 0.2
     walk_tol: float = 0.06
     give_up_steps: int = 15
     """Give a grasp up (ban it for the episode, walk back to choosing) when the EE got no closer to its pre-grasp or
-    grasp point by ``progress_m`` in this many high-level steps (2.25 s) of phases 1-2: the IK cannot get there
-    from where the robot stands."""
+    grasp point by ``progress_m`` in this many high-level steps (2.25 s) of phases 1-2 (in session 8 EEs stayed
+    0.1-0.5 m from their goals for whole episodes: a point the arm cannot reach from where the robot stands)."""
     progress_m: float = 0.01
     stall_steps: int = 8
     """Go on to the next phase after this many steps within twice its tolerance (the IK's residual error)."""
@@ -301,8 +302,9 @@ class ScriptedExpert:
         orn = torch.maximum(_angle(ax, ee_x), _angle(az, ee_z))
         ph = self.phase
         # a phase ends on its tolerances (pre-grasp: position and orientation; grasp: position), or after
-        # ``stall_steps`` within twice them (the IK's residual error; on a moving platform the swaying trunk kept
-        # 8 of 16 grasps at level 1 between 2 and 4 cm from the point until the episode timed out, session 8)
+        # ``stall_steps`` within twice them (the IK's residual error). The grasp phase has the stall rule since
+        # session 8 (at level 1 half the episodes timed out in it; over 16 episodes the rule alone changed that
+        # little)
         err = torch.where(ph == 1, err_pre, err_t)
         tol = torch.where(ph == 1, c.pre_tol, c.grasp_tol)
         orn_ok = (ph != 1) | (orn < c.orn_tol)
