@@ -173,13 +173,14 @@ def evaluate_llp(
     bar.close()
     cat = lambda xs: np.concatenate(xs) if xs else np.zeros(0)  # noqa: E731
     rms = lambda x: float(np.sqrt(np.mean(np.square(x)))) if x.size else float("nan")  # noqa: E731
+    yaw_all = cat(yaw_err)
     med = lambda x: float(np.median(x)) if x.size else float("nan")  # noqa: E731
     return {
         "vx_rms_error": rms(cat(vx_err)),
         "vx_rms_error_forward": rms(cat(vx_err_fwd)),
         "vx_rms_error_backward": rms(cat(vx_err_bwd)),
-        "yaw_rate_rms_error": rms(cat(yaw_err)),
-        "yaw_rate_mean_error": float(np.mean(cat(yaw_err))) if cat(yaw_err).size else float("nan"),
+        "yaw_rate_rms_error": rms(yaw_all),
+        "yaw_rate_mean_error": float(np.mean(yaw_all)) if yaw_all.size else float("nan"),
         "vy_rms": rms(cat(vy)),
         "ee_pos_error_median_stand": med(cat(ee_stand)),
         "ee_pos_error_median_walk": med(cat(ee_walk)),

@@ -158,15 +158,14 @@ def mirror_llp(env=None, obs=None, actions=None):
         KeyError: on an observation group this map does not know.
     """
     import torch
+    from tensordict import TensorDict
 
     out_obs = out_act = None
     if obs is not None:
         unknown = set(obs.keys()) - set(_GROUPS)
         if unknown:
             raise KeyError(f"no mirror map for observation groups {sorted(unknown)}; known: {sorted(_GROUPS)}")
-        mirrored = obs.clone()
-        for k in obs.keys():
-            mirrored[k] = mirror(obs[k], _GROUPS[k])
+        mirrored = TensorDict({k: mirror(obs[k], _GROUPS[k]) for k in obs.keys()}, batch_size=obs.batch_size)
         out_obs = torch.cat([obs, mirrored], dim=0)
     if actions is not None:
         out_act = torch.cat([actions, mirror(actions, ACTION_MIRROR)], dim=0)

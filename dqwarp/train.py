@@ -46,16 +46,17 @@ def llp_train_cfg(num_steps_per_env: int, save_interval: int, symmetry: str = "o
     loss (coefficient :data:`MIRROR_LOSS_COEFF`) instead, ``both`` does both. The augmentation alone does not make
     an asymmetric policy symmetric: the mirrored samples reuse the originals' old log-probabilities, so their PPO
     ratios are clipped while the policy disagrees with its mirror (resumed from iteration 4450 with ``augment``,
-    the logged mirror loss grew from 0.16 to 0.27 in 100 iterations, session 8)."""
+    the logged mirror loss grew from 0.12 to 0.24 within 60 iterations, run v19, session 8)."""
     if symmetry not in SYMMETRY:
         raise ValueError(f"symmetry {symmetry!r}: expected one of {SYMMETRY}")
     sym = None
     if symmetry != "off":
+        loss = symmetry in ("loss", "both")
         sym = {
             "data_augmentation_func": "dqwarp.symmetry:mirror_llp",
             "use_data_augmentation": symmetry in ("augment", "both"),
-            "use_mirror_loss": symmetry in ("loss", "both"),
-            "mirror_loss_coeff": MIRROR_LOSS_COEFF if symmetry in ("loss", "both") else 0.0,
+            "use_mirror_loss": loss,
+            "mirror_loss_coeff": MIRROR_LOSS_COEFF if loss else 0.0,
         }
     return {
         "num_steps_per_env": num_steps_per_env,
@@ -182,7 +183,7 @@ def reweighted(terms, items: list[str]) -> tuple[tuple[str, float], ...]:
     configured, is added).
 
     Raises:
-        SystemExit: on a malformed item, a weight that is not a number, or a name ``terms`` does not have.
+        SystemExit: on a malformed item, a weight that is not a number, or a name that is not a reward term.
     """
     from dqwarp.tasks.locomotion import LOCO_REWARD_TERMS
 

@@ -76,11 +76,16 @@ def sphere_to_cart(s: wp.vec3) -> wp.vec3:
     return wp.vec3(s[0] * wp.cos(s[1]) * wp.cos(s[2]), s[0] * wp.cos(s[1]) * wp.sin(s[2]), s[0] * wp.sin(s[1]))
 
 
+WALK_VX = wp.constant(0.2)
+WALK_YAW = wp.constant(0.5)
+"""Thresholds of :func:`is_walking` [m/s, rad/s] (host code that predicts the flag reads them too)."""
+
+
 @wp.func
 def is_walking(vx_cmd: float, yaw_cmd: float) -> bool:
-    """The walking flag of the commands: ``|vx| > 0.2`` [m/s] or ``|yaw rate| > 0.5`` [rad/s]; otherwise the gait
-    clock stands still and all feet are in stance."""
-    return wp.abs(vx_cmd) > 0.2 or wp.abs(yaw_cmd) > 0.5
+    """The walking flag of the commands: ``|vx| > WALK_VX`` (0.2 m/s) or ``|yaw rate| > WALK_YAW`` (0.5 rad/s);
+    otherwise the gait clock stands still and all feet are in stance."""
+    return wp.abs(vx_cmd) > WALK_VX or wp.abs(yaw_cmd) > WALK_YAW
 
 
 @wp.func

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 import torch
 
 from dqwarp.kernels import dqbench as kb
+from dqwarp.kernels import locomotion as kl
 
 __all__ = ["ExpertConfig", "ScriptedExpert"]
 
@@ -277,7 +278,7 @@ class ScriptedExpert:
         follow = torch.where(reaching & (follow.abs() < c.follow_band), torch.zeros_like(follow), follow)
         vx = c.vx_gain * off + follow
         yaw = c.yaw_gain * turn
-        standing = (vx.abs() <= 0.2) & (yaw.abs() <= 0.5) & ~reaching
+        standing = (vx.abs() <= kl.WALK_VX) & (yaw.abs() <= kl.WALK_YAW) & ~reaching  # the task would zero it
         turn_up = standing & (yaw.abs() > c.turn_tol)
         walk_up = standing & ~turn_up & (vx.abs() > c.walk_tol)
         act[:, 8] = torch.where(turn_up, torch.sign(yaw) * c.min_yaw, yaw)
