@@ -21,6 +21,9 @@ Metrics (all over control steps before each world's first termination in an epis
   ``ee_reachable_fraction`` is the share of such steps, ``ee_pos_error_median_all`` the median over all steps.
 * ``ee_orn_error_median`` [rad]: median angle between the EE (link06) orientation and the goal orientation.
 * ``fall_rate``: terminated (not timed-out) episodes / episodes.
+* ``edge_falls``: of those, the falls of a base within ``EDGE_M`` of the terrain's edge (nothing supports a robot
+  beyond it); ``edge_distance_min_m`` the smallest distance of any base from the edge [m] (``null`` without
+  terrain). A terrain too small for the episodes shows here, not as a policy's falls.
 """
 
 from __future__ import annotations
@@ -37,7 +40,21 @@ __all__ = ["DEFAULT_LLP_CHECKPOINT", "evaluate_bench", "evaluate_llp", "main", "
 REPO = Path(__file__).resolve().parents[1]
 REACH_M = (0.2, 0.75)
 """Distance band [m] from the Z1 shoulder joint in which an EE goal counts as reachable."""
+EDGE_M = 0.5
+"""A fall counts as an edge fall when the base was this close [m] to the terrain's edge (about the trunk's half
+length)."""
 DEFAULT_LLP_CHECKPOINT = REPO / "checkpoints" / "llp" / "model.pt"
+EVALUATOR_BENCH_FIELDS = (
+    "num_envs",
+    "seed",
+    "levels",
+    "objects",
+    "llp_checkpoint",
+    "platform_distance",
+    "low",
+    "harness",
+)
+"""Fields of the benchmark's config that :func:`evaluate_bench` sets from its own arguments."""
 
 
 def _sha256(path: Path) -> str:
@@ -125,7 +142,9 @@ def evaluate_llp(
     vx_err_fwd, vx_err_bwd, vy = [], [], []
     reach_n = reach_ok = 0
     shoulder = task.world.body_index["link02"]
-    falls = done_eps = 0
+    falls = done_eps = edge_falls = 0
+    half = task.world.terrain.half_extent_m if task.world.terrain is not None else None
+    edge_min = float("inf")
     bar = tqdm(total=rounds * T, desc="eval llp", unit="step", disable=not progress)
     all_mask = task._all
     for _ in range(rounds):
@@ -141,6 +160,10 @@ def evaluate_llp(
             walking = obs["policy"][:, kl.PROPRIO_WALKING] > 0.5  # the kernels' is_walking rule of these commands
             goal_p = task.ee_goal_t.clone()
             goal_q = torch.from_numpy(task._ee_goal_quat.numpy())
+            if half is not None:  # distance of each base from the terrain's edge before this step [m]
+                xy = task.world.root_pose[:, :2].abs()
+                edge = torch.minimum(half[0] - xy[:, 0], half[1] - xy[:, 1])
+                edge_min = min(edge_min, float(edge[alive].min())) if alive.any() else edge_min
             obs, _, dones, extras = task.step(actions)
             # metrics of the state reached by this step (before an automatic reset of finished worlds)
             m = alive & ~dones
@@ -165,7 +188,10 @@ def evaluate_llp(
                 ee_walk.append(d[m & walking & ok].numpy())
                 dot = (task.world.ee_pose[:, 3:7] * goal_q).sum(1).abs().clamp(max=1.0)
                 orn.append((2 * torch.arccos(dot))[m].numpy())
-            fell |= alive & dones & ~extras["time_outs"]
+            fell_now = alive & dones & ~extras["time_outs"]
+            if half is not None:
+                edge_falls += int((fell_now & (edge < EDGE_M)).sum())
+            fell |= fell_now
             alive &= ~dones
             bar.update(1)
         falls += int(fell.sum())
@@ -188,6 +214,8 @@ def evaluate_llp(
         "ee_pos_error_median_all": med(cat(ee_all)),
         "ee_reachable_fraction": reach_ok / max(reach_n, 1),
         "fall_rate": falls / max(done_eps, 1),
+        "edge_falls": edge_falls,
+        "edge_distance_min_m": edge_min if half is not None else None,
         "episodes": done_eps,
         "episode_s": cfg.episode_s,
         "terrain": terrain,
@@ -212,6 +240,7 @@ def evaluate_bench(
     harness: bool = False,
     low_overrides: dict | None = None,
     expert_overrides: dict | None = None,
+    bench_overrides: dict | None = None,
     progress: bool = True,
 ):
     """Run DQ-Bench episodes and return their records (:class:`dqwarp.metrics.EpisodeRecord`).
@@ -235,6 +264,8 @@ def evaluate_bench(
             (:attr:`dqwarp.tasks.dqbench.BenchConfig.low`, a :class:`~dqwarp.tasks.locomotion.LocomotionConfig`)
             to change: friction, contact model (diagnostic).
         expert_overrides: Fields of :class:`dqwarp.policies.scripted.ExpertConfig` to change (diagnostic).
+        bench_overrides: Fields of :class:`dqwarp.tasks.dqbench.BenchConfig` to change (the gripper's opening, the
+            success thresholds; not those set by the arguments above: :data:`EVALUATOR_BENCH_FIELDS`).
     """
     import torch
     from tqdm import tqdm
@@ -254,6 +285,9 @@ def evaluate_bench(
         raise SystemExit("--episodes must be >= 1 and --num-envs at least the number of levels")
     if platform_distance < 0.5:
         raise SystemExit(f"--platform-distance must be >= 0.5 m (the robot's half length), got {platform_distance}")
+    clash = sorted(set(bench_overrides or {}) & set(EVALUATOR_BENCH_FIELDS))
+    if clash:
+        raise SystemExit(f"--task {clash}: set by the evaluator's own options")
     low = dataclasses.replace(BenchConfig().low, terrain=make_terrain_cfg(mode=terrain), **(low_overrides or {}))
     splits = ("seen", "unseen") if objects == "all" else (objects,)
     col = {name: i for i, name in enumerate(EPISODE_FIELDS)}
@@ -271,6 +305,7 @@ def evaluate_bench(
                 platform_distance=platform_distance,
                 low=low,
                 harness=harness,
+                **(bench_overrides or {}),
             )
             task = BenchTask(cfg)
             expert = ScriptedExpert(task.num_envs, task.num_grasps, ExpertConfig(**(expert_overrides or {})))
@@ -360,13 +395,20 @@ def main(argv: list[str] | None = None) -> int:
         metavar="KEY=VALUE",
         help="bench: override a scripted-expert field (dqwarp.policies.scripted.ExpertConfig; JSON value)",
     )
+    ap.add_argument(
+        "--task",
+        action="append",
+        metavar="KEY=VALUE",
+        help="bench: override a field of the benchmark task (dqwarp.tasks.dqbench.BenchConfig; JSON value), e.g. "
+        "--task gripper_open=-1.0",
+    )
     ap.add_argument("--json", type=Path, default=None, help="write the report here")
     ap.add_argument("--no-progress", action="store_true", help="no progress bar")
     args = ap.parse_args(argv)
     if args.stage == "bench":
         return _main_bench(args)
-    if args.set or args.expert:
-        raise SystemExit("--set and --expert are options of the benchmark (--stage bench)")
+    if args.set or args.expert or args.task:
+        raise SystemExit("--set, --expert and --task are options of the benchmark (--stage bench)")
     episodes = 256 if args.episodes is None else args.episodes
     if episodes < 1:
         raise SystemExit("--episodes must be >= 1")
@@ -398,11 +440,13 @@ def _main_bench(args) -> int:
     if args.out is None:
         raise SystemExit("--out DIR is required for the benchmark")
     from dqwarp.policies.scripted import ExpertConfig
+    from dqwarp.tasks.dqbench import BenchConfig
     from dqwarp.tasks.locomotion import LocomotionConfig
     from dqwarp.train import parse_overrides
 
     expert_overrides = parse_overrides(args.expert, ExpertConfig, flag="--expert")
     low_overrides = parse_overrides(args.set, LocomotionConfig)
+    bench_overrides = parse_overrides(args.task, BenchConfig, flag="--task")
     t0 = time.time()
     records = evaluate_bench(
         args.policy,
@@ -417,6 +461,7 @@ def _main_bench(args) -> int:
         harness=args.harness,
         low_overrides=low_overrides,
         expert_overrides=expert_overrides,
+        bench_overrides=bench_overrides,
         progress=not args.no_progress,
     )
     summary = summarize(records)
@@ -431,6 +476,7 @@ def _main_bench(args) -> int:
         "harness": args.harness,
         "low_overrides": low_overrides,
         "expert_overrides": expert_overrides,
+        "bench_overrides": bench_overrides,
         "wall_s": round(time.time() - t0, 1),
         "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
     }

@@ -39,7 +39,10 @@ class TerrainConfig:
         mode: ``"rough"`` (random uniform heights, resampled at each reset) or ``"flat"`` (all heights zero).
         max_height_m: Largest terrain height [m]; heights lie in [0, max_height_m]. Also the height range of the
             heightfield asset in flat mode.
-        size_m: Terrain extent along (x, y) [m]; each must be a whole number of ``cell_m``.
+        size_m: Terrain extent along (x, y) [m]; each must be a whole number of ``cell_m``. Nothing supports a body
+            beyond it. The default 16 x 16 m keeps every robot on it: at 8 x 8 m every fall of the LLP's evaluation
+            (29 in 128 episodes of 10 s, LLP iteration 5000 of run v21) was a robot that had walked off the
+            edge (all at |x| or |y| of 3.8-4.2 m, none before 3.8 s), and so were training terminations.
         cell_m: Grid spacing of the heightfield [m].
         sample_cell_m: Spacing of the lattice on which random heights are drawn [m], at least ``cell_m``. The
             lattice is interpolated bilinearly onto the grid, so a coarser lattice gives gentler slopes (the
@@ -51,7 +54,7 @@ class TerrainConfig:
 
     mode: str = "rough"
     max_height_m: float = 0.1
-    size_m: tuple[float, float] = (8.0, 8.0)
+    size_m: tuple[float, float] = (16.0, 16.0)
     cell_m: float = 0.1
     sample_cell_m: float = 0.2
     height_step_m: float = 0.005
@@ -95,7 +98,7 @@ class TerrainConfig:
 
 
 def make_terrain_cfg(**overrides) -> TerrainConfig:
-    """Build the default terrain (rough, 0-0.1 m, 8 x 8 m, 0.1 m cells) with field overrides.
+    """Build the default terrain (rough, 0-0.1 m, 16 x 16 m, 0.1 m cells) with field overrides.
 
     Args:
         **overrides: :class:`TerrainConfig` fields to change, e.g. ``mode="flat"``.

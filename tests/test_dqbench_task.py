@@ -95,6 +95,12 @@ def test_config_rejects_bad_levels():
         make_bench_cfg(levels=(5,))
 
 
+@pytest.mark.parametrize("angle", [-1.6, 0.0, 0.3])
+def test_config_rejects_a_gripper_opening_outside_the_joint_range(angle):
+    with pytest.raises(ValueError, match="gripper_open"):
+        make_bench_cfg(gripper_open=angle)
+
+
 def test_object_and_platform_keep_the_originals_friction(task):
     """The LLP's per-world friction randomisation writes the robot's and the ground's shapes only; the platform
     and the object keep the original's 2.0 (ANCHORS.md 1.2)."""
@@ -144,3 +150,14 @@ def test_the_llp_sees_one_history_frame_per_control_step(task):
     for frame, history in seen:
         assert torch.equal(history[:, -1], frame)
         assert not torch.equal(history[:, -1], history[:, -2])
+
+
+def test_the_open_gripper_goes_to_the_configured_angle():
+    task = BenchTask(make_bench_cfg(num_envs=1, levels=(0,), seed=1, gripper_open=-1.0))
+    act = torch.zeros(1, kb.N_HL_ACTIONS)
+    act[:, 6] = 1.0  # open
+    for _ in range(6):
+        obs, *_ = task.step(act)
+    target = task.world.control.joint_target_q.numpy()[task._gripper_coord]
+    assert target == pytest.approx(-1.0)
+    assert float(obs["teacher"][0, kb.T_GRIPPER_Q]) == pytest.approx(-1.0, abs=0.1)

@@ -18,6 +18,8 @@ KEYS = (
     "ee_pos_error_median_walk",
     "ee_orn_error_median",
     "fall_rate",
+    "edge_falls",
+    "edge_distance_min_m",
     "episodes",
     "checkpoint",
     "checkpoint_sha256",
@@ -50,6 +52,8 @@ def test_llp_eval_of_the_default_checkpoint(tmp_path):
     rep = json.loads(out.read_text())
     assert all(k in rep for k in KEYS)
     assert rep["episodes"] == 2 and 0.0 <= rep["fall_rate"] <= 1.0
+    # two robots spawned within 0.5 m of the centre of the 16 m terrain stay far from its edge for 10 s
+    assert rep["edge_falls"] == 0 and rep["edge_distance_min_m"] > 0.5
     assert rep["checkpoint_sha256"] == hashlib.sha256(DEFAULT_LLP_CHECKPOINT.read_bytes()).hexdigest()
 
 
@@ -107,6 +111,8 @@ def test_trained_overrides_keep_the_dynamics_not_the_protocol(tmp_path):
     [
         (["--expert", "no_such_field=1"], "--expert 'no_such_field=1': expected key=value with key one of"),
         (["--set", "friction=1"], "--set 'friction=1': expected key=value with key one of"),
+        (["--task", "seed=1"], "--task 'seed=1': expected key=value with key one of"),
+        (["--task", "levels=[1]"], r"--task \['levels'\]: set by the evaluator's own options"),
     ],
 )
 def test_bench_diagnostic_options_refuse_bad_values(tmp_path, extra, message):

@@ -349,9 +349,14 @@ def test_config_validation():
 # --------------------------------------------------------------------------------------- World scenes
 @pytest.fixture(scope="module")
 def world():
+    from dqwarp.terrain import make_terrain_cfg
     from dqwarp.world import World, make_world_cfg
 
-    return World(make_world_cfg(num_worlds=2, objects=("025_mug", "055_baseball"), seed=3, capture=False))
+    # the goldens were rendered on an 8 x 8 m terrain (the default until session 9): its heights follow its size
+    terrain = make_terrain_cfg(size_m=(8.0, 8.0))
+    return World(
+        make_world_cfg(num_worlds=2, objects=("025_mug", "055_baseball"), seed=3, capture=False, terrain=terrain)
+    )
 
 
 def _place_objects_near_gripper(world) -> None:

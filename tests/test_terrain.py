@@ -127,9 +127,9 @@ def test_config_rejects_bad_values(overrides, message):
 
 def test_config_derived_shapes():
     cfg = make_terrain_cfg()
-    assert cfg.grid_shape == (81, 81)
-    assert cfg.half_extent_m == (4.0, 4.0)
-    assert cfg.lattice_shape == (41, 41)
+    assert cfg.grid_shape == (161, 161)
+    assert cfg.half_extent_m == (8.0, 8.0)
+    assert cfg.lattice_shape == (81, 81)
     cfg = make_terrain_cfg(size_m=(2.0, 1.0), sample_cell_m=0.3)
     assert cfg.grid_shape == (11, 21)
     assert cfg.lattice_shape == (5, 8)

@@ -83,6 +83,9 @@ class BenchConfig:
     """Success: the object's origin this high [m] above its resting height on the platform top."""
     hold_radius: float = 0.1
     """Success: object origin within this distance [m] of the EE point (the original's 0.1)."""
+    gripper_open: float | None = None
+    """Joint target [rad] of the open gripper; ``None``: the joint's lower limit (-pi/2, the upper jaw at right angles
+    to the lower one). Must lie in the joint's range."""
     closed_eps: float = 0.02
     """The gripper holds something when its joint stays this far [rad] from fully closed."""
     hold_steps: int = 5
@@ -150,6 +153,13 @@ def make_bench_cfg(**overrides) -> BenchConfig:
         raise ValueError(f"levels must be a non-empty tuple of 0..4, got {cfg.levels}")
     if not cfg.ll_steps or min(cfg.ll_steps) < 1:
         raise ValueError(f"ll_steps must be positive, got {cfg.ll_steps}")
+    if cfg.gripper_open is not None:
+        gj = {j["name"]: j for j in rc.robot_spec()["joints"]}[rc.GRIPPER_JOINT]
+        if not gj["lower_rad"] <= cfg.gripper_open < gj["upper_rad"]:
+            raise ValueError(
+                f"gripper_open must lie in [{gj['lower_rad']:.4f}, {gj['upper_rad']}) rad (the gripper joint's range), "
+                f"got {cfg.gripper_open}"
+            )
     return cfg
 
 
@@ -234,6 +244,8 @@ class BenchTask:
         self._gripper_col = world.joint_index[rc.GRIPPER_JOINT]
         gj = {j["name"]: j for j in rc.robot_spec()["joints"]}[rc.GRIPPER_JOINT]
         self._gripper_open, self._gripper_closed = float(gj["lower_rad"]), float(gj["upper_rad"])
+        if cfg.gripper_open is not None:
+            self._gripper_open = float(cfg.gripper_open)
         self._arm_base_offset = low._arm_base_offset
         self._trunk_body = world.body_index["trunk"]
         if cfg.harness:
