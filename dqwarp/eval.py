@@ -11,6 +11,9 @@ Metrics (all over control steps before each world's first termination in an epis
 * ``vx_rms_error`` [m/s]: RMS of ``c_vx - v_x`` (base frame), over steps with a walking command;
   ``vx_rms_error_forward`` / ``_backward`` over those with ``c_vx > 0.2`` / ``< -0.2`` (a run trained on a
   forward-only curriculum shows it there).
+* ``vx_rms_error_settled``, ``yaw_rate_rms_error_settled``: the same over the steps at least ``SETTLE_S`` after the
+  world's last command change (the commands jump at once, by up to 1.6 m/s and 2 rad/s: the transients after a
+  jump weigh heavily in the RMS; these are the steady-state errors).
 * ``yaw_rate_rms_error`` [rad/s]: RMS of ``c_yaw - w_z``, over steps with a walking command;
   ``yaw_rate_mean_error`` its mean (a turning bias shows there, e.g. a drift to one side).
 * ``vy_rms`` [m/s]: RMS of the lateral velocity ``v_y`` (base frame) over steps with a walking command (the
@@ -40,6 +43,8 @@ __all__ = ["DEFAULT_LLP_CHECKPOINT", "evaluate_bench", "evaluate_llp", "main", "
 REPO = Path(__file__).resolve().parents[1]
 REACH_M = (0.2, 0.75)
 """Distance band [m] from the Z1 shoulder joint in which an EE goal counts as reachable."""
+SETTLE_S = 1.0
+"""Time [s] after a command change from which the ``*_settled`` errors count a step."""
 EDGE_M = 0.5
 """A fall counts as an edge fall when the base was this close [m] to the terrain's edge (about the trunk's half
 length)."""
@@ -139,7 +144,8 @@ def evaluate_llp(
     rounds = -(-episodes // num_envs)
     T = task.max_episode_length
     vx_err, yaw_err, ee_stand, ee_walk, ee_all, orn = [], [], [], [], [], []
-    vx_err_fwd, vx_err_bwd, vy = [], [], []
+    vx_err_fwd, vx_err_bwd, vy, vx_settled, yaw_settled = [], [], [], [], []
+    settle_steps = round(SETTLE_S / task.control_dt)
     reach_n = reach_ok = 0
     shoulder = task.world.body_index["link02"]
     falls = done_eps = edge_falls = 0
@@ -153,10 +159,14 @@ def evaluate_llp(
         alive = torch.ones(num_envs, dtype=torch.bool)
         fell = torch.zeros(num_envs, dtype=torch.bool)
         obs = task.get_observations()
+        last_cmd = task.commands_t.clone()
+        since = torch.zeros(num_envs, dtype=torch.long)  # control steps since each world's last command change
         for t in range(T):
             with torch.inference_mode():
                 actions = policy(obs)
             cmd = task.commands_t.clone()
+            since = torch.where((cmd != last_cmd).any(1), 0, since + 1)
+            last_cmd = cmd
             walking = obs["policy"][:, kl.PROPRIO_WALKING] > 0.5  # the kernels' is_walking rule of these commands
             goal_p = task.ee_goal_t.clone()
             goal_q = torch.from_numpy(task._ee_goal_quat.numpy())
@@ -176,6 +186,9 @@ def evaluate_llp(
             vx_err_fwd.append((cmd[fwd, 0] - v[fwd, 0]).numpy())
             vx_err_bwd.append((cmd[bwd, 0] - v[bwd, 0]).numpy())
             yaw_err.append((cmd[sel, 1] - w[sel, 2]).numpy())
+            st = sel & (since >= settle_steps)
+            vx_settled.append((cmd[st, 0] - v[st, 0]).numpy())
+            yaw_settled.append((cmd[st, 1] - w[st, 2]).numpy())
             vy.append(v[sel, 1].numpy())
             if t >= 50:
                 d = (task.world.ee_pose[:, :3] - goal_p).norm(dim=1)
@@ -205,7 +218,9 @@ def evaluate_llp(
         "vx_rms_error": rms(cat(vx_err)),
         "vx_rms_error_forward": rms(cat(vx_err_fwd)),
         "vx_rms_error_backward": rms(cat(vx_err_bwd)),
+        "vx_rms_error_settled": rms(cat(vx_settled)),
         "yaw_rate_rms_error": rms(yaw_all),
+        "yaw_rate_rms_error_settled": rms(cat(yaw_settled)),
         "yaw_rate_mean_error": float(np.mean(yaw_all)) if yaw_all.size else float("nan"),
         "vy_rms": rms(cat(vy)),
         "ee_pos_error_median_stand": med(cat(ee_stand)),

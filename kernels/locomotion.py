@@ -14,7 +14,7 @@ wp.set_module_options({"enable_backward": False})
 
 N_LEG = 12
 N_ARM = 6
-N_TERMS = 17
+N_TERMS = 18
 PROPRIO_DIM = 67
 PROPRIO_WALKING = PROPRIO_DIM - 1
 """Column of the walking flag (:func:`is_walking` of the commands, 1.0 or 0.0) in the ``policy`` observation."""
@@ -40,6 +40,7 @@ ALIVE = 13
 ROLL = 14
 HIP_POS = 15
 LIN_VEL_Y = 16
+LIN_VEL_OVERSHOOT = 17
 
 
 @wp.func
@@ -117,6 +118,19 @@ def reward_track_lin_vel(cmd_vx: float, v_body: wp.vec3, small: float) -> float:
     if c < small:
         return wp.exp(-wp.abs(v_body[0]))
     return wp.min(wp.sign(cmd_vx) * v_body[0], c) / c
+
+
+@wp.func
+def cost_lin_vel_overshoot(cmd_vx: float, v_body: wp.vec3, small: float) -> float:
+    """Forward speed beyond the command as a fraction of it: ``max(sign(c) v_x - |c|, 0) / |c|`` for ``|c| >=
+    small`` [m/s], else 0. :func:`reward_track_lin_vel` is capped at the command and pays overshooting as much as
+    tracking: iteration 4850 walked 0.14-0.20 m/s faster than commanded in both directions (mean 0.84 m/s for
+    commands of 0.64, -0.86 for -0.66; settled steps, docs/llp_rewards.md, ninth session). With the weight of
+    ``track_lin_vel`` negated the two make a tent that peaks at the command."""
+    c = wp.abs(cmd_vx)
+    if c < small:
+        return 0.0
+    return wp.max(wp.sign(cmd_vx) * v_body[0] - c, 0.0) / c
 
 
 @wp.func
@@ -495,7 +509,7 @@ def compute_locomotion_step_kernel(
     time_out: wp.array[wp.bool],
     done: wp.array[wp.bool],
 ):
-    """Gait clock, foot contacts and air time, the 17 reward terms (weighted, times ``dt``), terminations.
+    """Gait clock, foot contacts and air time, the 18 reward terms (weighted, times ``dt``), terminations.
 
     With ``only_positive`` the total (not the logged terms) is clipped at 0, as legged_gym does, so that ending an
     episode early never pays; ``termination_penalty`` is added after the clip on a termination (legged_gym's
@@ -597,6 +611,7 @@ def compute_locomotion_step_kernel(
     r[ROLL] = wp.abs(rp[0])
     r[HIP_POS] = hip
     r[LIN_VEL_Y] = cost_lin_vel_y(v_body)
+    r[LIN_VEL_OVERSHOOT] = cost_lin_vel_overshoot(vx_cmd, v_body, 0.2)
     total = wp.float32(0.0)  # a dynamic variable: the loop over N_TERMS > 16 is not unrolled
     for k in range(N_TERMS):
         v = r[k] * weights[k] * dt

@@ -11,6 +11,8 @@ from dqwarp.eval import DEFAULT_LLP_CHECKPOINT
 
 KEYS = (
     "vx_rms_error",
+    "vx_rms_error_settled",
+    "yaw_rate_rms_error_settled",
     "yaw_rate_rms_error",
     "yaw_rate_mean_error",
     "vy_rms",

@@ -49,6 +49,13 @@ def _ref_track_lin_vel(c, vx):
     return min(math.copysign(1.0, c) * vx, abs(c)) / abs(c)
 
 
+def _ref_lin_vel_overshoot(c, vx):
+    """Forward speed beyond the command, as a fraction of it; 0 below 0.2 m/s."""
+    if abs(c) < 0.2:
+        return 0.0
+    return max(math.copysign(1.0, c) * vx - abs(c), 0.0) / abs(c)
+
+
 def test_reward_terms_match_numpy_reference():
     n, bpw, nj = 16, 20, 19
     ground = RNG.uniform(0.0, 0.1, n).astype(np.float32)
@@ -193,6 +200,7 @@ def test_reward_terms_match_numpy_reference():
                     abs(roll),
                     np.sum((dof_pos[e, hips] - default[hips]) ** 2),
                     v_b[1] ** 2,
+                    _ref_lin_vel_overshoot(cmd[e, 0], v_b[0]),
                 ]
             )
             * weights
@@ -203,6 +211,7 @@ def test_reward_terms_match_numpy_reference():
         np.testing.assert_allclose(out["rew"].numpy()[e], ref.sum() + penalty, rtol=2e-4, atol=1e-5)
     assert (out["ep"].numpy() == ep0 + 1).all()
     assert out["term"].numpy().any() and not out["term"].numpy().all()  # both branches of the penalty
+    assert (got[:, kl.LIN_VEL_OVERSHOOT] != 0).any() and (got[:, kl.LIN_VEL_OVERSHOOT] == 0).any()  # both branches
 
 
 def test_reward_weights_by_name():

@@ -84,7 +84,7 @@ def _ee_quat_for(ax, az):
 
 
 def test_pre_grasp_waits_for_orientation_then_grasp_close_lift():
-    cfg = ExpertConfig(stall_steps=1000, settle_steps=0)
+    cfg = ExpertConfig(stall_steps=1000, settle_steps=0, jaw_clearance=0.0)
     ex = ScriptedExpert(1, 1, cfg)
     p = (0.45, 0.0, -0.2)
     grasps = [[_grasp(p, DOWN, Y)]]
@@ -113,13 +113,27 @@ def test_pre_grasp_waits_for_orientation_then_grasp_close_lift():
 
 
 def test_far_from_the_pre_grasp_the_goal_passes_above_it():
-    cfg = ExpertConfig(settle_steps=0)
+    cfg = ExpertConfig(settle_steps=0, jaw_clearance=0.0)
     ex = ScriptedExpert(1, 1, cfg)
     p = (0.45, 0.0, -0.2)
     a = ex(_obs([[_grasp(p, FWD, Z)]], ee_p=(0.2, 0.0, 0.3)))
     pre = torch.tensor(p) + (cfg.grasp_depth - cfg.pre_grasp) * torch.tensor(FWD)
     goal = torch.tensor((0.2, 0.0, 0.3)) + a[0, 0:3]
     assert torch.allclose(goal, pre + torch.tensor([0.0, 0.0, cfg.hover]), atol=1e-5)
+
+
+def test_the_fixed_jaw_keeps_clear_of_the_object_within_the_spare_opening():
+    """Pre-grasp and grasp goals sit jaw_clearance off the grasp along -closing axis, at most half the spare opening."""
+    from dqwarp.policies.scripted import MAX_OPENING_M
+
+    cfg = ExpertConfig(settle_steps=0)
+    p = (0.45, 0.0, -0.2)
+    for width, clear in ((0.03, cfg.jaw_clearance), (MAX_OPENING_M - 0.01, 0.005), (MAX_OPENING_M + 0.01, 0.0)):
+        ex = ScriptedExpert(1, 1, cfg)
+        ee = (0.45, 0.0, -0.1)  # near the pre-grasp: the goal is the pre-grasp point itself
+        a = ex(_obs([[_grasp(p, DOWN, Y, width=width)]], ee_p=ee))
+        want = torch.tensor(p) + (cfg.grasp_depth - cfg.pre_grasp) * torch.tensor(DOWN) - clear * torch.tensor(Y)
+        assert torch.allclose(torch.tensor(ee) + a[0, 0:3], want, atol=1e-5), width
 
 
 def test_lead_uses_the_platform_velocity_not_the_object():
@@ -150,7 +164,7 @@ def _at_lift(cfg):
 
 
 def test_jaws_closed_on_nothing_retry_from_the_pre_grasp():
-    cfg = ExpertConfig(settle_steps=0)
+    cfg = ExpertConfig(settle_steps=0, jaw_clearance=0.0)
     ex, g, p, q = _at_lift(cfg)
     a = ex(_obs(g, ee_p=p, ee_q=q, gripper=-0.3))  # holding: keeps lifting
     assert ex.phase.tolist() == [4] and a[0, 6] < 0
@@ -206,7 +220,7 @@ def test_nearest_rpy_is_the_same_rotation_and_no_farther_from_the_reference():
 
 
 def test_close_lasts_until_the_jaw_settles():
-    cfg = ExpertConfig(settle_steps=0)
+    cfg = ExpertConfig(settle_steps=0, jaw_clearance=0.0)
     ex = ScriptedExpert(1, 1, cfg)
     p = (0.45, 0.0, -0.2)
     g = [[_grasp(p, DOWN, Y)]]

@@ -17,10 +17,14 @@ from dataclasses import dataclass
 
 import torch
 
+from dqwarp.grasps import GraspSamplerConfig
 from dqwarp.kernels import dqbench as kb
 from dqwarp.kernels import locomotion as kl
 
 __all__ = ["ExpertConfig", "ScriptedExpert"]
+
+MAX_OPENING_M = GraspSamplerConfig().max_opening_m
+"""The Z1 gripper's usable opening at the tip pads [m], as the grasp banks assume it."""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -46,6 +50,13 @@ class ExpertConfig:
     jaws: the Z1's upper jaw swings about a hinge 0.086 m behind the EE point, and closing on an object at the tip
     squeezes it out forward (measured on 018_plum: its centre slid from 1.8 to 8 cm past the EE point while the jaw
     closed)."""
+    jaw_clearance: float = 0.015
+    """Aim the fixed lower jaw this far [m] off the object along the closing axis while descending and closing, at
+    most half the spare opening (``(max_opening - width) / 2``, :class:`dqwarp.grasps.GraspSamplerConfig`): within
+    the arm's 1-2 cm tracking error the jaw landed on the object's near side and pushed it off the platform (level
+    0, 0.75 m start, 16 worlds, session 9: in each of the 6 episodes that ended off the platform the first robot
+    contact with the object was ``link06``, which carries the fixed jaw, during the descent; in the successful ones
+    the jaws touched it only when closing). The closing upper jaw pushes the object onto the lower one."""
     pre_grasp: float = 0.10
     """Pre-grasp point this far [m] behind the grasp along its approach axis."""
     pre_tol: float = 0.04
@@ -294,7 +305,8 @@ class ScriptedExpert:
         idx = self.choice.clamp(min=0)
         sel = g[torch.arange(n), idx]
         ax, az = sel[:, 3:6], sel[:, 6:9]
-        target = sel[:, 0:3] + self.plat_v * c.lead_s + c.grasp_depth * ax
+        clear = torch.minimum(torch.full_like(sel[:, 10], c.jaw_clearance), 0.5 * (MAX_OPENING_M - sel[:, 10]))
+        target = sel[:, 0:3] + self.plat_v * c.lead_s + c.grasp_depth * ax - clear.clamp(min=0.0)[:, None] * az
         pre = target - c.pre_grasp * ax
         rpy = _nearest_rpy(_rpy_from_axes(ax, az), goal_r)
         err_pre = (ee_p - pre).norm(dim=1)

@@ -55,6 +55,7 @@ LOCO_REWARD_TERMS: tuple[tuple[str, float], ...] = (
     ("roll", -2.0),
     ("hip_pos", -0.3),
     ("lin_vel_y", 0.0),
+    ("lin_vel_overshoot", 0.0),
 )
 """(name, weight) of each reward term, in kernel column order. Weights as in the paper's table (a term's sign is
 in its definition, costs negative, unless the table puts it on the weight), except ``action_rate``: the table's
@@ -68,7 +69,10 @@ the walking policy's falls (forward dives with roll, docs/llp_rewards.md). ``lin
 velocity [m^2/s^2]) is in neither: the commands have no lateral component and ``track_lin_vel`` scores only the
 forward one, so a policy may walk crabwise unpunished (iteration 4000 drifted sideways at 0.4-0.8 m/s while walking
 forward in DQ-Bench, session 8). Its default weight is 0, as in the original; ``--weight lin_vel_y=-2`` turns it
-on (docs/llp_rewards.md)."""
+on (docs/llp_rewards.md). ``lin_vel_overshoot`` (forward speed beyond the command, as a fraction of it) is in neither
+either: ``track_lin_vel`` is capped at the command, so overshooting costs nothing (iteration 4850 walked about 30 %
+faster than commanded); ``--weight lin_vel_overshoot=-2`` (``track_lin_vel``'s weight negated) makes the two a tent
+peaked at the command. Default 0."""
 
 
 def reward_weights(terms) -> tuple[tuple[str, ...], list[float]]:
