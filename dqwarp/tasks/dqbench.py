@@ -83,9 +83,12 @@ class BenchConfig:
     """Success: the object's origin this high [m] above its resting height on the platform top."""
     hold_radius: float = 0.1
     """Success: object origin within this distance [m] of the EE point (the original's 0.1)."""
-    gripper_open: float | None = None
-    """Joint target [rad] of the open gripper; ``None``: the joint's lower limit (-pi/2, the upper jaw at right angles
-    to the lower one). Must lie in the joint's range."""
+    gripper_open: float | None = -1.2
+    """Joint target [rad] of the open gripper (``None``: the joint's lower limit, -pi/2, the upper jaw at right angles
+    to the lower one). -1.2 rad (69 deg) still opens the 8.5 cm the grasp banks assume (reached at about 65 deg,
+    :class:`dqwarp.grasps.GraspSamplerConfig`) and sweeps less: from 0.75 m before a static platform (level 0, 32
+    episodes, session 9) 19 successes against 15 fully open, 25 against 21 with the expert's jaw clearance. Must
+    lie in the joint's range."""
     closed_eps: float = 0.02
     """The gripper holds something when its joint stays this far [rad] from fully closed."""
     hold_steps: int = 5
