@@ -66,8 +66,18 @@ def test_bench_throughput_json(tmp_path):
     rep = json.loads(out.read_text())
     assert json.loads(proc.stdout[: proc.stdout.rindex("}") + 1]) == rep  # stdout: the JSON, then the summary
     assert proc.stdout.rstrip().splitlines()[-1].startswith("bench_throughput [")
-    for key in ("benchmark", "command", "date", "machine", "load_avg_before", "load_avg_after", "versions",
-                "settings", "total_s", "results"):
+    for key in (
+        "benchmark",
+        "command",
+        "date",
+        "machine",
+        "load_avg_before",
+        "load_avg_after",
+        "versions",
+        "settings",
+        "total_s",
+        "results",
+    ):
         assert key in rep
     assert rep["machine"]["cpu_count"] >= 1 and len(rep["load_avg_before"]) == 3
     assert rep["settings"]["worlds"] == [4] and rep["settings"]["workers"] == 2
@@ -76,17 +86,29 @@ def test_bench_throughput_json(tmp_path):
     for part in ("low_level", "physics_only", "physics_in_loop", "sharded", "high_level", "mujoco_c"):
         assert row[part] is not None, part
     for part, key in (
-        ("low_level", "env_steps_per_s"), ("low_level", "cpu_env_steps_per_s"), ("low_level", "ms_per_step"),
-        ("low_level", "policy_ms_per_step"), ("physics_only", "env_steps_per_s"), ("physics_in_loop", "ms_per_step"),
-        ("sharded", "env_steps_per_s"), ("high_level", "hl_steps_per_s"), ("high_level", "ll_env_steps_per_s"),
-        ("mujoco_c", "env_steps_per_s"), ("mujoco_c", "physics_steps_per_s"),
+        ("low_level", "env_steps_per_s"),
+        ("low_level", "cpu_env_steps_per_s"),
+        ("low_level", "ms_per_step"),
+        ("low_level", "policy_ms_per_step"),
+        ("physics_only", "env_steps_per_s"),
+        ("physics_in_loop", "ms_per_step"),
+        ("sharded", "env_steps_per_s"),
+        ("high_level", "hl_steps_per_s"),
+        ("high_level", "ll_env_steps_per_s"),
+        ("mujoco_c", "env_steps_per_s"),
+        ("mujoco_c", "physics_steps_per_s"),
     ):
         assert _positive(row[part][key]), (part, key, row[part][key])
     assert row["sharded"]["shards"] == [2, 2]
     assert row["high_level"]["ll_steps_per_hl_step"] in (7.0, 8.0)
     assert row["physics_only"]["standing"]["nonfinite_worlds"] == 0 and row["mujoco_c"]["finite"]
-    for key in ("physics_only_over_mujoco_c", "with_policy_over_mujoco_c", "sharded_with_policy_over_mujoco_c",
-                "sharded_over_single", "hl_ll_env_steps_over_low_level"):
+    for key in (
+        "physics_only_over_mujoco_c",
+        "with_policy_over_mujoco_c",
+        "sharded_with_policy_over_mujoco_c",
+        "sharded_over_single",
+        "hl_ll_env_steps_over_low_level",
+    ):
         assert _positive(row["ratios"][key]), key
     doc = _docstring("bench_throughput.py")
     undocumented = {k for k in _keys(rep) if f"``{k}``" not in doc}
@@ -102,8 +124,19 @@ def test_profile_steps_json(tmp_path):
     )
     rep = json.loads(out.read_text())
     assert proc.stdout.rstrip().splitlines()[-1].startswith("profile_steps [")
-    for key in ("benchmark", "command", "date", "machine", "load_avg_before", "load_avg_after", "versions",
-                "settings", "instrumentation", "low_level", "high_level"):
+    for key in (
+        "benchmark",
+        "command",
+        "date",
+        "machine",
+        "load_avg_before",
+        "load_avg_after",
+        "versions",
+        "settings",
+        "instrumentation",
+        "low_level",
+        "high_level",
+    ):
         assert key in rep
     for level in ("low_level", "high_level"):
         r = rep[level]
@@ -126,13 +159,37 @@ def test_profile_steps_json(tmp_path):
 
 def test_probe_expert_smoke(tmp_path):
     out = tmp_path / "probe.json"
-    _run("probe_expert.py", "--worlds", "2", "--steps", "3", "--hold-base", "--json", str(out))
+    _run("probe_expert.py", "--worlds", "2", "--steps", "3", "--hold-base", "--contacts", "--json", str(out))
     rep = json.loads(out.read_text())
     s = rep["summary"]
     assert set(s["outcomes"]) == {"success", "dropped", "fell_off", "robot_fell", "time_out"}
     assert sum(s["max_phase_histogram"].values()) == s["finished_episodes"] == len(rep["episodes"])
     assert math.isfinite(s["sway_median_m"]) and 0.0 <= s["sway_median_m"] <= s["sway_p90_m"]
     assert rep["config"]["hold_base"] is True and rep["llp_checkpoint"]
+
+
+def test_object_contacts_name_the_robot_shape_that_touches_the_object():
+    """An object placed inside the trunk touches trunk shapes; resting on the platform it touches no robot shape."""
+    sys.path.insert(0, str(REPO / "tools"))
+    import numpy as np
+    import warp as wp
+    from probe_expert import ObjectContacts
+
+    from dqwarp.world import World, make_world_cfg
+
+    w = World(make_world_cfg(num_worlds=2, objects=("025_mug",), seed=0, capture=False))
+    c = ObjectContacts(w)
+    w.step()
+    c()
+    assert c.touching == [set(), set()]
+    spawn = w.spawn_object.numpy()
+    spawn[1, :3] = w.spawn_root.numpy()[1, :3]  # world 1: the mug inside the trunk
+    w.spawn_object.assign(spawn)
+    w.reset(wp.array(np.array([False, True]), dtype=wp.bool, device=w.device))
+    w.step()
+    c.clear()
+    c()
+    assert c.touching[0] == set() and c.touching[1] and all(s.startswith("trunk#") for s in c.touching[1])
 
 
 def test_llp_speed_smoke(tmp_path):

@@ -12,6 +12,10 @@ the gripper closed, and how much the trunk sways. The debugging companion of the
 * Sway: the platform's displacement in the robot frame per high-level step [m] (median and 90th percentile over
   all worlds and steps with no reset); at level 0 the platform is static, so this is the trunk's motion.
 
+``--contacts`` also records, per episode, the first robot shape that touched the object (body name and shape index
+within the body, e.g. ``link06#2``, the fixed jaw's tip pad), the high-level step and the expert phase then, read
+from MuJoCo's contact list after every low-level step (slow: one host copy per low-level step).
+
 ``--hold-base`` zeroes the expert's base commands (reach-only: with ``--platform-distance 0.75`` the object starts
 within the arm's reach); ``--harness`` also holds the trunk still with a PD wrench (``BenchConfig.harness``), which
 leaves only the grasp. Not a benchmark: the figures are for finding what fails.
@@ -25,6 +29,50 @@ import sys
 from pathlib import Path
 
 import numpy as np
+
+
+class ObjectContacts:
+    """The robot shapes touching each world's object, read from MuJoCo-Warp's contacts after a low-level step."""
+
+    def __init__(self, world, max_dist: float = 0.002):
+        self.solver, self.max_dist = world.solver, max_dist
+        self.geom_shape = world.solver.mjc_geom_to_newton_shape.numpy()
+        body = world.model.shape_body.numpy()
+        labels = list(world.model.body_label)
+        first: dict[int, int] = {}
+        for shape, b in enumerate(body):
+            first.setdefault(int(b), shape)
+        self.shape_name = {}
+        for shape, b in enumerate(body):
+            if b < 0:
+                continue
+            name = labels[b].rsplit("/", 1)[-1]
+            self.shape_name[shape] = name if name.startswith(("object", "platform")) else f"{name}#{shape - first[b]}"
+        self.touching = [set() for _ in range(world.num_worlds)]
+
+    def clear(self) -> None:
+        for t in self.touching:
+            t.clear()
+
+    def __call__(self) -> None:
+        data = self.solver.mjw_data
+        n = int(data.nacon.numpy()[0])
+        if n == 0:
+            return
+        geom, world, dist = (
+            data.contact.geom.numpy()[:n],
+            data.contact.worldid.numpy()[:n],
+            data.contact.dist.numpy()[:n],
+        )
+        for (g0, g1), w, d in zip(geom, world, dist, strict=True):
+            if d > self.max_dist:
+                continue
+            a = self.shape_name.get(int(self.geom_shape[w, g0]), "world")
+            b = self.shape_name.get(int(self.geom_shape[w, g1]), "world")
+            if a.startswith("object") != b.startswith("object"):
+                other = b if a.startswith("object") else a
+                if other not in ("platform", "world"):
+                    self.touching[w].add(other)
 
 
 def probe(args: argparse.Namespace) -> dict:
@@ -52,6 +100,10 @@ def probe(args: argparse.Namespace) -> dict:
     )
     task = BenchTask(cfg)
     n, k = task.num_envs, task.num_grasps
+    contacts = ObjectContacts(task.world) if args.contacts else None
+    if contacts is not None:
+        task.on_low_step = contacts
+    first_touch: list[dict | None] = [None] * n
     expert = ScriptedExpert(n, k)
     obs = task.get_observations()
     w = task.world
@@ -64,7 +116,17 @@ def probe(args: argparse.Namespace) -> dict:
             act = expert(obs)
             if args.hold_base:
                 act[:, 7:9] = 0.0
+        if contacts is not None:
+            contacts.clear()
         obs, _, dones, _ = task.step(act)
+        if contacts is not None:
+            for i in range(n):
+                if first_touch[i] is None and contacts.touching[i] and not dones[i]:
+                    first_touch[i] = {
+                        "step": step,
+                        "phase": int(expert.phase[i]),
+                        "shapes": sorted(contacts.touching[i]),
+                    }
         t = obs["teacher"]
         plat = t[:, kb.T_PLATFORM_POS]
         moved = (plat - prev_plat).norm(dim=1)
@@ -94,7 +156,11 @@ def probe(args: argparse.Namespace) -> dict:
             print(f"{step:3d} phases {expert.phase.tolist()}", flush=True)
         for i in torch.nonzero(dones).flatten().tolist():
             rec = dict(zip(EPISODE_FIELDS, task.last_episode[i].tolist(), strict=True))
-            episodes.append({"world": i, "object": task.object_ids[i], "max_phase": int(max_phase[i]), **rec})
+            ep = {"world": i, "object": task.object_ids[i], "max_phase": int(max_phase[i]), **rec}
+            if contacts is not None:
+                ep["first_touch"] = first_touch[i]
+                first_touch[i] = None
+            episodes.append(ep)
             max_phase[i] = 0
         expert.reset(dones)
     outcomes = ("success", "dropped", "fell_off", "robot_fell", "time_out")
@@ -132,6 +198,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--terrain", choices=("rough", "flat"), default="rough")
     ap.add_argument("--checkpoint", type=Path, default=None, help="LLP checkpoint (default: the committed one)")
+    ap.add_argument("--contacts", action="store_true", help="record the first robot shape to touch each object")
     ap.add_argument("--verbose", action="store_true", help="print the phases every step")
     ap.add_argument("--json", type=Path, default=None, help="write the full trace here")
     args = ap.parse_args(argv)
@@ -142,7 +209,10 @@ def main(argv: list[str] | None = None) -> int:
     out = probe(args)
     for e in out["episodes"]:
         flags = [k for k in ("success", "dropped", "fell_off", "robot_fell", "time_out") if e[k]]
-        print(f"world {e['world']:3d} {e['object']:24s} max phase {e['max_phase']} steps {e['steps']:3d} {flags}")
+        touch = f" first touch {e['first_touch']}" if "first_touch" in e else ""
+        print(
+            f"world {e['world']:3d} {e['object']:24s} max phase {e['max_phase']} steps {e['steps']:3d} {flags}{touch}"
+        )
     for c in out["closes"]:
         print(
             f"close: world {c['world']} {c['object']} grasp in EE {np.round(c['grasp_in_ee_m'], 3).tolist()} "
