@@ -17,6 +17,8 @@ import pytest
 from dqwarp.eval import DEFAULT_LLP_CHECKPOINT
 
 REPO = Path(__file__).resolve().parents[1]
+REPORT_HEADER = ("benchmark", "command", "date", "machine", "load_avg_before", "load_avg_after", "versions", "settings")
+"""Keys every benchmark tool's JSON report starts with."""
 TIMEOUT_S = float(os.environ.get("DQWARP_BENCH_TOOLS_TIMEOUT_S", "600"))  # generous: kernels may compile first
 
 pytestmark = pytest.mark.skipif(not DEFAULT_LLP_CHECKPOINT.is_file(), reason="no committed LLP checkpoint")
@@ -66,18 +68,7 @@ def test_bench_throughput_json(tmp_path):
     rep = json.loads(out.read_text())
     assert json.loads(proc.stdout[: proc.stdout.rindex("}") + 1]) == rep  # stdout: the JSON, then the summary
     assert proc.stdout.rstrip().splitlines()[-1].startswith("bench_throughput [")
-    for key in (
-        "benchmark",
-        "command",
-        "date",
-        "machine",
-        "load_avg_before",
-        "load_avg_after",
-        "versions",
-        "settings",
-        "total_s",
-        "results",
-    ):
+    for key in (*REPORT_HEADER, "total_s", "results"):
         assert key in rep
     assert rep["machine"]["cpu_count"] >= 1 and len(rep["load_avg_before"]) == 3
     assert rep["settings"]["worlds"] == [4] and rep["settings"]["workers"] == 2
@@ -86,29 +77,17 @@ def test_bench_throughput_json(tmp_path):
     for part in ("low_level", "physics_only", "physics_in_loop", "sharded", "high_level", "mujoco_c"):
         assert row[part] is not None, part
     for part, key in (
-        ("low_level", "env_steps_per_s"),
-        ("low_level", "cpu_env_steps_per_s"),
-        ("low_level", "ms_per_step"),
-        ("low_level", "policy_ms_per_step"),
-        ("physics_only", "env_steps_per_s"),
-        ("physics_in_loop", "ms_per_step"),
-        ("sharded", "env_steps_per_s"),
-        ("high_level", "hl_steps_per_s"),
-        ("high_level", "ll_env_steps_per_s"),
-        ("mujoco_c", "env_steps_per_s"),
-        ("mujoco_c", "physics_steps_per_s"),
+        ("low_level", "env_steps_per_s"), ("low_level", "cpu_env_steps_per_s"), ("low_level", "ms_per_step"),
+        ("low_level", "policy_ms_per_step"), ("physics_only", "env_steps_per_s"), ("physics_in_loop", "ms_per_step"),
+        ("sharded", "env_steps_per_s"), ("high_level", "hl_steps_per_s"), ("high_level", "ll_env_steps_per_s"),
+        ("mujoco_c", "env_steps_per_s"), ("mujoco_c", "physics_steps_per_s"),
     ):
         assert _positive(row[part][key]), (part, key, row[part][key])
     assert row["sharded"]["shards"] == [2, 2]
     assert row["high_level"]["ll_steps_per_hl_step"] in (7.0, 8.0)
     assert row["physics_only"]["standing"]["nonfinite_worlds"] == 0 and row["mujoco_c"]["finite"]
-    for key in (
-        "physics_only_over_mujoco_c",
-        "with_policy_over_mujoco_c",
-        "sharded_with_policy_over_mujoco_c",
-        "sharded_over_single",
-        "hl_ll_env_steps_over_low_level",
-    ):
+    for key in ("physics_only_over_mujoco_c", "with_policy_over_mujoco_c", "sharded_with_policy_over_mujoco_c",
+                "sharded_over_single", "hl_ll_env_steps_over_low_level"):
         assert _positive(row["ratios"][key]), key
     doc = _docstring("bench_throughput.py")
     undocumented = {k for k in _keys(rep) if f"``{k}``" not in doc}
@@ -124,19 +103,7 @@ def test_profile_steps_json(tmp_path):
     )
     rep = json.loads(out.read_text())
     assert proc.stdout.rstrip().splitlines()[-1].startswith("profile_steps [")
-    for key in (
-        "benchmark",
-        "command",
-        "date",
-        "machine",
-        "load_avg_before",
-        "load_avg_after",
-        "versions",
-        "settings",
-        "instrumentation",
-        "low_level",
-        "high_level",
-    ):
+    for key in (*REPORT_HEADER, "instrumentation", "low_level", "high_level"):
         assert key in rep
     for level in ("low_level", "high_level"):
         r = rep[level]

@@ -39,15 +39,14 @@ class ObjectContacts:
         self.geom_shape = world.solver.mjc_geom_to_newton_shape.numpy()
         body = world.model.shape_body.numpy()
         labels = list(world.model.body_label)
-        first: dict[int, int] = {}
-        for shape, b in enumerate(body):
-            first.setdefault(int(b), shape)
+        first: dict[int, int] = {}  # body -> its first shape; a shape is named by its offset from it
         self.shape_name = {}
         for shape, b in enumerate(body):
             if b < 0:
                 continue
+            index = shape - first.setdefault(int(b), shape)
             name = labels[b].rsplit("/", 1)[-1]
-            self.shape_name[shape] = name if name.startswith(("object", "platform")) else f"{name}#{shape - first[b]}"
+            self.shape_name[shape] = name if name.startswith(("object", "platform")) else f"{name}#{index}"
         self.touching = [set() for _ in range(world.num_worlds)]
 
     def clear(self) -> None:

@@ -305,8 +305,8 @@ class ScriptedExpert:
         idx = self.choice.clamp(min=0)
         sel = g[torch.arange(n), idx]
         ax, az = sel[:, 3:6], sel[:, 6:9]
-        clear = torch.minimum(torch.full_like(sel[:, 10], c.jaw_clearance), 0.5 * (MAX_OPENING_M - sel[:, 10]))
-        target = sel[:, 0:3] + self.plat_v * c.lead_s + c.grasp_depth * ax - clear.clamp(min=0.0)[:, None] * az
+        clear = (0.5 * (MAX_OPENING_M - sel[:, 10])).clamp(0.0, c.jaw_clearance)  # (N,) [m]
+        target = sel[:, 0:3] + self.plat_v * c.lead_s + c.grasp_depth * ax - clear[:, None] * az
         pre = target - c.pre_grasp * ax
         rpy = _nearest_rpy(_rpy_from_axes(ax, az), goal_r)
         err_pre = (ee_p - pre).norm(dim=1)

@@ -157,13 +157,18 @@ def make_bench_cfg(**overrides) -> BenchConfig:
     if not cfg.ll_steps or min(cfg.ll_steps) < 1:
         raise ValueError(f"ll_steps must be positive, got {cfg.ll_steps}")
     if cfg.gripper_open is not None:
-        gj = {j["name"]: j for j in rc.robot_spec()["joints"]}[rc.GRIPPER_JOINT]
-        if not gj["lower_rad"] <= cfg.gripper_open < gj["upper_rad"]:
+        lo, hi = gripper_range()
+        if not lo <= cfg.gripper_open < hi:
             raise ValueError(
-                f"gripper_open must lie in [{gj['lower_rad']:.4f}, {gj['upper_rad']}) rad (the gripper joint's range), "
-                f"got {cfg.gripper_open}"
+                f"gripper_open must lie in [{lo:.4f}, {hi}) rad (the gripper joint's range), got {cfg.gripper_open}"
             )
     return cfg
+
+
+def gripper_range() -> tuple[float, float]:
+    """The gripper joint's (fully open, closed) limits [rad] from the robot spec."""
+    gj = {j["name"]: j for j in rc.robot_spec()["joints"]}[rc.GRIPPER_JOINT]
+    return float(gj["lower_rad"]), float(gj["upper_rad"])
 
 
 class BenchTask:
@@ -245,10 +250,8 @@ class BenchTask:
         self._half_h = half_h
         self._gripper_coord = 7 + world.joint_index[rc.GRIPPER_JOINT]
         self._gripper_col = world.joint_index[rc.GRIPPER_JOINT]
-        gj = {j["name"]: j for j in rc.robot_spec()["joints"]}[rc.GRIPPER_JOINT]
-        self._gripper_open, self._gripper_closed = float(gj["lower_rad"]), float(gj["upper_rad"])
-        if cfg.gripper_open is not None:
-            self._gripper_open = float(cfg.gripper_open)
+        fully_open, self._gripper_closed = gripper_range()
+        self._gripper_open = fully_open if cfg.gripper_open is None else float(cfg.gripper_open)
         self._arm_base_offset = low._arm_base_offset
         self._trunk_body = world.body_index["trunk"]
         if cfg.harness:
