@@ -123,6 +123,17 @@ def test_object_and_platform_keep_the_originals_friction(task):
     assert lo <= min(kinds["robot"]) and max(kinds["robot"]) <= hi
 
 
+def test_the_solver_keeps_the_benchmarks_row_budget(task):
+    """The benchmark's worlds get its own constraint-row budget (a grasp needs more rows than walking), not the
+    LLP checkpoint's: rows beyond it are dropped."""
+    from dqwarp.tasks.dqbench import BenchConfig
+    from dqwarp.tasks.locomotion import LocomotionConfig
+
+    assert BenchConfig().low.njmax > LocomotionConfig().njmax
+    assert task.low.cfg.njmax == BenchConfig().low.njmax
+    assert task.world.solver.mjw_data.njmax == BenchConfig().low.njmax
+
+
 def test_the_llp_sees_one_history_frame_per_control_step(task):
     """Each low-level step the LLP's history holds, one slot back, the frame it acted on the step before (the
     task refreshes the newest frame with its commands and goal, and pushes only on a control step). Pushing on

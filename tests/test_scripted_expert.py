@@ -2,11 +2,12 @@
 
 import math
 
+import pytest
 import torch
 from tensordict import TensorDict
 
 from dqwarp.kernels import dqbench as kb
-from dqwarp.policies.scripted import ExpertConfig, ScriptedExpert, _nearest_rpy, _quat_axes, _rpy_from_axes
+from dqwarp.policies.scripted import ExpertConfig, ScriptedExpert, _nearest_rpy, _rpy_from_axes
 
 
 def _grasp(p, ax, az, valid=1.0, width=0.03):
@@ -42,26 +43,40 @@ def test_pick_rejects_from_below_backward_unreachable_and_invalid():
     ]
     obs = _obs([grasps])
     g = obs["grasps"].view(1, 5, kb.GRASP_FEATURES)
-    ee_x, ee_z = _quat_axes(obs["teacher"][:, 22:26])
-    assert ex._pick(g, ee_x, ee_z).tolist() == [4]
+    goal_r = torch.tensor([[math.pi / 2, 0.0, 0.0]])
+    assert ex._pick(g, goal_r).tolist() == [4]
     # nothing admissible -> -1
-    assert ex._pick(g[:, :4], ee_x, ee_z).tolist() == [-1]
+    assert ex._pick(g[:, :4], goal_r).tolist() == [-1]
 
 
-def test_pick_prefers_the_closing_axis_of_the_current_ee():
-    """Both jaw assignments of a pair: the one needing no roll of the wrist wins."""
-    ex = ScriptedExpert(1, 2)
+def test_pick_prefers_the_grasp_the_goal_turns_to_soonest():
+    """Both jaw assignments of a pair: the one whose rpy is fewer clipped steps from the goal's wins, whichever
+    way the goal points; with turn_cost 0 the approach alignment alone decides (a tie here: the first)."""
     p = (0.45, 0.0, -0.2)
     obs = _obs([[_grasp(p, DOWN, (0.0, -1.0, 0.0)), _grasp(p, DOWN, Y)]])
     g = obs["grasps"].view(1, 2, kb.GRASP_FEATURES)
-    ee_x, ee_z = _quat_axes(torch.tensor([[0.0, 0.0, 0.0, 1.0]]))
-    ee_z = torch.tensor([[0.0, 1.0, 0.0]])
-    assert ex._pick(g, ee_x, ee_z).tolist() == [1]
+    ex = ScriptedExpert(1, 2)
+    for i, az in enumerate(((0.0, -1.0, 0.0), Y)):
+        goal_r = _rpy_from_axes(torch.tensor([FWD]), torch.tensor([az]))
+        assert ex._pick(g, goal_r).tolist() == [i]
+    ex0 = ScriptedExpert(1, 2, ExpertConfig(turn_cost=0.0))
+    assert ex0._pick(g, _rpy_from_axes(torch.tensor([FWD]), torch.tensor([Y]))).tolist() == [0]
 
 
-def test_rpy_from_axes_round_trip():
-    ax = torch.nn.functional.normalize(torch.tensor([[0.3, -0.2, -0.9]]), dim=-1)
-    az = torch.nn.functional.normalize(torch.cross(ax, torch.tensor([[0.0, 1.0, 0.0]]), dim=-1), dim=-1)
+@pytest.mark.parametrize(
+    "ax, az",
+    [
+        ((0.3, -0.2, -0.9), None),
+        (DOWN, Y),  # exactly top-down: pitch pi/2, gimbal lock
+        (DOWN, (0.6, -0.8, 0.0)),
+        (UP, (0.0, -1.0, 0.0)),
+    ],
+)
+def test_rpy_from_axes_round_trip(ax, az):
+    ax = torch.nn.functional.normalize(torch.tensor([ax]), dim=-1)
+    if az is None:
+        az = torch.cross(ax, torch.tensor([[0.0, 1.0, 0.0]]), dim=-1)
+    az = torch.nn.functional.normalize(torch.as_tensor(az, dtype=torch.float32).view(1, 3), dim=-1)
     r, p, y = _rpy_from_axes(ax, az)[0].tolist()
     cr, sr, cp, sp, cy, sy = math.cos(r), math.sin(r), math.cos(p), math.sin(p), math.cos(y), math.sin(y)
     rx = torch.tensor([cy * cp, sy * cp, -sp])
@@ -314,3 +329,66 @@ def test_a_grasp_without_progress_is_given_up_and_another_chosen():
     assert ex.choice.item() == 1 - first and ex.phase.tolist() == [1]
     ex.reset(torch.tensor([True]))
     assert not ex.banned.any() and ex.given_up.tolist() == [0]
+
+
+def test_a_grasp_whose_orientation_the_arm_does_not_reach_is_given_up():
+    """Goal turned to the grasp's orientation, EE still 90 deg off: banned after orn_give_up_steps; while the goal
+    is still turning, no."""
+    cfg = ExpertConfig(settle_steps=0, jaw_clearance=0.0, give_up_steps=1000)
+    p = (0.45, 0.0, -0.2)
+    g = [[_grasp(p, DOWN, Y)]]
+    pre = (p[0], p[1], p[2] + cfg.pre_grasp - cfg.grasp_depth)
+    for turned in (True, False):
+        ex = ScriptedExpert(1, 1, cfg)
+        o = _obs(g, ee_p=pre)  # the EE points forward: 90 deg from the grasp's approach
+        if turned:
+            o["teacher"][:, 29:32] = _rpy_from_axes(torch.tensor([DOWN]), torch.tensor([Y]))
+        for _ in range(cfg.orn_give_up_steps - 1):
+            ex(o)
+            assert ex.phase.tolist() == [1] and ex.choice.tolist() == [0]
+        ex(o)
+        assert ex.choice.tolist() == ([-1] if turned else [0])
+        assert bool(ex.banned[0, 0]) == turned
+
+
+def test_the_descent_holds_its_depth_while_the_fixed_jaw_is_off_toward_the_object():
+    """Phase 2: with the EE more than the clearance (less the margin) toward the object along the closing axis the
+    goal moves sideways only; on the grasp's line it descends."""
+    from dqwarp.policies.scripted import MAX_OPENING_M
+
+    cfg = ExpertConfig(settle_steps=0, stall_steps=1000)
+    p = (0.45, 0.0, -0.2)
+    g = [[_grasp(p, DOWN, Y, width=0.03)]]
+    clear = min(0.5 * (MAX_OPENING_M - 0.03), cfg.jaw_clearance)
+    down, y = torch.tensor(DOWN), torch.tensor(Y)
+    pre = torch.tensor(p) + (cfg.grasp_depth - cfg.pre_grasp) * down - clear * y
+    q = _ee_quat_for(DOWN, Y)
+    for offset, descends in ((0.0, True), (clear - cfg.descent_gate + 0.01, False), (-0.02, True)):
+        ex = ScriptedExpert(1, 1, cfg)
+        ex(_obs(g, ee_p=tuple(pre.tolist()), ee_q=q))
+        assert ex.phase.tolist() == [2]
+        ee = pre + offset * y
+        a = ex(_obs(g, ee_p=tuple(ee.tolist()), ee_q=q))
+        assert ex.phase.tolist() == [2]
+        deeper = float(a[0, 0:3] @ down)
+        assert (deeper > 0.01) if descends else abs(deeper) < 1e-6, offset
+        if not descends:
+            assert float(a[0, 0:3] @ y) < -0.005  # back toward the grasp's line
+
+
+def test_the_base_stands_while_descending_and_closing():
+    """An object beyond the bearing band turns the base while pre-grasping; descending, the turn winds down to 0."""
+    cfg = ExpertConfig(settle_steps=0, stall_steps=1000, jaw_clearance=0.0)
+    p = (0.3, 0.28, -0.2)
+    g = [[_grasp(p, DOWN, Y)]]
+    pre = (p[0], p[1], p[2] + cfg.pre_grasp - cfg.grasp_depth)
+    ex = ScriptedExpert(1, 1, cfg)
+    a = ex(_obs(g, obj_p=p))
+    assert ex.phase.tolist() == [1] and a[0, 8] > 0
+    q = _ee_quat_for(DOWN, Y)
+    yaw = []
+    for _ in range(4):
+        a = ex(_obs(g, obj_p=p, ee_p=pre, ee_q=q))
+        assert ex.phase.tolist() == [2]
+        yaw.append(float(a[0, 8]))
+    assert yaw[-1] == 0.0 and all(b <= a for a, b in zip(yaw, yaw[1:], strict=False))

@@ -63,6 +63,10 @@ class ExpertConfig:
     grasp_tol: float = 0.02
     descent_step: float = 0.02
     """Largest goal step [m] per high-level step from the pre-grasp onto the grasp."""
+    descent_gate: float = 0.005
+    """Margin [m] of the descent's gate: while the EE sits more than ``jaw_clearance`` less this (at least this)
+    off the grasp toward the object along the closing axis, the descent holds its depth and corrects sideways (the
+    fixed jaw landed on the object's top and pushed it off, session 10); 0 turns the gate off."""
     close_steps: int = 3
     """Close for at least this many steps, then until the jaw has settled (``grip_settle``)."""
     close_max_steps: int = 20
@@ -86,6 +90,11 @@ class ExpertConfig:
     """Distance [m] from the wrist joints to the EE point along the approach axis (link05 -> EE point)."""
     shoulder_z: float = 0.1035
     """Height [m] of the shoulder joint above the arm base (link00 -> link02)."""
+    turn_cost: float = 0.5
+    """Grasp choice: a radian of the largest rpy step from the goal orientation counts as much as this much less
+    alignment of the approach with the shoulder-grasp direction (a cosine). The task turns the goal by at most
+    ``BenchConfig.rot_clip`` (0.1 rad) per component and step: at level 1 (2 m start, 16 worlds) the goal of the
+    chosen grasp started 2-2.9 rad away and turning it took up to 4 s of the 15 (session 10)."""
     orn_tol: float = 0.25
     """Pre-grasp orientation tolerance [rad] (approach and closing axes): the jaws close in the grasp's plane."""
     hover: float = 0.08
@@ -127,17 +136,27 @@ class ExpertConfig:
     grasp point by ``progress_m`` in this many high-level steps (2.25 s) of phases 1-2 (in session 8 EEs stayed
     0.1-0.5 m from their goals for whole episodes: a point the arm cannot reach from where the robot stands)."""
     progress_m: float = 0.01
+    orn_give_up_steps: int = 6
+    """Give a grasp up after this many high-level steps of the pre-grasp phase in which the goal had turned to
+    the grasp's orientation (within ``orn_tol``) but the EE stayed more than twice ``orn_tol`` from it."""
     stall_steps: int = 8
     """Go on to the next phase after this many steps within twice its tolerance (the IK's residual error)."""
 
 
 def _rpy_from_axes(ax: torch.Tensor, az: torch.Tensor) -> torch.Tensor:
-    """(r, p, y) with R = Rz(y) Ry(p) Rx(r) of the frame whose x axis is ``ax`` and z axis ``az`` (..., 3)."""
+    """(r, p, y) with R = Rz(y) Ry(p) Rx(r) of the frame whose x axis is ``ax`` and z axis ``az`` (..., 3).
+
+    At pitch +-pi/2 (``ax`` straight down or up: exactly top-down grasps) only ``r - y`` (up) or ``r + y`` (down) is
+    defined: it goes to the roll, with yaw 0 (the atan2 of the general case read 0 / 0 there and lost the
+    rotation about the approach axis).
+    """
     ay = torch.cross(az, ax, dim=-1)
     r20, r21, r22, r10, r00 = ax[..., 2], ay[..., 2], az[..., 2], ax[..., 1], ax[..., 0]
     p = torch.asin((-r20).clamp(-1.0, 1.0))
-    r = torch.atan2(r21, r22)
-    y = torch.atan2(r10, r00)
+    lock = r20.abs() > 1.0 - 1e-6
+    r_lock = torch.where(r20 < 0, torch.atan2(ay[..., 0], ay[..., 1]), torch.atan2(-ay[..., 0], ay[..., 1]))
+    r = torch.where(lock, r_lock, torch.atan2(r21, r22))
+    y = torch.where(lock, torch.zeros_like(r00), torch.atan2(r10, r00))
     return torch.stack([r, p, y], -1)
 
 
@@ -207,6 +226,8 @@ class ScriptedExpert:
         """Grasps given up in this episode."""
         self.best_err = torch.full((num_envs,), float("inf"))
         self.no_progress = torch.zeros(num_envs, dtype=torch.long)
+        self.orn_stuck = torch.zeros(num_envs, dtype=torch.long)
+        """High-level steps in a row with the goal at the grasp's orientation and the EE still far from it."""
         self.given_up = torch.zeros(num_envs, dtype=torch.long)
         """Grasps given up in this episode, per world."""
 
@@ -227,15 +248,18 @@ class ScriptedExpert:
         self.banned = torch.where(mask[:, None], False, self.banned)
         self.best_err = torch.where(mask, float("inf"), self.best_err)
         self.no_progress = torch.where(mask, 0, self.no_progress)
+        self.orn_stuck = torch.where(mask, 0, self.orn_stuck)
         self.given_up = torch.where(mask, 0, self.given_up)
 
-    def _pick(self, grasps: torch.Tensor, ee_x: torch.Tensor, ee_z: torch.Tensor, banned=None) -> torch.Tensor:
+    def _pick(self, grasps: torch.Tensor, goal_rpy: torch.Tensor, banned=None) -> torch.Tensor:
         """Index of the best admissible grasp per world, -1 when none (``banned`` (N, K) bool: excluded).
 
         Admissible: valid, approaching from the robot's side or from above (not from below), with the wrist centre
         within the arm's reach of the shoulder and in front of the arm base. Best: the approach axis closest to the
-        direction from the shoulder to the grasp (the least wrist contortion), then the least turn of the EE (its
-        approach and closing axes; the bank holds both jaw assignments of each contact pair).
+        direction from the shoulder to the grasp (the least wrist contortion), less ``turn_cost`` per radian of the
+        largest roll, pitch or yaw step from the goal orientation ``goal_rpy`` (N, 3) to the grasp's (the task
+        clips each per step, so that is what the turn takes; the bank holds both jaw assignments of each contact
+        pair).
         """
         c = self.cfg
         p, ax, valid = grasps[..., 0:3], grasps[..., 3:6], grasps[..., 9] > 0.5
@@ -247,8 +271,9 @@ class ScriptedExpert:
             ok &= ~banned
         ok &= (r > c.wrist_reach[0]) & (r < c.wrist_reach[1]) & (wrist[..., 0] > 0.05)
         to_grasp = torch.nn.functional.normalize(p - shoulder, dim=-1)
-        az = grasps[..., 6:9]
-        key = (ax * to_grasp).sum(-1) + 0.5 * (ax * ee_x[:, None]).sum(-1) + 0.5 * (az * ee_z[:, None]).sum(-1)
+        ref = goal_rpy[:, None, :].expand(p.shape)
+        turn = _wrap(_nearest_rpy(_rpy_from_axes(ax, grasps[..., 6:9]), ref) - ref).abs().amax(-1)
+        key = (ax * to_grasp).sum(-1) - c.turn_cost * turn
         key = torch.where(ok, key, torch.full_like(key, -1e9))
         best = key.argmax(1)
         return torch.where(ok.any(1), best, torch.full_like(best, -1))
@@ -299,7 +324,7 @@ class ScriptedExpert:
         self.age = self.age + 1
         need = (self.choice < 0) & (dist < c.reach_start) & (self.age > c.settle_steps)
         if need.any():
-            self.choice = torch.where(need, self._pick(g, ee_x, ee_z, self.banned), self.choice)
+            self.choice = torch.where(need, self._pick(g, goal_r, self.banned), self.choice)
         has = self.choice >= 0
         self.phase = torch.where((self.phase == 0) & has, torch.ones_like(self.phase), self.phase)
         idx = self.choice.clamp(min=0)
@@ -331,13 +356,19 @@ class ScriptedExpert:
         better = err < self.best_err - c.progress_m
         self.best_err = torch.where(moving_in & ~advance, torch.where(better, err, self.best_err), float("inf"))
         self.no_progress = torch.where(moving_in & ~advance & ~better, self.no_progress + 1, 0)
-        give_up = self.no_progress >= c.give_up_steps
+        # the goal turned to the grasp's orientation but the arm stays far from it (the IK holds a joint at its
+        # limit; session 10, level 1: 1-2.7 rad off for 20-30 steps with the goal within 0.03 rad)
+        goal_turned = _wrap(rpy - goal_r).abs().amax(-1) < c.orn_tol
+        stuck = (ph == 1) & ~advance & goal_turned & (orn > 2.0 * c.orn_tol)
+        self.orn_stuck = torch.where(stuck, self.orn_stuck + 1, 0)
+        give_up = (self.no_progress >= c.give_up_steps) | (self.orn_stuck >= c.orn_give_up_steps)
         if give_up.any():
             rows = torch.nonzero(give_up).flatten()
             self.banned[rows, self.choice[rows]] = True
             self.choice = torch.where(give_up, -1, self.choice)
             ph = torch.where(give_up, 0, ph)
             self.no_progress = torch.where(give_up, 0, self.no_progress)
+            self.orn_stuck = torch.where(give_up, 0, self.orn_stuck)
             self.given_up += give_up.long()
         # retries: back to the pre-grasp when the EE turned away from the grasp on the way in (a jaw caught the
         # object), or when the jaws closed on nothing (the gripper joint at its closed limit after closing)
@@ -362,6 +393,14 @@ class ScriptedExpert:
         rise = torch.where((ph == 4) & (self.lift_z < c.lift_height), c.lift_rate, 0.0)
         self.lift_z = torch.where(ph == 4, self.lift_z + rise, torch.zeros_like(self.lift_z))
         want = torch.where((ph == 1)[:, None], pre_goal, target)
+        if c.descent_gate > 0:
+            # at the bank's grasp pose the fixed jaw's pad touches the object's near side, so at the target its
+            # gap is ``clear``. While the EE sits more than that (less a margin) toward the object along the
+            # closing axis, hold the EE's depth along the approach and correct sideways
+            rel = ee_p - target
+            along = (rel * ax).sum(-1)
+            blocked = (ph == 2) & ((rel * az).sum(-1) > (clear - c.descent_gate).clamp(min=c.descent_gate))
+            want = torch.where(blocked[:, None], target + along.clamp(max=0.0)[:, None] * ax, want)
         # closing keeps tracking the grasp point (the trunk sways); lifting raises the goal
         lift_goal = goal_p + torch.stack([torch.zeros(n), torch.zeros(n), rise], 1)
         want = torch.where((ph == 4)[:, None], lift_goal, want)
@@ -373,8 +412,10 @@ class ScriptedExpert:
         dr = torch.where((ph >= 1)[:, None], _wrap(rpy - goal_r), torch.zeros_like(goal_r))
         act[:, 3:6] = torch.where((ph >= 3)[:, None], torch.zeros_like(dr), dr)
         act[:, 6] = torch.where(ph >= 3, -1.0, 1.0)
-        # while holding, keep the base still relative to the object and stop turning
-        want_base = torch.where((ph >= 3)[:, None], act[:, 7:9] * 0.5, act[:, 7:9])
+        # lifting, half the base commands; descending and closing, none: the base turned at up to 0.8 rad/s there
+        # when the object crossed ``bearing_band`` and swung the jaws into it (session 10)
+        want_base = torch.where((ph == 4)[:, None], act[:, 7:9] * 0.5, act[:, 7:9])
+        want_base = torch.where(((ph == 2) | (ph == 3))[:, None], torch.zeros_like(want_base), want_base)
         step = torch.tensor([c.vx_step, c.yaw_step])
         self.base_cmd = self.base_cmd + torch.maximum(torch.minimum(want_base - self.base_cmd, step), -step)
         act[:, 7:9] = self.base_cmd

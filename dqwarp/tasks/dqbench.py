@@ -117,6 +117,7 @@ class BenchConfig:
             gripper_kd=2.5,
             contact_cone="elliptic",
             contact_impratio=50.0,
+            njmax=256,
         )
     )
     """Low-level task settings (worlds, seed, objects, commands and resets are set by this task). The LLP's own
@@ -187,9 +188,9 @@ class BenchTask:
         self.num_actions = kb.N_HL_ACTIONS
         self.max_episode_length = cfg.max_steps
         ckpt = cfg.llp_checkpoint or str(DEFAULT_LLP_CHECKPOINT)
-        # the leg policy's settings come from its training run; the arm IK, the gripper, the contact model and the
-        # objects' friction are not learned and stay this task's
-        own = ("ik_", "gripper_", "contact_", "object_friction")
+        # the leg policy's settings come from its training run; the arm IK, the gripper, the contact model, the
+        # objects' friction and the solver's row budget are not learned and stay this task's
+        own = ("ik_", "gripper_", "contact_", "object_friction", "njmax")
         trained = {k: v for k, v in trained_task_overrides(ckpt).items() if not k.startswith(own)}
         low_cfg = dataclasses.replace(cfg.low, **trained)
         low_cfg = dataclasses.replace(

@@ -218,6 +218,10 @@ class LocomotionConfig:
     ``contact_impratio``)."""
     platform_distance: float = 2.0
     """Distance [m] of the platform's start ahead of the robot's spawn when ``with_objects``."""
+    njmax: int = 128
+    """MuJoCo constraint rows per world (:attr:`dqwarp.world.WorldConfig.njmax`); rows beyond it are dropped. The
+    LLP's worlds use at most about 55; a grasp adds the object's contacts with the jaws and the platform (the
+    benchmark task sets 256: a cup of several convex parts closing in the jaws used 153, session 10)."""
     external_commands: bool = False
     """The owner writes the base commands (``commands_t``) and the world-frame EE goal (``set_ee_goal``) before each
     step; the task's own command sampling is off (the benchmark task, whose high level commands the LLP)."""
@@ -262,6 +266,7 @@ class LocomotionTask:
             contact_cone=cfg.contact_cone,
             contact_impratio=cfg.contact_impratio,
             platform_pos=(cfg.platform_distance, 0.0, 0.4),
+            njmax=cfg.njmax,
             base_height=cfg.base_height,
             leg_kp=cfg.leg_kp,
             leg_kd=cfg.leg_kd,
