@@ -353,7 +353,8 @@ def test_a_grasp_whose_orientation_the_arm_does_not_reach_is_given_up():
 
 def test_the_descent_holds_its_depth_while_the_fixed_jaw_is_off_toward_the_object():
     """Phase 2: with the EE more than the clearance (less the margin) toward the object along the closing axis the
-    goal moves sideways only; on the grasp's line it descends."""
+    goal moves sideways only, by the whole offset (only the descent is rate-limited); on the grasp's line, or off
+    it away from the object, it descends."""
     from dqwarp.policies.scripted import MAX_OPENING_M
 
     cfg = ExpertConfig(settle_steps=0, stall_steps=1000)
@@ -363,7 +364,7 @@ def test_the_descent_holds_its_depth_while_the_fixed_jaw_is_off_toward_the_objec
     down, y = torch.tensor(DOWN), torch.tensor(Y)
     pre = torch.tensor(p) + (cfg.grasp_depth - cfg.pre_grasp) * down - clear * y
     q = _ee_quat_for(DOWN, Y)
-    for offset, descends in ((0.0, True), (clear - cfg.descent_gate + 0.01, False), (-0.02, True)):
+    for offset, descends in ((0.0, True), (clear - cfg.descent_gate + 0.01, False), (0.04, False), (-0.02, True)):
         ex = ScriptedExpert(1, 1, cfg)
         ex(_obs(g, ee_p=tuple(pre.tolist()), ee_q=q))
         assert ex.phase.tolist() == [2]
@@ -372,8 +373,8 @@ def test_the_descent_holds_its_depth_while_the_fixed_jaw_is_off_toward_the_objec
         assert ex.phase.tolist() == [2]
         deeper = float(a[0, 0:3] @ down)
         assert (deeper > 0.01) if descends else abs(deeper) < 1e-6, offset
-        if not descends:
-            assert float(a[0, 0:3] @ y) < -0.005  # back toward the grasp's line
+        if not descends:  # back onto the grasp's line sideways in one step: only the descent is rate-limited
+            assert float(a[0, 0:3] @ y) == pytest.approx(-offset, abs=1e-5)
 
 
 def test_the_base_stands_while_descending_and_closing():

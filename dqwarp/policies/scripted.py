@@ -62,7 +62,8 @@ class ExpertConfig:
     pre_tol: float = 0.04
     grasp_tol: float = 0.02
     descent_step: float = 0.02
-    """Largest goal step [m] per high-level step from the pre-grasp onto the grasp."""
+    """Largest goal step [m] per high-level step along the approach from the pre-grasp onto the grasp (sideways
+    the goal follows the object at the task's ``pos_clip``)."""
     descent_gate: float = 0.005
     """Margin [m] of the descent's gate: while the EE sits more than ``jaw_clearance`` less this (at least this)
     off the grasp toward the object along the closing axis, the descent holds its depth and corrects sideways (the
@@ -331,7 +332,8 @@ class ScriptedExpert:
         sel = g[torch.arange(n), idx]
         ax, az = sel[:, 3:6], sel[:, 6:9]
         clear = (0.5 * (MAX_OPENING_M - sel[:, 10])).clamp(0.0, c.jaw_clearance)  # (N,) [m]
-        target = sel[:, 0:3] + self.plat_v * c.lead_s + c.grasp_depth * ax - clear[:, None] * az
+        lead = self.plat_v * c.lead_s
+        target = sel[:, 0:3] + lead + c.grasp_depth * ax - clear[:, None] * az
         pre = target - c.pre_grasp * ax
         rpy = _nearest_rpy(_rpy_from_axes(ax, az), goal_r)
         err_pre = (ee_p - pre).norm(dim=1)
@@ -397,17 +399,23 @@ class ScriptedExpert:
             # at the bank's grasp pose the fixed jaw's pad touches the object's near side, so at the target its
             # gap is ``clear``. While the EE sits more than that (less a margin) toward the object along the
             # closing axis, hold the EE's depth along the approach and correct sideways
+            # closing axis, hold the EE's depth along the approach and correct sideways. Measured from the grasp
+            # point now, not from the led target: the lead is where the object will be
             rel = ee_p - target
             along = (rel * ax).sum(-1)
-            blocked = (ph == 2) & ((rel * az).sum(-1) > (clear - c.descent_gate).clamp(min=c.descent_gate))
+            toward = ((rel + lead) * az).sum(-1)
+            blocked = (ph == 2) & (toward > (clear - c.descent_gate).clamp(min=c.descent_gate))
             want = torch.where(blocked[:, None], target + along.clamp(max=0.0)[:, None] * ax, want)
         # closing keeps tracking the grasp point (the trunk sways); lifting raises the goal
         lift_goal = goal_p + torch.stack([torch.zeros(n), torch.zeros(n), rise], 1)
         want = torch.where((ph == 4)[:, None], lift_goal, want)
         dp = torch.where((ph >= 1)[:, None], want - goal_p, torch.zeros_like(goal_p))
-        # the last centimetres onto the grasp slowly, so that the EE follows its goal closely
-        n_dp = dp.norm(dim=1, keepdim=True).clamp(min=1e-9)
-        dp = torch.where((ph == 2)[:, None], dp * (c.descent_step / n_dp).clamp(max=1.0), dp)
+        # the last centimetres onto the grasp slowly along the approach, so that the EE follows its goal closely;
+        # sideways the goal keeps up with the moving object (a step clipped as a whole went to following the
+        # platform, at 2 cm per step at level 1, and the descent stalled 8-10 cm short, session 10)
+        d_in = (dp * ax).sum(-1, keepdim=True)
+        d_in_clipped = d_in.clamp(-c.descent_step, c.descent_step)
+        dp = torch.where((ph == 2)[:, None], dp + (d_in_clipped - d_in) * ax, dp)
         act[:, 0:3] = dp
         dr = torch.where((ph >= 1)[:, None], _wrap(rpy - goal_r), torch.zeros_like(goal_r))
         act[:, 3:6] = torch.where((ph >= 3)[:, None], torch.zeros_like(dr), dr)
