@@ -393,3 +393,21 @@ def test_the_base_stands_while_descending_and_closing():
         assert ex.phase.tolist() == [2]
         yaw.append(float(a[0, 8]))
     assert yaw[-1] == 0.0 and all(b <= a for a, b in zip(yaw, yaw[1:], strict=False))
+
+
+def test_on_the_way_the_goal_turns_toward_the_grasp_it_will_pick():
+    """Phase 0, object 1.5 m ahead (out of reach): the rotation increments turn the goal toward the top-down
+    grasp's orientation, the position ones stay 0; with pre_turn off nothing turns."""
+    obj = (1.5, 0.0, -0.2)
+    g = [[_grasp(obj, DOWN, Y)]]
+    for pre_turn in (True, False):
+        ex = ScriptedExpert(1, 1, ExpertConfig(settle_steps=0, pre_turn=pre_turn))
+        o = _obs(g, obj_p=obj)
+        o["teacher"][:, 29:32] = torch.tensor([math.pi / 2, 0.0, 0.0])  # the task's initial goal orientation
+        a = ex(o)
+        assert ex.phase.tolist() == [0] and a[0, 0:3].abs().max() == 0
+        want = _nearest_rpy(_rpy_from_axes(torch.tensor([DOWN]), torch.tensor([Y])), o["teacher"][:, 29:32])
+        expect = (want - o["teacher"][:, 29:32])[0] if pre_turn else torch.zeros(3)
+        assert torch.allclose(a[0, 3:6], expect, atol=1e-5)
+        if pre_turn:
+            assert a[0, 3:6].abs().max() > 1.0

@@ -91,6 +91,8 @@ class ExpertConfig:
     """Distance [m] from the wrist joints to the EE point along the approach axis (link05 -> EE point)."""
     shoulder_z: float = 0.1035
     """Height [m] of the shoulder joint above the arm base (link00 -> link02)."""
+    pre_turn: bool = True
+    """Turn the goal orientation on the way to the platform (see :meth:`ScriptedExpert.__call__`)."""
     turn_cost: float = 0.5
     """Grasp choice: a radian of the largest rpy step from the goal orientation counts as much as this much less
     alignment of the approach with the shoulder-grasp direction (a cosine). The task turns the goal by at most
@@ -418,6 +420,25 @@ class ScriptedExpert:
         dp = torch.where((ph == 2)[:, None], dp + (d_in_clipped - d_in) * ax, dp)
         act[:, 0:3] = dp
         dr = torch.where((ph >= 1)[:, None], _wrap(rpy - goal_r), torch.zeros_like(goal_r))
+        if c.pre_turn:
+            # on the way (after the settling), turn the goal toward the orientation of the grasp the robot would
+            # pick standing ``stand_off`` in front of the object, facing it: the task turns the goal by at most
+            # ``rot_clip`` per step, and turning only once reaching took up to 4 s of the 15 (session 10)
+            way = (ph == 0) & (self.age > c.settle_steps)
+            if way.any():
+                cb, sb = torch.cos(-bearing)[:, None], torch.sin(-bearing)[:, None]
+
+                def rot(v):
+                    x, y = v[..., 0], v[..., 1]
+                    return torch.stack([cb * x - sb * y, sb * x + cb * y, v[..., 2]], -1)
+
+                ahead = torch.stack([torch.full_like(dist, c.stand_off), torch.zeros_like(dist), obj_p[:, 2]], -1)
+                pos = rot(g[..., 0:3] - obj_p[:, None]) + ahead[:, None]
+                gp = torch.cat([pos, rot(g[..., 3:6]), rot(g[..., 6:9]), g[..., 9:]], -1)
+                tent = self._pick(gp, goal_r, self.banned)
+                st = gp[torch.arange(n), tent.clamp(min=0)]
+                turn_to = _wrap(_nearest_rpy(_rpy_from_axes(st[:, 3:6], st[:, 6:9]), goal_r) - goal_r)
+                dr = torch.where((way & (tent >= 0))[:, None], turn_to, dr)
         act[:, 3:6] = torch.where((ph >= 3)[:, None], torch.zeros_like(dr), dr)
         act[:, 6] = torch.where(ph >= 3, -1.0, 1.0)
         # lifting, half the base commands; descending and closing, none: the base turned at up to 0.8 rad/s there
