@@ -124,14 +124,37 @@ def test_object_and_platform_keep_the_originals_friction(task):
 
 
 def test_the_solver_keeps_the_benchmarks_row_budget(task):
-    """The benchmark's worlds get its own constraint-row budget (a grasp needs more rows than walking), not the
-    LLP checkpoint's: rows beyond it are dropped."""
+    """The benchmark's worlds get its own constraint-row budget (a grasp needs more rows than walking; rows beyond
+    it are dropped), and the solver has it."""
     from dqwarp.tasks.dqbench import BenchConfig
     from dqwarp.tasks.locomotion import LocomotionConfig
 
     assert BenchConfig().low.njmax > LocomotionConfig().njmax
     assert task.low.cfg.njmax == BenchConfig().low.njmax
     assert task.world.solver.mjw_data.njmax == BenchConfig().low.njmax
+
+
+def test_the_benchmark_takes_the_llps_leg_settings_but_keeps_its_own(tmp_path):
+    """From the LLP checkpoint's config.json: leg fields yes; IK, gripper, contact model, object friction, row
+    budget and the evaluation's own fields (worlds, seed) no."""
+    import json
+
+    from dqwarp.tasks.dqbench import llp_task_fields
+
+    task_cfg = {
+        "leg_kp": 123.0,
+        "action_scale": [0.1, 0.2, 0.3],
+        "njmax": 64,
+        "ik_damping": 0.9,
+        "gripper_kp": 99.0,
+        "contact_cone": "pyramidal",
+        "object_friction": 0.1,
+        "num_envs": 7,
+        "seed": 5,
+    }
+    (tmp_path / "config.json").write_text(json.dumps({"task": task_cfg}))
+    got = llp_task_fields(tmp_path / "model_1.pt")
+    assert got == {"leg_kp": 123.0, "action_scale": (0.1, 0.2, 0.3)}
 
 
 def test_the_llp_sees_one_history_frame_per_control_step(task):

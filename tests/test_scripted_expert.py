@@ -351,6 +351,23 @@ def test_a_grasp_whose_orientation_the_arm_does_not_reach_is_given_up():
         assert bool(ex.banned[0, 0]) == turned
 
 
+def test_an_arm_still_turning_toward_the_grasp_is_not_given_up():
+    """Goal at the grasp's orientation, EE 1.4 rad off but turning 0.1 rad closer every step: kept."""
+    cfg = ExpertConfig(settle_steps=0, jaw_clearance=0.0, give_up_steps=1000)
+    p = (0.45, 0.0, -0.2)
+    g = [[_grasp(p, DOWN, FWD)]]
+    pre = (p[0], p[1], p[2] + cfg.pre_grasp - cfg.grasp_depth)
+    ex = ScriptedExpert(1, 1, cfg)
+    for k in range(2 * cfg.orn_give_up_steps):
+        phi = 0.15 + 0.1 * k  # EE pitched down by phi: both axes pi/2 - phi from the grasp's
+        q = _ee_quat_for((math.cos(phi), 0.0, -math.sin(phi)), (math.sin(phi), 0.0, math.cos(phi)))
+        o = _obs(g, ee_p=pre, ee_q=q)
+        o["teacher"][:, 29:32] = _rpy_from_axes(torch.tensor([DOWN]), torch.tensor([FWD]))
+        ex(o)
+        if math.pi / 2 - phi > 2 * cfg.orn_tol:
+            assert ex.choice.tolist() == [0] and ex.phase.tolist() == [1], k
+
+
 def test_the_descent_holds_its_depth_while_the_fixed_jaw_is_off_toward_the_object():
     """Phase 2: with the EE more than the clearance (less the margin) toward the object along the closing axis the
     goal moves sideways only, by the whole offset (only the descent is rate-limited); on the grasp's line, or off
@@ -364,7 +381,9 @@ def test_the_descent_holds_its_depth_while_the_fixed_jaw_is_off_toward_the_objec
     down, y = torch.tensor(DOWN), torch.tensor(Y)
     pre = torch.tensor(p) + (cfg.grasp_depth - cfg.pre_grasp) * down - clear * y
     q = _ee_quat_for(DOWN, Y)
-    for offset, descends in ((0.0, True), (clear - cfg.descent_gate + 0.01, False), (0.04, False), (-0.02, True)):
+    edge = clear - cfg.descent_gate  # the gate's threshold here (above its floor, descent_gate)
+    cases = ((0.0, True), (edge - 0.001, True), (edge + 0.001, False), (0.04, False), (-0.02, True))
+    for offset, descends in cases:
         ex = ScriptedExpert(1, 1, cfg)
         ex(_obs(g, ee_p=tuple(pre.tolist()), ee_q=q))
         assert ex.phase.tolist() == [2]
@@ -377,8 +396,9 @@ def test_the_descent_holds_its_depth_while_the_fixed_jaw_is_off_toward_the_objec
             assert float(a[0, 0:3] @ y) == pytest.approx(-offset, abs=1e-5)
 
 
-def test_the_base_stands_while_descending_and_closing():
-    """An object beyond the bearing band turns the base while pre-grasping; descending, the turn winds down to 0."""
+def test_the_base_does_not_turn_while_descending_and_closing():
+    """An object beyond the bearing band turns the base while pre-grasping; descending the turn winds down to 0,
+    and closing it stays 0."""
     cfg = ExpertConfig(settle_steps=0, stall_steps=1000, jaw_clearance=0.0)
     p = (0.3, 0.28, -0.2)
     g = [[_grasp(p, DOWN, Y)]]
@@ -393,6 +413,9 @@ def test_the_base_stands_while_descending_and_closing():
         assert ex.phase.tolist() == [2]
         yaw.append(float(a[0, 8]))
     assert yaw[-1] == 0.0 and all(b <= a for a, b in zip(yaw, yaw[1:], strict=False))
+    target = (p[0], p[1], p[2] - cfg.grasp_depth)
+    a = ex(_obs(g, obj_p=p, ee_p=target, ee_q=q))
+    assert ex.phase.tolist() == [3] and float(a[0, 8]) == 0.0
 
 
 def test_on_the_way_the_goal_turns_toward_the_grasp_it_will_pick():
@@ -411,3 +434,20 @@ def test_on_the_way_the_goal_turns_toward_the_grasp_it_will_pick():
         assert torch.allclose(a[0, 3:6], expect, atol=1e-5)
         if pre_turn:
             assert a[0, 3:6].abs().max() > 1.0
+
+
+def test_the_turn_on_the_way_is_toward_the_grasp_as_seen_once_facing_the_object():
+    """Object 1.5 m away at a bearing of 0.64 rad: the grasp's closing axis is taken in the frame the robot will
+    have once it faces the object (rotated by -bearing), not in today's."""
+    obj = (1.2, 0.9, -0.2)
+    b = math.atan2(obj[1], obj[0])
+    ex = ScriptedExpert(1, 1, ExpertConfig(settle_steps=0))
+    o = _obs([[_grasp(obj, DOWN, Y)]], obj_p=obj)
+    ref = torch.tensor([[math.pi / 2, 0.0, 0.0]])
+    o["teacher"][:, 29:32] = ref
+    a = ex(o)
+    az = torch.tensor([[math.sin(b), math.cos(b), 0.0]])  # Rz(-b) y
+    want = _nearest_rpy(_rpy_from_axes(torch.tensor([DOWN]), az), ref)
+    assert torch.allclose(a[0, 3:6], (want - ref)[0], atol=1e-5)
+    unrotated = _nearest_rpy(_rpy_from_axes(torch.tensor([DOWN]), torch.tensor([Y])), ref)
+    assert not torch.allclose(a[0, 3:6], (unrotated - ref)[0], atol=1e-2)

@@ -65,9 +65,10 @@ class ExpertConfig:
     """Largest goal step [m] per high-level step along the approach from the pre-grasp onto the grasp (sideways
     the goal follows the object at the task's ``pos_clip``)."""
     descent_gate: float = 0.005
-    """Margin [m] of the descent's gate: while the EE sits more than ``jaw_clearance`` less this (at least this)
-    off the grasp toward the object along the closing axis, the descent holds its depth and corrects sideways (the
-    fixed jaw landed on the object's top and pushed it off, session 10); 0 turns the gate off."""
+    """Margin [m] of the descent's gate: while the EE sits more than the clearance less this (at least this) off
+    its aim point (``clear`` from the grasp point, without the lead) toward the object along the closing axis, so
+    that the fixed jaw's gap to the object is below the margin, the descent holds its depth and corrects sideways
+    (the fixed jaw landed on the object's top and pushed it off, session 10); 0 turns the gate off."""
     close_steps: int = 3
     """Close for at least this many steps, then until the jaw has settled (``grip_settle``)."""
     close_max_steps: int = 20
@@ -92,7 +93,8 @@ class ExpertConfig:
     shoulder_z: float = 0.1035
     """Height [m] of the shoulder joint above the arm base (link00 -> link02)."""
     pre_turn: bool = True
-    """Turn the goal orientation on the way to the platform (see :meth:`ScriptedExpert.__call__`)."""
+    """On the way to the platform (phase 0, after ``settle_steps``) turn the goal orientation toward the grasp the
+    robot would pick standing ``stand_off`` in front of the object, facing it; the arm stays tucked."""
     turn_cost: float = 0.5
     """Grasp choice: a radian of the largest rpy step from the goal orientation counts as much as this much less
     alignment of the approach with the shoulder-grasp direction (a cosine). The task turns the goal by at most
@@ -113,7 +115,8 @@ class ExpertConfig:
     robot past it: the LLP turns less while walking, session 8)."""
     reach_band: float = 0.2
     bearing_band: float = 0.6
-    """While reaching (phases 1-4) the base corrects its distance only beyond ``reach_band`` [m] from
+    """While reaching (phases 1 and 4; in 2 and 3 it does not turn) the base corrects its distance only beyond
+    ``reach_band`` [m] from
     ``stand_off`` and its heading only beyond ``bearing_band`` [rad]: base commands near the object make the LLP
     step, and the trunk's sway knocked the objects off the platform (level 0, close start: 2.3 cm median
     platform motion in the robot frame per step and 8 of 10 episodes off the platform, 0.8 cm and 10 of 28 with
@@ -141,7 +144,9 @@ class ExpertConfig:
     progress_m: float = 0.01
     orn_give_up_steps: int = 6
     """Give a grasp up after this many high-level steps of the pre-grasp phase in which the goal had turned to
-    the grasp's orientation (within ``orn_tol``) but the EE stayed more than twice ``orn_tol`` from it."""
+    the grasp's orientation (within ``orn_tol``) but the EE stayed more than twice ``orn_tol`` from it without
+    turning ``orn_progress`` [rad] closer than its best."""
+    orn_progress: float = 0.05
     stall_steps: int = 8
     """Go on to the next phase after this many steps within twice its tolerance (the IK's residual error)."""
 
@@ -149,9 +154,9 @@ class ExpertConfig:
 def _rpy_from_axes(ax: torch.Tensor, az: torch.Tensor) -> torch.Tensor:
     """(r, p, y) with R = Rz(y) Ry(p) Rx(r) of the frame whose x axis is ``ax`` and z axis ``az`` (..., 3).
 
-    At pitch +-pi/2 (``ax`` straight down or up: exactly top-down grasps) only ``r - y`` (up) or ``r + y`` (down) is
-    defined: it goes to the roll, with yaw 0 (the atan2 of the general case read 0 / 0 there and lost the
-    rotation about the approach axis).
+    At pitch +-pi/2 (``ax`` straight down or up: exactly top-down grasps) only ``r - y`` (pitch +pi/2, ``ax``
+    down) or ``r + y`` (pitch -pi/2, ``ax`` up) is defined: it goes to the roll, with yaw 0 (the atan2 of the
+    general case read 0 / 0 there and lost the rotation about the approach axis).
     """
     ay = torch.cross(az, ax, dim=-1)
     r20, r21, r22, r10, r00 = ax[..., 2], ay[..., 2], az[..., 2], ax[..., 1], ax[..., 0]
@@ -230,7 +235,8 @@ class ScriptedExpert:
         self.best_err = torch.full((num_envs,), float("inf"))
         self.no_progress = torch.zeros(num_envs, dtype=torch.long)
         self.orn_stuck = torch.zeros(num_envs, dtype=torch.long)
-        """High-level steps in a row with the goal at the grasp's orientation and the EE still far from it."""
+        """Pre-grasp steps with the goal at the grasp's orientation, the EE still far from it and not turning closer."""
+        self.best_orn = torch.full((num_envs,), float("inf"))
         self.given_up = torch.zeros(num_envs, dtype=torch.long)
         """Grasps given up in this episode, per world."""
 
@@ -252,6 +258,7 @@ class ScriptedExpert:
         self.best_err = torch.where(mask, float("inf"), self.best_err)
         self.no_progress = torch.where(mask, 0, self.no_progress)
         self.orn_stuck = torch.where(mask, 0, self.orn_stuck)
+        self.best_orn = torch.where(mask, float("inf"), self.best_orn)
         self.given_up = torch.where(mask, 0, self.given_up)
 
     def _pick(self, grasps: torch.Tensor, goal_rpy: torch.Tensor, banned=None) -> torch.Tensor:
@@ -361,10 +368,13 @@ class ScriptedExpert:
         self.best_err = torch.where(moving_in & ~advance, torch.where(better, err, self.best_err), float("inf"))
         self.no_progress = torch.where(moving_in & ~advance & ~better, self.no_progress + 1, 0)
         # the goal turned to the grasp's orientation but the arm stays far from it (the IK holds a joint at its
-        # limit; session 10, level 1: 1-2.7 rad off for 20-30 steps with the goal within 0.03 rad)
+        # limit; session 10, level 1: 1-2.7 rad off for 20-30 steps with the goal within 0.03 rad); a step in
+        # which the EE turned closer by ``orn_progress`` does not count
         goal_turned = _wrap(rpy - goal_r).abs().amax(-1) < c.orn_tol
         stuck = (ph == 1) & ~advance & goal_turned & (orn > 2.0 * c.orn_tol)
-        self.orn_stuck = torch.where(stuck, self.orn_stuck + 1, 0)
+        turning = torch.isfinite(self.best_orn) & (orn < self.best_orn - c.orn_progress)
+        self.best_orn = torch.where(stuck, torch.minimum(self.best_orn, orn), float("inf"))
+        self.orn_stuck = torch.where(stuck & ~turning, self.orn_stuck + 1, torch.where(stuck, self.orn_stuck, 0))
         give_up = (self.no_progress >= c.give_up_steps) | (self.orn_stuck >= c.orn_give_up_steps)
         if give_up.any():
             rows = torch.nonzero(give_up).flatten()
@@ -373,6 +383,7 @@ class ScriptedExpert:
             ph = torch.where(give_up, 0, ph)
             self.no_progress = torch.where(give_up, 0, self.no_progress)
             self.orn_stuck = torch.where(give_up, 0, self.orn_stuck)
+            self.best_orn = torch.where(give_up, float("inf"), self.best_orn)
             self.given_up += give_up.long()
         # retries: back to the pre-grasp when the EE turned away from the grasp on the way in (a jaw caught the
         # object), or when the jaws closed on nothing (the gripper joint at its closed limit after closing)
@@ -398,11 +409,10 @@ class ScriptedExpert:
         self.lift_z = torch.where(ph == 4, self.lift_z + rise, torch.zeros_like(self.lift_z))
         want = torch.where((ph == 1)[:, None], pre_goal, target)
         if c.descent_gate > 0:
-            # at the bank's grasp pose the fixed jaw's pad touches the object's near side, so at the target its
-            # gap is ``clear``. While the EE sits more than that (less a margin) toward the object along the
-            # closing axis, hold the EE's depth along the approach and correct sideways
-            # closing axis, hold the EE's depth along the approach and correct sideways. Measured from the grasp
-            # point now, not from the led target: the lead is where the object will be
+            # at the bank's grasp pose the fixed jaw's pad touches the object's near side, so at the aim point
+            # (the target without the lead) its gap is ``clear``. While the EE sits more than that (less a margin)
+            # off the aim point toward the object along the closing axis, hold the EE's depth along the approach
+            # and correct sideways. From the aim point, not the led target: where the object is now
             rel = ee_p - target
             along = (rel * ax).sum(-1)
             toward = ((rel + lead) * az).sum(-1)
@@ -441,10 +451,12 @@ class ScriptedExpert:
                 dr = torch.where((way & (tent >= 0))[:, None], turn_to, dr)
         act[:, 3:6] = torch.where((ph >= 3)[:, None], torch.zeros_like(dr), dr)
         act[:, 6] = torch.where(ph >= 3, -1.0, 1.0)
-        # lifting, half the base commands; descending and closing, none: the base turned at up to 0.8 rad/s there
-        # when the object crossed ``bearing_band`` and swung the jaws into it (session 10)
-        want_base = torch.where((ph == 4)[:, None], act[:, 7:9] * 0.5, act[:, 7:9])
-        want_base = torch.where(((ph == 2) | (ph == 3))[:, None], torch.zeros_like(want_base), want_base)
+        # closing and lifting, half the base commands; descending and closing, no turn: the base turned at up to
+        # 0.8 rad/s there when the object crossed ``bearing_band`` and swung the jaws into it (session 10). The
+        # forward command (the platform's speed beyond ``follow_band``, the distance beyond ``reach_band``) stays
+        want_base = torch.where((ph >= 3)[:, None], act[:, 7:9] * 0.5, act[:, 7:9])
+        still = (ph == 2) | (ph == 3)
+        want_base = torch.stack([want_base[:, 0], torch.where(still, 0.0, want_base[:, 1])], 1)
         step = torch.tensor([c.vx_step, c.yaw_step])
         self.base_cmd = self.base_cmd + torch.maximum(torch.minimum(want_base - self.base_cmd, step), -step)
         act[:, 7:9] = self.base_cmd

@@ -32,7 +32,7 @@ from dqwarp.kernels import world as kw
 from dqwarp.tasks.locomotion import LocomotionConfig, LocomotionTask, make_locomotion_cfg
 from dqwarp.tasks.obs_buffers import ObsSnapshots
 
-__all__ = ["BenchConfig", "BenchTask", "EPISODE_FIELDS", "make_bench_cfg"]
+__all__ = ["BENCH_OWN_FIELDS", "BenchConfig", "BenchTask", "EPISODE_FIELDS", "llp_task_fields", "make_bench_cfg"]
 
 EPISODE_FIELDS = (
     "success",
@@ -172,6 +172,20 @@ def gripper_range() -> tuple[float, float]:
     return float(gj["lower_rad"]), float(gj["upper_rad"])
 
 
+BENCH_OWN_FIELDS = ("ik_", "gripper_", "contact_", "object_friction", "njmax")
+"""Prefixes of the low-level task fields that stay the benchmark's (:attr:`BenchConfig.low`) whatever the LLP
+checkpoint was trained with: the arm IK, the gripper, the contact model, the objects' friction and the solver's
+constraint-row budget are not learned."""
+
+
+def llp_task_fields(checkpoint) -> dict:
+    """The fields of an LLP checkpoint's training config (its ``config.json``) that the benchmark's low-level task
+    takes: all but the evaluation's own (:func:`dqwarp.eval.trained_task_overrides`) and :data:`BENCH_OWN_FIELDS`."""
+    from dqwarp.eval import trained_task_overrides
+
+    return {k: v for k, v in trained_task_overrides(checkpoint).items() if not k.startswith(BENCH_OWN_FIELDS)}
+
+
 class BenchTask:
     """The DQ-Bench high-level task; see the module docstring."""
 
@@ -179,7 +193,7 @@ class BenchTask:
         import torch
         from tensordict import TensorDict
 
-        from dqwarp.eval import DEFAULT_LLP_CHECKPOINT, load_llp_policy, trained_task_overrides
+        from dqwarp.eval import DEFAULT_LLP_CHECKPOINT, load_llp_policy
         from dqwarp.grasps import stack_grasp_banks
         from dqwarp.platform import PlatformTrajectory, make_platform_cfg
 
@@ -188,11 +202,7 @@ class BenchTask:
         self.num_actions = kb.N_HL_ACTIONS
         self.max_episode_length = cfg.max_steps
         ckpt = cfg.llp_checkpoint or str(DEFAULT_LLP_CHECKPOINT)
-        # the leg policy's settings come from its training run; the arm IK, the gripper, the contact model, the
-        # objects' friction and the solver's row budget are not learned and stay this task's
-        own = ("ik_", "gripper_", "contact_", "object_friction", "njmax")
-        trained = {k: v for k, v in trained_task_overrides(ckpt).items() if not k.startswith(own)}
-        low_cfg = dataclasses.replace(cfg.low, **trained)
+        low_cfg = dataclasses.replace(cfg.low, **llp_task_fields(ckpt))
         low_cfg = dataclasses.replace(
             low_cfg,
             num_envs=n,
