@@ -115,7 +115,7 @@ class ExpertConfig:
     robot past it: the LLP turns less while walking, session 8)."""
     reach_band: float = 0.2
     bearing_band: float = 0.6
-    """While reaching (phases 1 and 4; in 2 and 3 it does not turn) the base corrects its distance only beyond
+    """While reaching (phases 1 and 4; in 2 and 3 it stands) the base corrects its distance only beyond
     ``reach_band`` [m] from
     ``stand_off`` and its heading only beyond ``bearing_band`` [rad]: base commands near the object make the LLP
     step, and the trunk's sway knocked the objects off the platform (level 0, close start: 2.3 cm median
@@ -451,12 +451,12 @@ class ScriptedExpert:
                 dr = torch.where((way & (tent >= 0))[:, None], turn_to, dr)
         act[:, 3:6] = torch.where((ph >= 3)[:, None], torch.zeros_like(dr), dr)
         act[:, 6] = torch.where(ph >= 3, -1.0, 1.0)
-        # closing and lifting, half the base commands; descending and closing, no turn: the base turned at up to
-        # 0.8 rad/s there when the object crossed ``bearing_band`` and swung the jaws into it (session 10). The
-        # forward command (the platform's speed beyond ``follow_band``, the distance beyond ``reach_band``) stays
-        want_base = torch.where((ph >= 3)[:, None], act[:, 7:9] * 0.5, act[:, 7:9])
-        still = (ph == 2) | (ph == 3)
-        want_base = torch.stack([want_base[:, 0], torch.where(still, 0.0, want_base[:, 1])], 1)
+        # lifting, half the base commands; descending and closing, none: the base turned at up to 0.8 rad/s there
+        # when the object crossed ``bearing_band`` and swung the jaws into it, and keeping the forward command
+        # there (the distance beyond ``reach_band``, the platform's speed beyond ``follow_band``) pushed more
+        # objects off (level 1, 64 episodes: 30 % off the platform and 24 successes against 19 % and 29, session 10)
+        want_base = torch.where((ph == 4)[:, None], act[:, 7:9] * 0.5, act[:, 7:9])
+        want_base = torch.where(((ph == 2) | (ph == 3))[:, None], torch.zeros_like(want_base), want_base)
         step = torch.tensor([c.vx_step, c.yaw_step])
         self.base_cmd = self.base_cmd + torch.maximum(torch.minimum(want_base - self.base_cmd, step), -step)
         act[:, 7:9] = self.base_cmd
