@@ -193,6 +193,13 @@ def _nearest_rpy(rpy: torch.Tensor, ref: torch.Tensor, gimbal_tol: float = 0.02)
     return _wrap(out)
 
 
+def _turn(ax: torch.Tensor, az: torch.Tensor, ref: torch.Tensor) -> torch.Tensor:
+    """The rpy step (..., 3) [rad], wrapped, from the goal orientation ``ref`` (..., 3) to the frame with x axis
+    ``ax`` and z axis ``az``, by the representation of that frame nearest to ``ref`` (:func:`_nearest_rpy`): what
+    the task's per-component clip turns the goal by."""
+    return _wrap(_nearest_rpy(_rpy_from_axes(ax, az), ref) - ref)
+
+
 def _quat_axes(q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """x and z axes (..., 3) of the rotation of quaternions ``q`` (..., 4: x, y, z, w)."""
     x, y, z, w = q.unbind(-1)
@@ -282,7 +289,7 @@ class ScriptedExpert:
         ok &= (r > c.wrist_reach[0]) & (r < c.wrist_reach[1]) & (wrist[..., 0] > 0.05)
         to_grasp = torch.nn.functional.normalize(p - shoulder, dim=-1)
         ref = goal_rpy[:, None, :].expand(p.shape)
-        turn = _wrap(_nearest_rpy(_rpy_from_axes(ax, grasps[..., 6:9]), ref) - ref).abs().amax(-1)
+        turn = _turn(ax, grasps[..., 6:9], ref).abs().amax(-1)
         key = (ax * to_grasp).sum(-1) - c.turn_cost * turn
         key = torch.where(ok, key, torch.full_like(key, -1e9))
         best = key.argmax(1)
@@ -344,7 +351,7 @@ class ScriptedExpert:
         lead = self.plat_v * c.lead_s
         target = sel[:, 0:3] + lead + c.grasp_depth * ax - clear[:, None] * az
         pre = target - c.pre_grasp * ax
-        rpy = _nearest_rpy(_rpy_from_axes(ax, az), goal_r)
+        turn = _turn(ax, az, goal_r)  # (N, 3) [rad] the goal's way to the grasp orientation
         err_pre = (ee_p - pre).norm(dim=1)
         err_t = (ee_p - target).norm(dim=1)
         # orientation error [rad]: the larger of the approach and closing axes' misalignments
@@ -370,7 +377,7 @@ class ScriptedExpert:
         # the goal turned to the grasp's orientation but the arm stays far from it (the IK holds a joint at its
         # limit; session 10, level 1: 1-2.7 rad off for 20-30 steps with the goal within 0.03 rad); a step in
         # which the EE turned closer by ``orn_progress`` does not count
-        goal_turned = _wrap(rpy - goal_r).abs().amax(-1) < c.orn_tol
+        goal_turned = turn.abs().amax(-1) < c.orn_tol
         stuck = (ph == 1) & ~advance & goal_turned & (orn > 2.0 * c.orn_tol)
         turning = torch.isfinite(self.best_orn) & (orn < self.best_orn - c.orn_progress)
         self.best_orn = torch.where(stuck, torch.minimum(self.best_orn, orn), float("inf"))
@@ -429,7 +436,7 @@ class ScriptedExpert:
         d_in_clipped = d_in.clamp(-c.descent_step, c.descent_step)
         dp = torch.where((ph == 2)[:, None], dp + (d_in_clipped - d_in) * ax, dp)
         act[:, 0:3] = dp
-        dr = torch.where((ph >= 1)[:, None], _wrap(rpy - goal_r), torch.zeros_like(goal_r))
+        dr = torch.where((ph >= 1)[:, None], turn, torch.zeros_like(goal_r))
         if c.pre_turn:
             # on the way (after the settling), turn the goal toward the orientation of the grasp the robot would
             # pick standing ``stand_off`` in front of the object, facing it: the task turns the goal by at most
@@ -447,16 +454,15 @@ class ScriptedExpert:
                 gp = torch.cat([pos, rot(g[..., 3:6]), rot(g[..., 6:9]), g[..., 9:]], -1)
                 tent = self._pick(gp, goal_r, self.banned)
                 st = gp[torch.arange(n), tent.clamp(min=0)]
-                turn_to = _wrap(_nearest_rpy(_rpy_from_axes(st[:, 3:6], st[:, 6:9]), goal_r) - goal_r)
-                dr = torch.where((way & (tent >= 0))[:, None], turn_to, dr)
+                dr = torch.where((way & (tent >= 0))[:, None], _turn(st[:, 3:6], st[:, 6:9], goal_r), dr)
         act[:, 3:6] = torch.where((ph >= 3)[:, None], torch.zeros_like(dr), dr)
         act[:, 6] = torch.where(ph >= 3, -1.0, 1.0)
         # lifting, half the base commands; descending and closing, none: the base turned at up to 0.8 rad/s there
         # when the object crossed ``bearing_band`` and swung the jaws into it, and keeping the forward command
         # there (the distance beyond ``reach_band``, the platform's speed beyond ``follow_band``) pushed more
-        # objects off (level 1, 64 episodes: 30 % off the platform and 24 successes against 19 % and 29, session 10)
-        want_base = torch.where((ph == 4)[:, None], act[:, 7:9] * 0.5, act[:, 7:9])
-        want_base = torch.where(((ph == 2) | (ph == 3))[:, None], torch.zeros_like(want_base), want_base)
+        # objects off (level 1, 64 episodes, LLP iteration 6925: 24 successes and 22 % off the platform against 25 and
+        # 16 % standing, session 10)
+        want_base = act[:, 7:9] * torch.tensor([1.0, 1.0, 0.0, 0.0, 0.5])[ph][:, None]  # per phase 0-4
         step = torch.tensor([c.vx_step, c.yaw_step])
         self.base_cmd = self.base_cmd + torch.maximum(torch.minimum(want_base - self.base_cmd, step), -step)
         act[:, 7:9] = self.base_cmd
