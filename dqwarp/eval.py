@@ -14,6 +14,10 @@ Metrics (all over control steps before each world's first termination in an epis
 * ``vx_rms_error_settled``, ``yaw_rate_rms_error_settled``: the same over the steps at least ``SETTLE_S`` after the
   world's last command change (the commands jump at once, by up to 1.6 m/s and 2 rad/s: the transients after a
   jump weigh heavily in the RMS; these are the steady-state errors).
+* ``vx_rms_error_by_time``: the forward-speed error's step response, a list of ``{"from_s", "to_s", "rms",
+  "steps"}``: the RMS [m/s] of ``c_vx - v_x`` over the walking steps ``from_s`` to ``to_s`` [s] after the world's
+  last command change (0.1 s bins up to ``SETTLE_S``, then one bin to the episode's end, ``to_s`` ``null``), and the
+  number of steps in each: where ``vx_rms_error`` comes from.
 * ``yaw_rate_rms_error`` [rad/s]: RMS of ``c_yaw - w_z``, over steps with a walking command;
   ``yaw_rate_mean_error`` its mean (a turning bias shows there, e.g. a drift to one side).
 * ``vy_rms`` [m/s]: RMS of the lateral velocity ``v_y`` (base frame) over steps with a walking command (the
@@ -144,7 +148,7 @@ def evaluate_llp(
     rounds = -(-episodes // num_envs)
     T = task.max_episode_length
     vx_err, yaw_err, ee_stand, ee_walk, ee_all, orn = [], [], [], [], [], []
-    vx_err_fwd, vx_err_bwd, vy, vx_settled, yaw_settled = [], [], [], [], []
+    vx_err_fwd, vx_err_bwd, vy, vx_settled, yaw_settled, vx_since = [], [], [], [], [], []
     settle_steps = round(SETTLE_S / task.control_dt)
     reach_n = reach_ok = 0
     shoulder = task.world.body_index["link02"]
@@ -182,6 +186,7 @@ def evaluate_llp(
             w = _rotate_inv(q, task.world.root_vel[:, 3:6])
             sel = m & walking
             vx_err.append((cmd[sel, 0] - v[sel, 0]).numpy())
+            vx_since.append(since[sel].numpy())
             fwd, bwd = sel & (cmd[:, 0] > 0.2), sel & (cmd[:, 0] < -0.2)
             vx_err_fwd.append((cmd[fwd, 0] - v[fwd, 0]).numpy())
             vx_err_bwd.append((cmd[bwd, 0] - v[bwd, 0]).numpy())
@@ -213,12 +218,20 @@ def evaluate_llp(
     cat = lambda xs: np.concatenate(xs) if xs else np.zeros(0)  # noqa: E731
     rms = lambda x: float(np.sqrt(np.mean(np.square(x)))) if x.size else float("nan")  # noqa: E731
     yaw_all = cat(yaw_err)
+    since_s, vx_all = cat(vx_since) * task.control_dt, cat(vx_err)
+    edges = [round(0.1 * k, 1) for k in range(round(SETTLE_S / 0.1) + 1)] + [None]
+    by_time = []
+    for lo, hi in zip(edges[:-1], edges[1:], strict=True):
+        # half a step's margin: ``since * dt`` is a float
+        m = (since_s >= lo - 1e-6) & ((since_s < hi - 1e-6) if hi is not None else True)
+        by_time.append({"from_s": lo, "to_s": hi, "rms": rms(vx_all[m]), "steps": int(m.sum())})
     med = lambda x: float(np.median(x)) if x.size else float("nan")  # noqa: E731
     return {
         "vx_rms_error": rms(cat(vx_err)),
         "vx_rms_error_forward": rms(cat(vx_err_fwd)),
         "vx_rms_error_backward": rms(cat(vx_err_bwd)),
         "vx_rms_error_settled": rms(cat(vx_settled)),
+        "vx_rms_error_by_time": by_time,
         "yaw_rate_rms_error": rms(yaw_all),
         "yaw_rate_rms_error_settled": rms(cat(yaw_settled)),
         "yaw_rate_mean_error": float(np.mean(yaw_all)) if yaw_all.size else float("nan"),

@@ -126,13 +126,21 @@ def test_profile_steps_json(tmp_path):
 
 def test_probe_expert_smoke(tmp_path):
     out = tmp_path / "probe.json"
-    _run("probe_expert.py", "--worlds", "2", "--steps", "3", "--hold-base", "--contacts", "--json", str(out))
+    _run("probe_expert.py", "--worlds", "2", "--steps", "3", "--hold-base", "--contacts", "--trace", "--json", str(out))
     rep = json.loads(out.read_text())
     s = rep["summary"]
     assert set(s["outcomes"]) == {"success", "dropped", "fell_off", "robot_fell", "time_out"}
     assert sum(s["max_phase_histogram"].values()) == s["finished_episodes"] == len(rep["episodes"])
     assert math.isfinite(s["sway_median_m"]) and 0.0 <= s["sway_median_m"] <= s["sway_p90_m"]
     assert rep["config"]["hold_base"] is True and rep["llp_checkpoint"]
+    strips = rep["phase_strips"]  # one character per world and step (no episode ends in 3 steps)
+    assert len(strips) == 2 and all(len(x.replace("|", "")) == 3 for x in strips)
+    assert all(set(x) <= set("01234abcdeABCDE|") for x in strips)
+    for e in rep["episodes"]:
+        assert sum(e["phase_steps"]) == e["steps"]
+    trace = rep["trace"]  # per step: per-world lists
+    assert [r["step"] for r in trace] == [0, 1, 2]
+    assert all(len(r[k]) == 2 for r in trace for k in ("phase", "ee_m", "short_m", "gate_blocked", "touching"))
 
 
 def test_object_contacts_name_the_robot_shape_that_touches_the_object():

@@ -12,6 +12,7 @@ from dqwarp.eval import DEFAULT_LLP_CHECKPOINT
 KEYS = (
     "vx_rms_error",
     "vx_rms_error_settled",
+    "vx_rms_error_by_time",
     "yaw_rate_rms_error_settled",
     "yaw_rate_rms_error",
     "yaw_rate_mean_error",
@@ -56,6 +57,13 @@ def test_llp_eval_of_the_default_checkpoint(tmp_path):
     assert rep["episodes"] == 2 and 0.0 <= rep["fall_rate"] <= 1.0
     # two robots spawned within 0.5 m of the centre of the 16 m terrain stay far from its edge for 10 s
     assert rep["edge_falls"] == 0 and rep["edge_distance_min_m"] > 0.5
+    # the step-response bins tile the time since a command change and split the walking steps' squared error
+    bins = rep["vx_rms_error_by_time"]
+    assert bins[0]["from_s"] == 0.0 and bins[-1]["to_s"] is None
+    assert all(a["to_s"] == b["from_s"] for a, b in zip(bins[:-1], bins[1:], strict=True))
+    n = sum(b["steps"] for b in bins)
+    mse = sum(b["rms"] ** 2 * b["steps"] for b in bins if b["steps"]) / n
+    assert n > 0 and mse == pytest.approx(rep["vx_rms_error"] ** 2, rel=1e-4)
     assert rep["checkpoint_sha256"] == hashlib.sha256(DEFAULT_LLP_CHECKPOINT.read_bytes()).hexdigest()
 
 

@@ -2,7 +2,8 @@
 the gripper closed, and how much the trunk sways. The debugging companion of the benchmark table.
 
 ``python tools/probe_expert.py [--level 0] [--worlds 16] [--steps 60] [--platform-distance 0.75] [--hold-base]
-[--harness] [--objects seen] [--seed 0] [--terrain rough] [--checkpoint LLP.pt] [--verbose] [--json OUT]``
+[--harness] [--objects seen|ID,ID...] [--expert KEY=VALUE ...] [--seed 0] [--terrain rough] [--checkpoint LLP.pt]
+[--contacts] [--phases] [--trace] [--verbose] [--json OUT]``
 
 * Per finished episode: world, object, the highest expert phase reached (0 approach, 1 pre-grasp, 2 grasp, 3 close,
   4 lift) and its outcome flags (``BenchTask.last_episode``).
@@ -15,6 +16,18 @@ the gripper closed, and how much the trunk sways. The debugging companion of the
 ``--contacts`` also records, per episode, the first robot shape that touched the object (body name and shape index
 within the body, e.g. ``link06#2``, the fixed jaw's tip pad), the high-level step and the expert phase then, read
 from MuJoCo's contact list after every low-level step (slow: one host copy per low-level step).
+
+Time budget: the share of the robot-steps of finished episodes spent in each phase, over all of them and over the
+failed ones (where the 15 s of an episode go), and per episode its steps per phase. ``--phases`` prints, per world,
+one character per high-level step: the phase digit, ``|`` at an episode's end, and with ``--contacts`` a letter while
+a robot shape touches the object (lowercase when the fixed jaw's ``link06`` is among them, uppercase otherwise:
+``a``/``A`` in phase 0 ... ``e``/``E`` in phase 4).
+
+``--trace`` adds a per-step record to the JSON (``trace``: per high-level step, per world, the phase, the object's,
+EE's and EE goal's positions [m] (robot frame), the base commands, the expert's diagnostics
+(``ScriptedExpert.info``: distances to the pre-grasp and grasp goals, the shortfall along the approach, the
+orientation error, the descent gate) and, with ``--contacts``, the robot shapes touching the
+object).
 
 ``--hold-base`` zeroes the expert's base commands (reach-only: with ``--platform-distance 0.75`` the object starts
 within the arm's reach); ``--harness`` also holds the trunk still with a PD wrench (``BenchConfig.harness``), which
@@ -81,7 +94,7 @@ def probe(args: argparse.Namespace) -> dict:
 
     from dqwarp.grasps import quat_xyzw_to_matrix
     from dqwarp.kernels import dqbench as kb
-    from dqwarp.policies.scripted import ScriptedExpert
+    from dqwarp.policies.scripted import ExpertConfig, ScriptedExpert
     from dqwarp.tasks.dqbench import EPISODE_FIELDS, BenchConfig, BenchTask, make_bench_cfg
     from dqwarp.terrain import make_terrain_cfg
 
@@ -103,10 +116,13 @@ def probe(args: argparse.Namespace) -> dict:
     if contacts is not None:
         task.on_low_step = contacts
     first_touch: list[dict | None] = [None] * n
-    expert = ScriptedExpert(n, k)
+    expert = ScriptedExpert(n, k, ExpertConfig(**args.expert_overrides))
     obs = task.get_observations()
     w = task.world
     max_phase = np.zeros(n, int)
+    phase_steps = np.zeros((n, 5), int)  # this episode's high-level steps per expert phase
+    strips = [""] * n
+    trace = []
     episodes, closes, sway = [], [], []
     prev_plat = obs["teacher"][:, kb.T_PLATFORM_POS].clone()
     for step in range(args.steps):
@@ -115,9 +131,31 @@ def probe(args: argparse.Namespace) -> dict:
             act = expert(obs)
             if args.hold_base:
                 act[:, 7:9] = 0.0
+        acting = expert.phase.numpy()  # the phase this step's action was made in
+        phase_steps[np.arange(n), acting] += 1
+        if args.trace:
+            t0 = obs["teacher"]
+            row = {
+                "step": step,
+                "phase": acting.tolist(),
+                "object_m": t0[:, kb.T_OBJ_POS].tolist(),
+                "ee_m": t0[:, kb.T_EE_POS].tolist(),
+                "goal_m": t0[:, kb.T_GOAL_POS].tolist(),
+                "base_cmd": act[:, 7:9].tolist(),
+                **{k: v.tolist() for k, v in expert.info.items()},
+            }
+            trace.append(row)
         if contacts is not None:
             contacts.clear()
         obs, _, dones, _ = task.step(act)
+        if args.trace and contacts is not None:
+            trace[-1]["touching"] = [sorted(x) for x in contacts.touching]
+        for i in range(n):
+            c = str(acting[i])
+            if contacts is not None and contacts.touching[i]:
+                jaw = any(s.startswith("link06") for s in contacts.touching[i])
+                c = "abcde"[acting[i]] if jaw else "ABCDE"[acting[i]]
+            strips[i] += c + ("|" if dones[i] else "")
         if contacts is not None:
             for i in range(n):
                 if first_touch[i] is None and contacts.touching[i] and not dones[i]:
@@ -155,24 +193,40 @@ def probe(args: argparse.Namespace) -> dict:
             print(f"{step:3d} phases {expert.phase.tolist()}", flush=True)
         for i in torch.nonzero(dones).flatten().tolist():
             rec = dict(zip(EPISODE_FIELDS, task.last_episode[i].tolist(), strict=True))
-            ep = {"world": i, "object": task.object_ids[i], "max_phase": int(max_phase[i]), **rec}
+            ep = {
+                "world": i,
+                "object": task.object_ids[i],
+                "max_phase": int(max_phase[i]),
+                "phase_steps": phase_steps[i].tolist(),
+                **rec,
+            }
             if contacts is not None:
                 ep["first_touch"] = first_touch[i]
                 first_touch[i] = None
             episodes.append(ep)
             max_phase[i] = 0
+            phase_steps[i] = 0
         expert.reset(dones)
     outcomes = ("success", "dropped", "fell_off", "robot_fell", "time_out")
     sway_a = np.asarray(sway) if sway else np.zeros(1)
+
+    def share(eps: list[dict]) -> list[float] | None:
+        total = np.sum([e["phase_steps"] for e in eps], 0) if eps else np.zeros(5)
+        return (total / total.sum()).round(3).tolist() if total.sum() else None
+
     return {
         "config": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()},
         "llp_checkpoint": task.llp_checkpoint,
         "episodes": episodes,
         "closes": closes,
+        "phase_strips": strips,
+        **({"trace": trace} if args.trace else {}),
         "summary": {
             "finished_episodes": len(episodes),
             "outcomes": {o: int(sum(e[o] for e in episodes)) for o in outcomes},
             "max_phase_histogram": {p: int(sum(e["max_phase"] == p for e in episodes)) for p in range(5)},
+            "phase_share": share(episodes),
+            "phase_share_failed": share([e for e in episodes if not e["success"]]),
             "closes": len(closes),
             "median_abs_grasp_in_ee_m": np.median(np.abs([c["grasp_in_ee_m"] for c in closes]), 0).tolist()
             if closes
@@ -193,18 +247,30 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument(
         "--harness", action="store_true", help="hold the trunk with a PD wrench (BenchConfig.harness): grasping only"
     )
-    ap.add_argument("--objects", default="seen", help="seen, unseen, all or one YCB id")
+    ap.add_argument("--objects", default="seen", help="seen, unseen, all or YCB ids separated by commas")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--terrain", choices=("rough", "flat"), default="rough")
     ap.add_argument("--checkpoint", type=Path, default=None, help="LLP checkpoint (default: the committed one)")
     ap.add_argument("--contacts", action="store_true", help="record the first robot shape to touch each object")
+    ap.add_argument("--trace", action="store_true", help="record every step's state and diagnostics in the JSON")
+    ap.add_argument("--phases", action="store_true", help="print each world's phase per step (one character each)")
     ap.add_argument("--verbose", action="store_true", help="print the phases every step")
     ap.add_argument("--json", type=Path, default=None, help="write the full trace here")
+    ap.add_argument(
+        "--expert",
+        action="append",
+        metavar="KEY=VALUE",
+        help="override a scripted-expert field (dqwarp.policies.scripted.ExpertConfig; JSON value); repeatable",
+    )
     args = ap.parse_args(argv)
+    from dqwarp.policies.scripted import ExpertConfig
+    from dqwarp.train import parse_overrides
+
+    args.expert_overrides = parse_overrides(args.expert, ExpertConfig, flag="--expert")
     if args.worlds < 1 or args.steps < 1:
         raise SystemExit("--worlds and --steps must be >= 1")
     if args.objects not in ("seen", "unseen", "all"):
-        args.objects = (args.objects,)
+        args.objects = tuple(x.strip() for x in args.objects.split(",") if x.strip())
     out = probe(args)
     for e in out["episodes"]:
         flags = [k for k in ("success", "dropped", "fell_off", "robot_fell", "time_out") if e[k]]
@@ -218,6 +284,11 @@ def main(argv: list[str] | None = None) -> int:
             f"object in EE {np.round(c['object_in_ee_m'], 3).tolist()} approach cos {c['approach_cos']:.2f} "
             f"closing cos {c['closing_cos']:.2f} gripper {c['gripper_rad']:+.2f}"
         )
+    if args.phases:
+        for i, strip in enumerate(out["phase_strips"]):
+            print(f"{i:3d} {strip}")
+        print("digit: phase (0 approach, 1 pre-grasp, 2 grasp, 3 close, 4 lift); letter: touching the object")
+        print("(lowercase: the fixed jaw's link06 among the shapes); |: episode end")
     print(json.dumps(out["summary"]))
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)

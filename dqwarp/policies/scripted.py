@@ -244,6 +244,11 @@ class ScriptedExpert:
         self.orn_stuck = torch.zeros(num_envs, dtype=torch.long)
         """Pre-grasp steps with the goal at the grasp's orientation, the EE still far from it and not turning closer."""
         self.best_orn = torch.full((num_envs,), float("inf"))
+        self.info: dict[str, torch.Tensor] = {}
+        """Diagnostics of the last call, each (N,): the EE's distance [m] to the pre-grasp point (``err_pre_m``) and
+        to the grasp goal (``err_grasp_m``), how far it is short of the goal along the approach (``short_m``), the
+        orientation error [rad] (``orn_rad``) and whether the descent's gate held it (``gate_blocked``); for the
+        chosen grasp (the first bank grasp while none is chosen)."""
         self.given_up = torch.zeros(num_envs, dtype=torch.long)
         """Grasps given up in this episode, per world."""
 
@@ -415,6 +420,7 @@ class ScriptedExpert:
         rise = torch.where((ph == 4) & (self.lift_z < c.lift_height), c.lift_rate, 0.0)
         self.lift_z = torch.where(ph == 4, self.lift_z + rise, torch.zeros_like(self.lift_z))
         want = torch.where((ph == 1)[:, None], pre_goal, target)
+        blocked = torch.zeros_like(ph, dtype=torch.bool)
         if c.descent_gate > 0:
             # at the bank's grasp pose the fixed jaw's pad touches the object's near side, so at the aim point
             # (the target without the lead) its gap is ``clear``. While the EE sits more than that (less a margin)
@@ -466,4 +472,11 @@ class ScriptedExpert:
         step = torch.tensor([c.vx_step, c.yaw_step])
         self.base_cmd = self.base_cmd + torch.maximum(torch.minimum(want_base - self.base_cmd, step), -step)
         act[:, 7:9] = self.base_cmd
+        self.info = {
+            "err_pre_m": err_pre,
+            "err_grasp_m": err_t,
+            "short_m": ((target - ee_p) * ax).sum(-1),
+            "orn_rad": orn,
+            "gate_blocked": blocked,
+        }
         return act
