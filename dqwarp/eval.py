@@ -494,11 +494,17 @@ def _main_bench(args) -> int:
     )
     summary = summarize(records)
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=REPO)
+    # tracked files changed since the commit (the figures are then not the commit's)
+    dirty = subprocess.run(
+        ["git", "status", "--porcelain", "--untracked-files=no"], capture_output=True, text=True, cwd=REPO
+    )
+    llp = Path(args.checkpoint or DEFAULT_LLP_CHECKPOINT)
     meta = {
         "command": "python -m dqwarp.eval " + " ".join(sys.argv[1:]),
-        "commit": commit.stdout.strip() or "unknown",
+        "commit": (commit.stdout.strip() or "unknown") + (" (modified)" if dirty.stdout.strip() else ""),
         "policy": args.policy,
-        "llp_checkpoint": str(args.checkpoint or DEFAULT_LLP_CHECKPOINT),
+        "llp_checkpoint": str(llp),
+        "llp_checkpoint_sha256": _sha256(llp),
         "platform_distance_m": args.platform_distance,
         "terrain": args.terrain,
         "harness": args.harness,

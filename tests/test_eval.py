@@ -130,3 +130,45 @@ def test_bench_diagnostic_options_refuse_bad_values(tmp_path, extra, message):
 
     with pytest.raises(SystemExit, match=message):
         main(["--levels", "0", "--episodes", "1", "--num-envs", "1", "--out", str(tmp_path), *extra])
+
+
+@pytest.mark.skipif(not DEFAULT_LLP_CHECKPOINT.is_file(), reason="no committed LLP checkpoint")
+def test_bench_eval_end_to_end_writes_the_reports_with_their_provenance(tmp_path):
+    """One level-0 episode of the scripted expert through the CLI: the report files, the layout of results.json
+    and the LLP checkpoint's hash in its provenance."""
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "dqwarp.eval",
+            "--policy",
+            "scripted",
+            "--levels",
+            "0",
+            "--objects",
+            "seen",
+            "--episodes",
+            "1",
+            "--seeds",
+            "0",
+            "--num-envs",
+            "1",
+            "--out",
+            str(tmp_path),
+            "--no-progress",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
+    for name in ("results.json", "results.md", "results.csv"):
+        assert (tmp_path / name).is_file(), name
+    assert list(tmp_path.glob("*.png"))
+    rep = json.loads((tmp_path / "results.json").read_text())
+    cell = rep["levels"]["0"]["seen"]
+    assert cell["episodes"] == 1 and cell["successes"] in (0, 1)
+    assert cell["gsr"]["mean"] == cell["successes"] and 0.0 <= cell["ossr"]["mean"] <= cell["gsr"]["mean"]
+    meta = rep["meta"]
+    assert meta["llp_checkpoint_sha256"] == hashlib.sha256(DEFAULT_LLP_CHECKPOINT.read_bytes()).hexdigest()
+    assert meta["policy"] == "scripted" and meta["commit"]

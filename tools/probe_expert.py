@@ -26,8 +26,8 @@ a robot shape touches the object (lowercase when the fixed jaw's ``link06`` is a
 ``--trace`` adds a per-step record to the JSON (``trace``: per high-level step, per world, the phase, the object's,
 EE's and EE goal's positions [m] (robot frame), the base commands, the expert's diagnostics
 (``ScriptedExpert.info``: distances to the pre-grasp and grasp goals, the shortfall along the approach, the
-orientation error, the descent gate) and, with ``--contacts``, the robot shapes touching the
-object).
+orientation error, the descent gate and what it tests, the lead along the closing axis) and, with ``--contacts``,
+the robot shapes touching the object).
 
 ``--hold-base`` zeroes the expert's base commands (reach-only: with ``--platform-distance 0.75`` the object starts
 within the arm's reach); ``--harness`` also holds the trunk still with a PD wrench (``BenchConfig.harness``), which

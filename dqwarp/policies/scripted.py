@@ -37,10 +37,15 @@ class ExpertConfig:
     """Start reaching when the object is this close [m] to the arm base (horizontally)."""
     vx_gain: float = 1.2
     yaw_gain: float = 2.0
-    lead_s: float = 0.3
-    """Lead the object by the platform's velocity relative to the robot times this time [s] (the arm's tracking
-    lag). The platform's, not the object's: once the jaws touch the object, leading by its own velocity pushes it
-    further (positive feedback, measured: the EE overshot the grasp by 5 cm and knocked objects off)."""
+    lead_s: float = 0.15
+    """Lead the object by the platform's velocity relative to the robot times this time [s] (one high-level step:
+    the goal is set from this step's observation and reached during the next). The platform's, not the object's:
+    once the jaws touch the object, leading by its own velocity pushes it further (positive feedback, measured: the
+    EE overshot the grasp by 5 cm and knocked objects off). 0.3 s (until session 11) put the goal 4 cm ahead of a
+    platform at 0.13 m/s while the EE followed its goal within 5 mm, so the EE sat past the object along the
+    closing axis and the descent's gate held the descent for 7-16 steps at a time (level 1, 32 worlds: 229 of 661
+    grasp-phase steps held). Level 1, seen, 64 episodes each (seeds 0 1): 0.0 28, 0.08 29, 0.15 35, 0.2 28, 0.3 25
+    successes; seeds 2 3: 0.15 42, 0.3 31."""
     hl_dt: float = 0.15
     """High-level step [s] (7.5 low-level steps of 20 ms on average)."""
     vel_smoothing: float = 0.5
@@ -247,8 +252,10 @@ class ScriptedExpert:
         self.info: dict[str, torch.Tensor] = {}
         """Diagnostics of the last call, each (N,): the EE's distance [m] to the pre-grasp point (``err_pre_m``) and
         to the grasp goal (``err_grasp_m``), how far it is short of the goal along the approach (``short_m``), the
-        orientation error [rad] (``orn_rad``) and whether the descent's gate held it (``gate_blocked``); for the
-        chosen grasp (the first bank grasp while none is chosen)."""
+        orientation error [rad] (``orn_rad``), whether the descent's gate held it (``gate_blocked``), how far [m] the
+        EE is off its aim point toward the object along the closing axis (``gate_toward_m``, what the gate tests)
+        and the lead's component along that axis (``lead_along_closing_m``); for the chosen grasp (the first bank
+        grasp while none is chosen)."""
         self.given_up = torch.zeros(num_envs, dtype=torch.long)
         """Grasps given up in this episode, per world."""
 
@@ -478,5 +485,7 @@ class ScriptedExpert:
             "short_m": ((target - ee_p) * ax).sum(-1),
             "orn_rad": orn,
             "gate_blocked": blocked,
+            "gate_toward_m": toward if c.descent_gate > 0 else torch.zeros(n),
+            "lead_along_closing_m": (lead * az).sum(-1),
         }
         return act
