@@ -164,7 +164,8 @@ def evaluate_llp(
         fell = torch.zeros(num_envs, dtype=torch.bool)
         obs = task.get_observations()
         last_cmd = task.commands_t.clone()
-        since = torch.zeros(num_envs, dtype=torch.long)  # control steps since each world's last command change
+        # control steps since each world's last command change (the reset's commands: 0 at the first step)
+        since = torch.full((num_envs,), -1, dtype=torch.long)
         for t in range(T):
             with torch.inference_mode():
                 actions = policy(obs)
@@ -218,13 +219,14 @@ def evaluate_llp(
     cat = lambda xs: np.concatenate(xs) if xs else np.zeros(0)  # noqa: E731
     rms = lambda x: float(np.sqrt(np.mean(np.square(x)))) if x.size else float("nan")  # noqa: E731
     yaw_all = cat(yaw_err)
-    since_s, vx_all = cat(vx_since) * task.control_dt, cat(vx_err)
-    edges = [round(0.1 * k, 1) for k in range(round(SETTLE_S / 0.1) + 1)] + [None]
+    # step-response bins on whole control steps: 0.1 s each up to SETTLE_S, then the rest
+    per_bin, n_bins = round(0.1 / task.control_dt), round(SETTLE_S / 0.1)
+    bin_of, vx_all = np.minimum(cat(vx_since) // per_bin, n_bins), cat(vx_err)
     by_time = []
-    for lo, hi in zip(edges[:-1], edges[1:], strict=True):
-        # half a step's margin: ``since * dt`` is a float
-        m = (since_s >= lo - 1e-6) & ((since_s < hi - 1e-6) if hi is not None else True)
-        by_time.append({"from_s": lo, "to_s": hi, "rms": rms(vx_all[m]), "steps": int(m.sum())})
+    for k in range(n_bins + 1):
+        m = bin_of == k
+        hi = round(0.1 * (k + 1), 1) if k < n_bins else None
+        by_time.append({"from_s": round(0.1 * k, 1), "to_s": hi, "rms": rms(vx_all[m]), "steps": int(m.sum())})
     med = lambda x: float(np.median(x)) if x.size else float("nan")  # noqa: E731
     return {
         "vx_rms_error": rms(cat(vx_err)),
@@ -476,6 +478,14 @@ def _main_bench(args) -> int:
     low_overrides = parse_overrides(args.set, LocomotionConfig)
     bench_overrides = parse_overrides(args.task, BenchConfig, flag="--task")
     t0 = time.time()
+    # provenance taken before the run (commits and edits made during a long run are not the figures' code)
+    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=REPO)
+    # tracked files changed since the commit (the figures are then not the commit's)
+    dirty = subprocess.run(
+        ["git", "status", "--porcelain", "--untracked-files=no"], capture_output=True, text=True, cwd=REPO
+    )
+    llp = Path(args.checkpoint or DEFAULT_LLP_CHECKPOINT)
+    llp_sha = _sha256(llp) if llp.is_file() else None
     records = evaluate_bench(
         args.policy,
         levels=tuple(args.levels),
@@ -493,18 +503,12 @@ def _main_bench(args) -> int:
         progress=not args.no_progress,
     )
     summary = summarize(records)
-    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=REPO)
-    # tracked files changed since the commit (the figures are then not the commit's)
-    dirty = subprocess.run(
-        ["git", "status", "--porcelain", "--untracked-files=no"], capture_output=True, text=True, cwd=REPO
-    )
-    llp = Path(args.checkpoint or DEFAULT_LLP_CHECKPOINT)
     meta = {
         "command": "python -m dqwarp.eval " + " ".join(sys.argv[1:]),
         "commit": (commit.stdout.strip() or "unknown") + (" (modified)" if dirty.stdout.strip() else ""),
         "policy": args.policy,
         "llp_checkpoint": str(llp),
-        "llp_checkpoint_sha256": _sha256(llp),
+        "llp_checkpoint_sha256": llp_sha,
         "platform_distance_m": args.platform_distance,
         "terrain": args.terrain,
         "harness": args.harness,

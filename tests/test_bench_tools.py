@@ -136,11 +136,22 @@ def test_probe_expert_smoke(tmp_path):
     strips = rep["phase_strips"]  # one character per world and step (no episode ends in 3 steps)
     assert len(strips) == 2 and all(len(x.replace("|", "")) == 3 for x in strips)
     assert all(set(x) <= set("01234abcdeABCDE|") for x in strips)
-    for e in rep["episodes"]:
-        assert sum(e["phase_steps"]) == e["steps"]
+    assert rep["episodes"] == [] and s["phase_share"] is None  # nothing finishes in 3 steps
     trace = rep["trace"]  # per step: per-world lists
     assert [r["step"] for r in trace] == [0, 1, 2]
-    assert all(len(r[k]) == 2 for r in trace for k in ("phase", "ee_m", "short_m", "gate_blocked", "touching"))
+    keys = ("phase", "ee_m", "short_m", "gate_blocked", "gate_toward_m", "lead_along_closing_m", "touching")
+    assert all(len(r[k]) == 2 for r in trace for k in keys)
+    # the strips and the trace agree on the phases
+    assert all(strips[w][i] == str(trace[i]["phase"][w]) or strips[w][i].isalpha() for w in range(2) for i in range(3))
+
+
+def test_probe_phase_share_sums_steps_over_episodes():
+    sys.path.insert(0, str(REPO / "tools"))
+    from probe_expert import phase_share
+
+    eps = [{"phase_steps": [10, 0, 0, 0, 0]}, {"phase_steps": [10, 20, 5, 5, 10]}]
+    assert phase_share(eps) == [0.333, 0.333, 0.083, 0.083, 0.167]
+    assert phase_share([]) is None and phase_share([{"phase_steps": [0] * 5}]) is None
 
 
 def test_object_contacts_name_the_robot_shape_that_touches_the_object():

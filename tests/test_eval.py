@@ -2,6 +2,7 @@
 
 import hashlib
 import json
+import re
 import subprocess
 import sys
 
@@ -171,4 +172,5 @@ def test_bench_eval_end_to_end_writes_the_reports_with_their_provenance(tmp_path
     assert cell["gsr"]["mean"] == cell["successes"] and 0.0 <= cell["ossr"]["mean"] <= cell["gsr"]["mean"]
     meta = rep["meta"]
     assert meta["llp_checkpoint_sha256"] == hashlib.sha256(DEFAULT_LLP_CHECKPOINT.read_bytes()).hexdigest()
-    assert meta["policy"] == "scripted" and meta["commit"]
+    assert meta["policy"] == "scripted"
+    assert re.fullmatch(r"[0-9a-f]{7,40}( \(modified\))?", meta["commit"]), meta["commit"]

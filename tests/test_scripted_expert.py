@@ -392,6 +392,10 @@ def test_the_descent_holds_its_depth_while_the_fixed_jaw_is_off_toward_the_objec
         assert ex.phase.tolist() == [2]
         deeper = float(a[0, 0:3] @ down)
         assert (deeper > 0.01) if descends else abs(deeper) < 1e-6, offset
+        # the diagnostics say the same: held or not, and the offset the gate tested (at rest: no lead)
+        assert bool(ex.info["gate_blocked"][0]) == (not descends)
+        assert float(ex.info["gate_toward_m"][0]) == pytest.approx(offset, abs=1e-5)
+        assert float(ex.info["lead_along_closing_m"][0]) == 0.0
         if not descends:  # back onto the grasp's line sideways in one step: only the descent is rate-limited
             assert float(a[0, 0:3] @ y) == pytest.approx(-offset, abs=1e-5)
 

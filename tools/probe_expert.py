@@ -87,6 +87,13 @@ class ObjectContacts:
                     self.touching[w].add(other)
 
 
+def phase_share(episodes: list[dict]) -> list[float] | None:
+    """Share of the high-level steps of ``episodes`` (each with ``phase_steps``, its steps per phase 0-4) spent in
+    each phase, summed over the episodes (5 values, rounded to 0.001); ``None`` without steps."""
+    total = np.sum([e["phase_steps"] for e in episodes], 0) if episodes else np.zeros(5)
+    return (total / total.sum()).round(3).tolist() if total.sum() else None
+
+
 def probe(args: argparse.Namespace) -> dict:
     import dataclasses
 
@@ -210,10 +217,6 @@ def probe(args: argparse.Namespace) -> dict:
     outcomes = ("success", "dropped", "fell_off", "robot_fell", "time_out")
     sway_a = np.asarray(sway) if sway else np.zeros(1)
 
-    def share(eps: list[dict]) -> list[float] | None:
-        total = np.sum([e["phase_steps"] for e in eps], 0) if eps else np.zeros(5)
-        return (total / total.sum()).round(3).tolist() if total.sum() else None
-
     return {
         "config": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()},
         "llp_checkpoint": task.llp_checkpoint,
@@ -225,8 +228,8 @@ def probe(args: argparse.Namespace) -> dict:
             "finished_episodes": len(episodes),
             "outcomes": {o: int(sum(e[o] for e in episodes)) for o in outcomes},
             "max_phase_histogram": {p: int(sum(e["max_phase"] == p for e in episodes)) for p in range(5)},
-            "phase_share": share(episodes),
-            "phase_share_failed": share([e for e in episodes if not e["success"]]),
+            "phase_share": phase_share(episodes),
+            "phase_share_failed": phase_share([e for e in episodes if not e["success"]]),
             "closes": len(closes),
             "median_abs_grasp_in_ee_m": np.median(np.abs([c["grasp_in_ee_m"] for c in closes]), 0).tolist()
             if closes

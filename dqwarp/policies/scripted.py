@@ -42,10 +42,10 @@ class ExpertConfig:
     the goal is set from this step's observation and reached during the next). The platform's, not the object's:
     once the jaws touch the object, leading by its own velocity pushes it further (positive feedback, measured: the
     EE overshot the grasp by 5 cm and knocked objects off). 0.3 s (until session 11) put the goal 4 cm ahead of a
-    platform at 0.13 m/s while the EE followed its goal within 5 mm, so the EE sat past the object along the
-    closing axis and the descent's gate held the descent for 7-16 steps at a time (level 1, 32 worlds: 229 of 661
-    grasp-phase steps held). Level 1, seen, 64 episodes each (seeds 0 1): 0.0 28, 0.08 29, 0.15 35, 0.2 28, 0.3 25
-    successes; seeds 2 3: 0.15 42, 0.3 31."""
+    platform at 0.13 m/s while the EE followed its goal (per-axis median 5 mm, distance 1 cm), so the EE sat past
+    the object along the closing axis and the descent's gate held the descent for 7-16 steps at a time (level 1, 32
+    worlds: 229 of 661 grasp-phase steps held). Level 1, seen, 64 episodes each (seeds 0 1): 0.0 28, 0.08 29, 0.15
+    35, 0.2 28, 0.3 25 successes; seeds 2 3 (held out): 0.15 42, 0.3 31."""
     hl_dt: float = 0.15
     """High-level step [s] (7.5 low-level steps of 20 ms on average)."""
     vel_smoothing: float = 0.5
@@ -250,12 +250,14 @@ class ScriptedExpert:
         """Pre-grasp steps with the goal at the grasp's orientation, the EE still far from it and not turning closer."""
         self.best_orn = torch.full((num_envs,), float("inf"))
         self.info: dict[str, torch.Tensor] = {}
-        """Diagnostics of the last call, each (N,): the EE's distance [m] to the pre-grasp point (``err_pre_m``) and
-        to the grasp goal (``err_grasp_m``), how far it is short of the goal along the approach (``short_m``), the
-        orientation error [rad] (``orn_rad``), whether the descent's gate held it (``gate_blocked``), how far [m] the
-        EE is off its aim point toward the object along the closing axis (``gate_toward_m``, what the gate tests)
-        and the lead's component along that axis (``lead_along_closing_m``); for the chosen grasp (the first bank
-        grasp while none is chosen)."""
+        """Diagnostics of the last call, each (N,), for the chosen grasp (the first bank grasp while none is chosen):
+        the EE's distance [m] to the pre-grasp point (``err_pre_m``) and to the grasp target (``err_grasp_m``: the
+        bank's grasp point led by the platform, ``grasp_depth`` deeper and the jaw clearance aside; not the task's EE
+        goal), how far the EE is short of that target along the approach (``short_m``), the orientation error [rad]
+        (``orn_rad``), all four before this call's phase changes and give-ups; then whether the descent's gate held
+        the descent (``gate_blocked``), how far [m] the EE is off its aim point toward the object along the closing
+        axis (``gate_toward_m``, what the gate tests) and the lead's component along that axis
+        (``lead_along_closing_m``)."""
         self.given_up = torch.zeros(num_envs, dtype=torch.long)
         """Grasps given up in this episode, per world."""
 
