@@ -30,28 +30,16 @@ KEYS = (
 )
 
 
+def _eval_cli(*args: str) -> subprocess.CompletedProcess:
+    """``python -m dqwarp.eval ARGS --no-progress`` in a subprocess (text output captured, 10 min limit)."""
+    cmd = [sys.executable, "-m", "dqwarp.eval", *args, "--no-progress"]
+    return subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+
+
 @pytest.mark.skipif(not DEFAULT_LLP_CHECKPOINT.is_file(), reason="no committed LLP checkpoint")
 def test_llp_eval_of_the_default_checkpoint(tmp_path):
     out = tmp_path / "eval.json"
-    r = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "dqwarp.eval",
-            "--stage",
-            "llp",
-            "--episodes",
-            "2",
-            "--num-envs",
-            "2",
-            "--json",
-            str(out),
-            "--no-progress",
-        ],
-        capture_output=True,
-        text=True,
-        timeout=600,
-    )
+    r = _eval_cli("--stage", "llp", "--episodes", "2", "--num-envs", "2", "--json", str(out))
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
     rep = json.loads(out.read_text())
     assert all(k in rep for k in KEYS)
@@ -70,25 +58,7 @@ def test_llp_eval_of_the_default_checkpoint(tmp_path):
 
 def test_missing_checkpoint_is_named(tmp_path):
     missing = tmp_path / "nope.pt"
-    r = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "dqwarp.eval",
-            "--stage",
-            "llp",
-            "--checkpoint",
-            str(missing),
-            "--episodes",
-            "1",
-            "--num-envs",
-            "1",
-            "--no-progress",
-        ],
-        capture_output=True,
-        text=True,
-        timeout=600,
-    )
+    r = _eval_cli("--stage", "llp", "--checkpoint", str(missing), "--episodes", "1", "--num-envs", "1")
     assert r.returncode != 0 and str(missing) in r.stderr
 
 
@@ -137,30 +107,21 @@ def test_bench_diagnostic_options_refuse_bad_values(tmp_path, extra, message):
 def test_bench_eval_end_to_end_writes_the_reports_with_their_provenance(tmp_path):
     """One level-0 episode of the scripted expert through the CLI: the report files, the layout of results.json
     and the LLP checkpoint's hash in its provenance."""
-    r = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "dqwarp.eval",
-            "--policy",
-            "scripted",
-            "--levels",
-            "0",
-            "--objects",
-            "seen",
-            "--episodes",
-            "1",
-            "--seeds",
-            "0",
-            "--num-envs",
-            "1",
-            "--out",
-            str(tmp_path),
-            "--no-progress",
-        ],
-        capture_output=True,
-        text=True,
-        timeout=600,
+    r = _eval_cli(
+        "--policy",
+        "scripted",
+        "--levels",
+        "0",
+        "--objects",
+        "seen",
+        "--episodes",
+        "1",
+        "--seeds",
+        "0",
+        "--num-envs",
+        "1",
+        "--out",
+        str(tmp_path),
     )
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
     for name in ("results.json", "results.md", "results.csv"):
