@@ -163,6 +163,8 @@ def _resumed_settings(args: argparse.Namespace, run_dir: Path) -> tuple[argparse
     args.terrain = args.terrain or task.get("terrain", {}).get("mode", "rough")
     args.seed = task.get("seed", 0) if args.seed is None else args.seed
     args.symmetry = args.symmetry or saved.get("symmetry", "off")
+    args.ppo_given = ppo_overrides(args.ppo)
+    args.ppo_all = {**saved.get("ppo", {}), **args.ppo_given}
     fields = saved_task_fields(path, exclude=("num_envs", "device", "seed", "world_offset")) if saved else {}
     given = parse_overrides(args.set, LocomotionConfig)
     if args.weight:
@@ -198,6 +200,56 @@ def reweighted(terms, items: list[str]) -> tuple[tuple[str, float], ...]:
         except ValueError:
             raise SystemExit(f"--weight {item!r}: {raw!r} is not a number") from None
     return tuple(out.items())
+
+
+PPO_KEYS = (
+    "learning_rate",
+    "schedule",
+    "desired_kl",
+    "num_learning_epochs",
+    "num_mini_batches",
+    "clip_param",
+    "entropy_coef",
+    "max_grad_norm",
+    "value_loss_coef",
+    "gamma",
+    "lam",
+)
+"""PPO settings that ``--ppo KEY=VALUE`` may change (keys of the runner config's ``"algorithm"``)."""
+
+
+def ppo_overrides(items: list[str] | None) -> dict:
+    """``["key=value", ...]`` -> overrides of the PPO settings of :func:`llp_train_cfg` (keys :data:`PPO_KEYS`).
+
+    ``schedule`` is ``adaptive`` (the rate follows the KL divergence toward ``desired_kl``) or ``fixed``; every other
+    key takes a positive number (``gamma`` and ``lam`` at most 1; ``entropy_coef`` may be 0; the two counts are
+    integers).
+
+    Raises:
+        SystemExit: on a malformed item, an unknown key or a value out of its range (the message says which).
+    """
+    out = {}
+    for item in items or ():
+        key, sep, raw = item.partition("=")
+        if not sep or key not in PPO_KEYS:
+            raise SystemExit(f"--ppo {item!r}: expected key=value with key one of {list(PPO_KEYS)}")
+        if key == "schedule":
+            if raw not in ("adaptive", "fixed"):
+                raise SystemExit(f"--ppo {item!r}: schedule is 'adaptive' or 'fixed'")
+            out[key] = raw
+            continue
+        try:
+            val = float(raw)
+        except ValueError:
+            raise SystemExit(f"--ppo {item!r}: {raw!r} is not a number") from None
+        if key in ("num_learning_epochs", "num_mini_batches"):
+            if val != int(val) or val < 1:
+                raise SystemExit(f"--ppo {item!r}: {key} is a whole number >= 1")
+            val = int(val)
+        elif val < 0 or (val == 0 and key != "entropy_coef") or (key in ("gamma", "lam") and val > 1):
+            raise SystemExit(f"--ppo {item!r}: out of range")
+        out[key] = val
+    return out
 
 
 def _latest_checkpoint(run_dir: Path) -> Path | None:
@@ -236,12 +288,15 @@ def train_llp(args: argparse.Namespace) -> Path:
         **task_fields,
     )
     train_cfg = llp_train_cfg(preset["num_steps_per_env"], preset["save_interval"], args.symmetry)
+    train_cfg["algorithm"].update(args.ppo_all)
     resolved = {
         "stage": "llp",
         "preset": args.preset,
         "iterations": preset["iterations"],
         "workers": workers,
         "symmetry": args.symmetry,
+        # the PPO settings changed with --ppo in this run (a resume keeps them; "train" holds the result)
+        "ppo": args.ppo_all,
         "task": dataclasses.asdict(task_cfg),
         "train": train_cfg,
         "command": " ".join(sys.argv),
@@ -268,6 +323,10 @@ def train_llp(args: argparse.Namespace) -> Path:
         ckpt = _latest_checkpoint(run_dir)
         if ckpt is not None:
             runner.load(str(ckpt))
+            if "learning_rate" in args.ppo_given:  # the checkpoint's optimizer carries the rate it had reached
+                runner.alg.learning_rate = args.ppo_given["learning_rate"]
+                for group in runner.alg.optimizer.param_groups:
+                    group["lr"] = args.ppo_given["learning_rate"]
             start = runner.current_learning_iteration + 1
             runner.current_learning_iteration = start
             print(f"[dqwarp.train] resumed from {ckpt} (iteration {start})", flush=True)
@@ -341,6 +400,13 @@ def _parser() -> argparse.ArgumentParser:
         metavar="TERM=WEIGHT",
         help="change one reward term's weight, e.g. --weight track_yaw=1.0 (repeatable; the other terms keep theirs, "
         "from the resumed run's config.json or the defaults)",
+    )
+    ap.add_argument(
+        "--ppo",
+        action="append",
+        metavar="KEY=VALUE",
+        help=f"change one PPO setting, e.g. --ppo desired_kl=0.02 (repeatable; keys {', '.join(PPO_KEYS)}). A resume "
+        "keeps the run's; a learning_rate given with --resume replaces the rate the checkpoint's optimizer reached",
     )
     ap.add_argument(
         "--workers",

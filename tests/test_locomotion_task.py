@@ -113,7 +113,11 @@ def test_smoke_training_through_the_runner_and_resume(tmp_path):
         str(run),
         "--no-progress",
     ]
-    first = [*cmd, "--seed", "3", "--set", "stand_prob=0.5", "--symmetry", "augment", "--weight", "track_yaw=0.75"]
+    first = [
+        *cmd,
+        *("--seed", "3", "--set", "stand_prob=0.5", "--symmetry", "augment", "--weight", "track_yaw=0.75"),
+        *("--ppo", "desired_kl=0.02"),
+    ]
     r = subprocess.run(first, capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
     assert (run / "config.json").is_file() and (run / "model_2.pt").is_file()
@@ -121,8 +125,13 @@ def test_smoke_training_through_the_runner_and_resume(tmp_path):
     again = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
     assert again.returncode != 0 and "--resume" in again.stderr + again.stdout
     # a bare --resume continues with the run's own task config and symmetry; --set still overrides a field
+    # (--ppo: the run keeps its desired_kl; a learning_rate given with --resume replaces the optimizer's)
     r = subprocess.run(
-        [*cmd, "--resume", "--iterations", "5", "--set", "push_vel=0.25"], capture_output=True, text=True, timeout=600
+        [*cmd, "--resume", "--iterations", "5", "--set", "push_vel=0.25"]
+        + ["--ppo", "learning_rate=3e-5", "--ppo", "schedule=fixed"],
+        capture_output=True,
+        text=True,
+        timeout=600,
     )
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
     saved = json.loads((run / "config.json").read_text())
@@ -135,6 +144,31 @@ def test_smoke_training_through_the_runner_and_resume(tmp_path):
     assert "resumed from" in r.stdout and (run / "model_4.pt").is_file()  # iterations 3 and 4
     ckpt = torch.load(run / "model_4.pt", weights_only=False)
     assert ckpt["iter"] == 4
+    algorithm = saved["train"]["algorithm"]
+    assert saved["ppo"] == {"desired_kl": 0.02, "learning_rate": 3e-5, "schedule": "fixed"}
+    assert algorithm["desired_kl"] == 0.02 and algorithm["schedule"] == "fixed"
+    first = torch.load(run / "model_2.pt", weights_only=False)["optimizer_state_dict"]["param_groups"][0]["lr"]
+    assert first != 3e-5  # (the first run's adaptive rate, which the resume replaced)
+    assert ckpt["optimizer_state_dict"]["param_groups"][0]["lr"] == 3e-5
+
+
+def test_ppo_overrides_parse_and_refuse_bad_input():
+    from dqwarp.train import llp_train_cfg, ppo_overrides
+
+    out = ppo_overrides(["desired_kl=0.02", "schedule=fixed", "num_mini_batches=8", "entropy_coef=0"])
+    assert out == {"desired_kl": 0.02, "schedule": "fixed", "num_mini_batches": 8, "entropy_coef": 0.0}
+    assert set(out) <= set(llp_train_cfg(24, 50)["algorithm"])
+    for bad, message in (
+        ("nope=1", "key one of"),
+        ("desired_kl", "key=value"),
+        ("schedule=linear", "'adaptive' or 'fixed'"),
+        ("learning_rate=fast", "not a number"),
+        ("num_mini_batches=2.5", "whole number"),
+        ("gamma=1.5", "out of range"),
+        ("learning_rate=0", "out of range"),
+    ):
+        with pytest.raises(SystemExit, match=message):
+            ppo_overrides([bad])
 
 
 def test_spawn_on_the_new_terrain_feet_clear_of_it():

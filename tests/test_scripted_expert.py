@@ -143,7 +143,7 @@ def test_the_fixed_jaw_keeps_clear_of_the_object_within_the_spare_opening():
 
     cfg = ExpertConfig(settle_steps=0)
     p = (0.45, 0.0, -0.2)
-    for width, clear in ((0.03, cfg.jaw_clearance), (MAX_OPENING_M - 0.01, 0.005), (MAX_OPENING_M + 0.01, 0.0)):
+    for width, clear in ((0.03, cfg.jaw_clearance), (MAX_OPENING_M - 0.006, 0.003), (MAX_OPENING_M + 0.01, 0.0)):
         ex = ScriptedExpert(1, 1, cfg)
         ee = (0.45, 0.0, -0.1)  # near the pre-grasp: the goal is the pre-grasp point itself
         a = ex(_obs([[_grasp(p, DOWN, Y, width=width)]], ee_p=ee))
@@ -368,20 +368,21 @@ def test_an_arm_still_turning_toward_the_grasp_is_not_given_up():
             assert ex.choice.tolist() == [0] and ex.phase.tolist() == [1], k
 
 
-def test_the_descent_holds_its_depth_while_the_fixed_jaw_is_off_toward_the_object():
-    """Phase 2: with the EE more than the clearance (less the margin) toward the object along the closing axis the
-    goal moves sideways only, by the whole offset (only the descent is rate-limited); on the grasp's line, or off
-    it away from the object, it descends."""
+@pytest.mark.parametrize("jaw_clearance", [0.015, ExpertConfig.jaw_clearance])
+def test_the_descent_holds_its_depth_while_the_fixed_jaw_is_off_toward_the_object(jaw_clearance):
+    """Phase 2: with the EE more than the clearance less the margin (at least the margin: the default clearance)
+    toward the object along the closing axis the goal moves sideways only, by the whole offset (only the descent is
+    rate-limited); on the grasp's line, or off it away from the object, it descends."""
     from dqwarp.policies.scripted import MAX_OPENING_M
 
-    cfg = ExpertConfig(settle_steps=0, stall_steps=1000)
+    cfg = ExpertConfig(settle_steps=0, stall_steps=1000, jaw_clearance=jaw_clearance)
     p = (0.45, 0.0, -0.2)
     g = [[_grasp(p, DOWN, Y, width=0.03)]]
     clear = min(0.5 * (MAX_OPENING_M - 0.03), cfg.jaw_clearance)
     down, y = torch.tensor(DOWN), torch.tensor(Y)
     pre = torch.tensor(p) + (cfg.grasp_depth - cfg.pre_grasp) * down - clear * y
     q = _ee_quat_for(DOWN, Y)
-    edge = clear - cfg.descent_gate  # the gate's threshold here (above its floor, descent_gate)
+    edge = max(clear - cfg.descent_gate, cfg.descent_gate)  # the gate's threshold
     cases = ((0.0, True), (edge - 0.001, True), (edge + 0.001, False), (0.04, False), (-0.02, True))
     for offset, descends in cases:
         ex = ScriptedExpert(1, 1, cfg)

@@ -55,13 +55,18 @@ class ExpertConfig:
     jaws: the Z1's upper jaw swings about a hinge 0.086 m behind the EE point, and closing on an object at the tip
     squeezes it out forward (measured on 018_plum: its centre slid from 1.8 to 8 cm past the EE point while the jaw
     closed)."""
-    jaw_clearance: float = 0.015
+    jaw_clearance: float = 0.005
     """Aim the fixed lower jaw this far [m] off the object along the closing axis while descending and closing, at
     most half the spare opening (``(max_opening - width) / 2``, :class:`dqwarp.grasps.GraspSamplerConfig`): within
     the arm's 1-2 cm tracking error the jaw landed on the object's near side and pushed it off the platform (level
     0, 0.75 m start, 16 worlds, session 9: in each of the 6 episodes that ended off the platform the first robot
     contact with the object was ``link06``, which carries the fixed jaw, during the descent; in the successful ones
-    the jaws touched it only when closing). The closing upper jaw pushes the object onto the lower one."""
+    the jaws touched it only when closing). The closing upper jaw pushes the object onto the lower one. 1.5 cm
+    until session 12, when the descent's gate (session 10) kept the fixed jaw off the object: on the low objects
+    (forks, markers, dice, sponge; 12 seen objects with no success at level 1) the hinged jaw then had to push the
+    object 1.5 cm over the platform (friction 2), its tilted tip pad jammed it there 4-5 mm short of the fixed
+    jaw, and the lift left it behind. Level 1, seen, 64 episodes each (seeds 0 1): 0 35 (31 % off the platform),
+    0.005 40, 0.01 36, 0.015 35 successes; seeds 2 3 (held out): 0.005 48, 0.015 42."""
     pre_grasp: float = 0.10
     """Pre-grasp point this far [m] behind the grasp along its approach axis."""
     pre_tol: float = 0.04
