@@ -14,7 +14,7 @@ wp.set_module_options({"enable_backward": False})
 
 N_LEG = 12
 N_ARM = 6
-N_TERMS = 18
+N_TERMS = 19
 PROPRIO_DIM = 67
 PROPRIO_WALKING = PROPRIO_DIM - 1
 """Column of the walking flag (:func:`is_walking` of the commands, 1.0 or 0.0) in the ``policy`` observation."""
@@ -41,6 +41,7 @@ ROLL = 14
 HIP_POS = 15
 LIN_VEL_Y = 16
 LIN_VEL_OVERSHOOT = 17
+TRACK_LIN_VEL_EARLY = 18
 
 
 @wp.func
@@ -131,6 +132,19 @@ def cost_lin_vel_overshoot(cmd_vx: float, v_body: wp.vec3, small: float) -> floa
     if c < small:
         return 0.0
     return wp.max(wp.sign(cmd_vx) * v_body[0] - c, 0.0) / c
+
+
+@wp.func
+def reward_track_lin_vel_early(cmd_vx: float, v_body: wp.vec3, small: float, age: float, window: float) -> float:
+    """The forward-speed tent (:func:`reward_track_lin_vel` less :func:`cost_lin_vel_overshoot`) during the first
+    ``window`` [s] of a base command (``age`` [s] since it was sampled), else 0. The evaluation's commands jump by
+    up to 1.6 m/s at once, and the first 0.2 s after a jump carried two thirds of the forward-speed error's mean
+    square (iteration 7975: RMS 0.53 and 0.34 m/s in the first two 0.1 s bins, 0.073 from 1 s on;
+    docs/llp_rewards.md, twelfth session): a weight on this term pays a faster response more than the whole
+    episode's tracking does."""
+    if age >= window:
+        return 0.0
+    return reward_track_lin_vel(cmd_vx, v_body, small) - cost_lin_vel_overshoot(cmd_vx, v_body, small)
 
 
 @wp.func
@@ -485,6 +499,8 @@ def compute_locomotion_step_kernel(
     leg_actions: wp.array2d[float],
     last_leg_actions: wp.array2d[float],
     commands: wp.array2d[float],
+    cmd_timer: wp.array[float],
+    early_window: float,
     ee_goal_pos: wp.array[wp.vec3],
     weights: wp.array[float],
     dt: float,
@@ -509,7 +525,10 @@ def compute_locomotion_step_kernel(
     time_out: wp.array[wp.bool],
     done: wp.array[wp.bool],
 ):
-    """Gait clock, foot contacts and air time, the 18 reward terms (weighted, times ``dt``), terminations.
+    """Gait clock, foot contacts and air time, the 19 reward terms (weighted, times ``dt``), terminations.
+
+    ``cmd_timer`` (N,) [s] is the age of each world's base command (0 on the step after it was sampled),
+    ``early_window`` [s] the span of ``track_lin_vel_early``.
 
     With ``only_positive`` the total (not the logged terms) is clipped at 0, as legged_gym does, so that ending an
     episode early never pays; ``termination_penalty`` is added after the clip on a termination (legged_gym's
@@ -612,6 +631,7 @@ def compute_locomotion_step_kernel(
     r[HIP_POS] = hip
     r[LIN_VEL_Y] = cost_lin_vel_y(v_body)
     r[LIN_VEL_OVERSHOOT] = cost_lin_vel_overshoot(vx_cmd, v_body, 0.2)
+    r[TRACK_LIN_VEL_EARLY] = reward_track_lin_vel_early(vx_cmd, v_body, 0.2, cmd_timer[env_id], early_window)
     total = wp.float32(0.0)  # a dynamic variable: the loop over N_TERMS > 16 is not unrolled
     for k in range(N_TERMS):
         v = r[k] * weights[k] * dt

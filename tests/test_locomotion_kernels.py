@@ -84,6 +84,7 @@ def test_reward_terms_match_numpy_reference():
     last = RNG.normal(0, 1, (n, 12)).astype(np.float32)
     cmd = np.stack([RNG.choice([0.0, 0.1, 0.5, -0.6], n), RNG.choice([0.0, 0.8], n)], 1).astype(np.float32)
     goal = RNG.normal(0, 0.5, (n, 3)).astype(np.float32)
+    cmd_age, window = RNG.uniform(0.0, 1.0, n).astype(np.float32), 0.5  # [s]
     weights = RNG.uniform(-2, 2, kl.N_TERMS).astype(np.float32)
     dt, h_target, freq, dur, kappa = 0.02, 0.55, 2.0, 0.5, 0.07
     phase0 = RNG.uniform(0, 1, n).astype(np.float32)
@@ -133,6 +134,8 @@ def test_reward_terms_match_numpy_reference():
             A(acts),
             A(last),
             A(cmd),
+            A(cmd_age),
+            window,
             wp.array(goal, dtype=wp.vec3, device=d),
             A(weights),
             dt,
@@ -201,6 +204,8 @@ def test_reward_terms_match_numpy_reference():
                     np.sum((dof_pos[e, hips] - default[hips]) ** 2),
                     v_b[1] ** 2,
                     _ref_lin_vel_overshoot(cmd[e, 0], v_b[0]),
+                    (_ref_track_lin_vel(cmd[e, 0], v_b[0]) - _ref_lin_vel_overshoot(cmd[e, 0], v_b[0]))
+                    * float(cmd_age[e] < window),
                 ]
             )
             * weights
@@ -212,6 +217,9 @@ def test_reward_terms_match_numpy_reference():
     assert (out["ep"].numpy() == ep0 + 1).all()
     assert out["term"].numpy().any() and not out["term"].numpy().all()  # both branches of the penalty
     assert (got[:, kl.LIN_VEL_OVERSHOOT] != 0).any() and (got[:, kl.LIN_VEL_OVERSHOOT] == 0).any()  # both branches
+    early = got[:, kl.TRACK_LIN_VEL_EARLY]
+    assert (early[cmd_age < window] != 0).all() and (early[cmd_age >= window] == 0).all()  # in and out of the window
+    assert (cmd_age < window).any() and (cmd_age >= window).any()
 
 
 def test_reward_weights_by_name():

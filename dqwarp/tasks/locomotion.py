@@ -56,6 +56,7 @@ LOCO_REWARD_TERMS: tuple[tuple[str, float], ...] = (
     ("hip_pos", -0.3),
     ("lin_vel_y", 0.0),
     ("lin_vel_overshoot", 0.0),
+    ("track_lin_vel_early", 0.0),
 )
 """(name, weight) of each reward term, in kernel column order. Weights as in the paper's table (a term's sign is
 in its definition, costs negative, unless the table puts it on the weight), except ``action_rate``: the table's
@@ -72,7 +73,10 @@ forward in DQ-Bench, session 8). Its default weight is 0, as in the original; ``
 on (docs/llp_rewards.md). ``lin_vel_overshoot`` (forward speed beyond the command, as a fraction of it) is in neither
 either: ``track_lin_vel`` is capped at the command, so overshooting costs nothing (iteration 4850 walked about 30 %
 faster than commanded); ``--weight lin_vel_overshoot=-2`` (``track_lin_vel``'s weight negated) makes the two a tent
-peaked at the command. Default 0."""
+peaked at the command. Default 0. ``track_lin_vel_early`` is that tent again during the first
+``LocomotionConfig.early_window_s`` of each base command (in neither either): the evaluation's step response put
+two thirds of the forward-speed error's mean square in the first 0.2 s after a command jump; a weight on it pays
+the response more than the episode's tracking does. Default 0."""
 
 
 def reward_weights(terms) -> tuple[tuple[str, ...], list[float]]:
@@ -139,6 +143,9 @@ class LocomotionConfig:
     base_height_target: float = 0.55
     """Target trunk height above the terrain [m]."""
     cmd_period_s: float = 3.0
+    early_window_s: float = 0.5
+    """Span [s] after each base command's sampling in which ``track_lin_vel_early`` pays (its weight is 0 unless a
+    run sets one)."""
     vx_range: tuple[float, float] = (-0.8, 0.8)
     yaw_range: tuple[float, float] = (-1.0, 1.0)
     stand_prob: float = 0.0
@@ -671,6 +678,8 @@ class LocomotionTask:
                 self._leg_actions,
                 self._last_leg_actions,
                 self._commands,
+                self._cmd_timer,
+                c.early_window_s,
                 self._ee_goal_pos,
                 self._weights,
                 self.control_dt,
