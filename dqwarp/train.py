@@ -337,7 +337,10 @@ def train_llp(args: argparse.Namespace) -> Path:
     first = True
     while it < total:
         n = min(chunk, total - it)
-        runner.learn(n, init_at_random_ep_len=first and start == 0)
+        # every start, resumes too: the task's worlds all begin their episodes at once, and without random
+        # episode lengths they stayed in step (time-outs and base-command changes in every world on the same
+        # steps: each PPO batch held a command's transient in all worlds or in none; runs v22-v27 until 8350)
+        runner.learn(n, init_at_random_ep_len=first)
         first = False
         it += n
         runner.current_learning_iteration = it
