@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import math
 import re
 import sys
 import time
@@ -242,6 +243,8 @@ def ppo_overrides(items: list[str] | None) -> dict:
             val = float(raw)
         except ValueError:
             raise SystemExit(f"--ppo {item!r}: {raw!r} is not a number") from None
+        if not math.isfinite(val):
+            raise SystemExit(f"--ppo {item!r}: not a finite number")
         if key in ("num_learning_epochs", "num_mini_batches"):
             if val != int(val) or val < 1:
                 raise SystemExit(f"--ppo {item!r}: {key} is a whole number >= 1")
@@ -338,8 +341,9 @@ def train_llp(args: argparse.Namespace) -> Path:
     while it < total:
         n = min(chunk, total - it)
         # every start, resumes too: the task's worlds all begin their episodes at once, and without random
-        # episode lengths they stayed in step (time-outs and base-command changes in every world on the same
-        # steps: each PPO batch held a command's transient in all worlds or in none; runs v22-v27 until 8350)
+        # episode lengths every resumed run's worlds stayed in step (time-outs and base-command changes in every
+        # world on the same steps: each PPO batch held a command's transient in all worlds or in none; until v27's
+        # iteration 8350). The command timers still start together; they part at each world's first time-out
         runner.learn(n, init_at_random_ep_len=first)
         first = False
         it += n
@@ -409,7 +413,8 @@ def _parser() -> argparse.ArgumentParser:
         action="append",
         metavar="KEY=VALUE",
         help=f"change one PPO setting, e.g. --ppo desired_kl=0.02 (repeatable; keys {', '.join(PPO_KEYS)}). A resume "
-        "keeps the run's; a learning_rate given with --resume replaces the rate the checkpoint's optimizer reached",
+        "keeps the run's; a learning_rate given with --resume replaces the rate the checkpoint's optimizer reached "
+        "(schedule=fixed on a resume without one keeps that rate)",
     )
     ap.add_argument(
         "--workers",

@@ -527,8 +527,10 @@ def compute_locomotion_step_kernel(
 ):
     """Gait clock, foot contacts and air time, the 19 reward terms (weighted, times ``dt``), terminations.
 
-    ``cmd_timer`` (N,) [s] is the age of each world's base command (0 on the step after it was sampled),
-    ``early_window`` [s] the span of ``track_lin_vel_early``.
+    ``cmd_timer`` (N,) [s] is the age of each world's base command (0 on the first step under a command resampled
+    within an episode, one control step on an episode's first step; it never advances with external commands, the
+    DQ-Bench task's, whose rewards do not use these terms), ``early_window`` [s] the span of
+    ``track_lin_vel_early``.
 
     With ``only_positive`` the total (not the logged terms) is clipped at 0, as legged_gym does, so that ending an
     episode early never pays; ``termination_penalty`` is added after the clip on a termination (legged_gym's

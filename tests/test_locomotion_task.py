@@ -166,6 +166,8 @@ def test_ppo_overrides_parse_and_refuse_bad_input():
         ("num_mini_batches=2.5", "whole number"),
         ("gamma=1.5", "out of range"),
         ("learning_rate=0", "out of range"),
+        ("learning_rate=nan", "finite"),
+        ("num_mini_batches=inf", "finite"),
     ):
         with pytest.raises(SystemExit, match=message):
             ppo_overrides([bad])

@@ -62,11 +62,13 @@ class ExpertConfig:
     0, 0.75 m start, 16 worlds, session 9: in each of the 6 episodes that ended off the platform the first robot
     contact with the object was ``link06``, which carries the fixed jaw, during the descent; in the successful ones
     the jaws touched it only when closing). The closing upper jaw pushes the object onto the lower one. 1.5 cm
-    until session 12, when the descent's gate (session 10) kept the fixed jaw off the object: on the low objects
-    (forks, markers, dice, sponge; 12 seen objects with no success at level 1) the hinged jaw then had to push the
-    object 1.5 cm over the platform (friction 2), its tilted tip pad jammed it there 4-5 mm short of the fixed
-    jaw, and the lift left it behind. Level 1, seen, 64 episodes each (seeds 0 1): 0 35 (31 % off the platform),
-    0.005 40, 0.01 36, 0.015 35 successes; seeds 2 3 (held out): 0.005 48, 0.015 42."""
+    until session 12; the descent's gate (session 10) keeps the fixed jaw off the object since. With 1.5 cm the
+    hinged jaw had to push the object 1.5 cm over the platform (friction 2); on the low objects (flat tools,
+    sponge, dice, Lego; 10 of the 12 seen objects with no success at level 1, 0.75 m start) its tilted tip pad
+    seems to jam them there (on the fork it stalled 4-5 mm short of the fixed jaw, session 11) and the lift left
+    them behind. The 12 low seen objects, 0.75 m start, 36 worlds: 12 successes of 39 episodes at 0.005, 3 of 37
+    at 0.015. Level 1, seen, 64 episodes each (seeds 0 1): 0 35 (31 % off the platform), 0.005 40, 0.01 36, 0.015
+    35 successes; seeds 2 3 (held out): 0.005 48, 0.015 42 (each within the +-6 spread of a difference)."""
     pre_grasp: float = 0.10
     """Pre-grasp point this far [m] behind the grasp along its approach axis."""
     pre_tol: float = 0.04
@@ -76,9 +78,11 @@ class ExpertConfig:
     the goal follows the object at the task's ``pos_clip``)."""
     descent_gate: float = 0.005
     """Margin [m] of the descent's gate: while the EE sits more than the clearance less this (at least this) off
-    its aim point (``clear`` from the grasp point, without the lead) toward the object along the closing axis, so
-    that the fixed jaw's gap to the object is below the margin, the descent holds its depth and corrects sideways
-    (the fixed jaw landed on the object's top and pushed it off, session 10); 0 turns the gate off."""
+    its aim point (``clear`` from the grasp point, without the lead) toward the object along the closing axis, the
+    descent holds its depth and corrects sideways (the fixed jaw landed on the object's top and pushed it off,
+    session 10); 0 turns the gate off. With a clearance of at least twice the margin it holds while the fixed
+    jaw's gap to the object is below the margin; at the default clearance (equal to the margin) the floor applies:
+    it holds once the fixed jaw is more than the margin over the object's near side."""
     close_steps: int = 3
     """Close for at least this many steps, then until the jaw has settled (``grip_settle``)."""
     close_max_steps: int = 20
