@@ -244,3 +244,26 @@ def test_command_timers_advance_one_control_step_per_step(task):
     np.testing.assert_allclose(task._cmd_timer.numpy()[kept], timer[kept] + task.control_dt, atol=1e-6)
     moving = kept & (task._ee_traj_t.numpy() > traj)  # (not resampled this step)
     np.testing.assert_allclose(task._ee_traj_t.numpy()[moving], traj[moving] + task.control_dt, atol=1e-6)
+
+
+def test_early_speed_term_pays_only_in_each_commands_first_window(task):
+    """``track_lin_vel_early`` reads the task's command timer: its logged column is non-zero on the steps whose
+    base command is younger than ``early_window_s`` and zero on the others (the weights set in place for the
+    test and restored)."""
+    col = kl.TRACK_LIN_VEL_EARLY
+    saved = task._weights.numpy().copy()
+    w = saved.copy()
+    w[col] = 1.0
+    task._weights.assign(w)
+    try:
+        seen = set()
+        for _ in range(int(task.cfg.cmd_period_s / task.control_dt) + 10):  # every world resamples in a period
+            age = task._cmd_timer.numpy().copy()  # the age the step's reward reads
+            task.step(torch.zeros(N, task.num_actions))
+            term = task.reward_terms_t[:, col].numpy()
+            young = age < task.cfg.early_window_s
+            assert (term[young] != 0).all() and (term[~young] == 0).all()
+            seen.update(young.tolist())
+        assert seen == {True, False}
+    finally:
+        task._weights.assign(saved)
