@@ -135,16 +135,16 @@ def cost_lin_vel_overshoot(cmd_vx: float, v_body: wp.vec3, small: float) -> floa
 
 
 @wp.func
-def reward_track_lin_vel_early(cmd_vx: float, v_body: wp.vec3, small: float, age: float, window: float) -> float:
-    """The forward-speed tent (:func:`reward_track_lin_vel` less :func:`cost_lin_vel_overshoot`) during the first
-    ``window`` [s] of a base command (``age`` [s] since it was sampled), else 0. The evaluation's commands jump by
-    up to 1.6 m/s at once, and the first 0.2 s after a jump carried two thirds of the forward-speed error's mean
-    square (iteration 7975: RMS 0.53 and 0.34 m/s in the first two 0.1 s bins, 0.073 from 1 s on;
-    docs/llp_rewards.md, twelfth session): a weight on this term pays a faster response more than the whole
-    episode's tracking does."""
+def reward_track_lin_vel_early(track: float, overshoot: float, age: float, window: float) -> float:
+    """The forward-speed tent (``track``, :func:`reward_track_lin_vel`, less ``overshoot``,
+    :func:`cost_lin_vel_overshoot`, both of this step) during the first ``window`` [s] of a base command (``age``
+    [s] since it was sampled), else 0. The evaluation's commands jump by up to 1.6 m/s at once, and the first 0.2 s
+    after a jump carried two thirds of the forward-speed error's mean square (iteration 7975: RMS 0.53 and 0.34 m/s
+    in the first two 0.1 s bins, 0.073 from 1 s on; docs/llp_rewards.md, twelfth session): a weight on this term
+    pays a faster response more than the whole episode's tracking does."""
     if age >= window:
         return 0.0
-    return reward_track_lin_vel(cmd_vx, v_body, small) - cost_lin_vel_overshoot(cmd_vx, v_body, small)
+    return track - overshoot
 
 
 @wp.func
@@ -633,7 +633,9 @@ def compute_locomotion_step_kernel(
     r[HIP_POS] = hip
     r[LIN_VEL_Y] = cost_lin_vel_y(v_body)
     r[LIN_VEL_OVERSHOOT] = cost_lin_vel_overshoot(vx_cmd, v_body, 0.2)
-    r[TRACK_LIN_VEL_EARLY] = reward_track_lin_vel_early(vx_cmd, v_body, 0.2, cmd_timer[env_id], early_window)
+    r[TRACK_LIN_VEL_EARLY] = reward_track_lin_vel_early(
+        r[TRACK_LIN_VEL], r[LIN_VEL_OVERSHOOT], cmd_timer[env_id], early_window
+    )
     total = wp.float32(0.0)  # a dynamic variable: the loop over N_TERMS > 16 is not unrolled
     for k in range(N_TERMS):
         v = r[k] * weights[k] * dt
