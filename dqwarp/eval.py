@@ -4,7 +4,8 @@
 levels, splits and seeds and writes ``results.json``, ``results.md``, ``results.csv`` and plots
 (``dqwarp.metrics``). ``--stage llp`` evaluates the low-level policy's tracking on fixed seeds: base forward
 velocity and yaw rate against their commands, the end-effector against its goal (standing and walking), falls.
-Writes a JSON report.
+Writes a JSON report. ``--set KEY=VALUE`` evaluates under changed task fields (a diagnostic, e.g. the domain
+randomisation fixed; the report lists them under ``"overrides"``).
 
 Metrics (all over control steps before each world's first termination in an episode):
 
@@ -120,9 +121,24 @@ def evaluate_llp(
     num_envs: int = 64,
     seed: int = 0,
     terrain: str = "rough",
+    overrides: dict | None = None,
     progress: bool = True,
 ) -> dict:
-    """Run ``episodes`` 10 s episodes and return the tracking metrics (see the module docstring)."""
+    """Run ``episodes`` 10 s episodes and return the tracking metrics (see the module docstring).
+
+    Args:
+        checkpoint: LLP checkpoint; the task fields of the ``config.json`` beside it apply
+            (:func:`trained_task_overrides`).
+        episodes: Episodes of 10 s.
+        num_envs: Parallel worlds (at most ``episodes``).
+        seed: Seed of terrain, commands, resets and domain randomisation.
+        terrain: ``"rough"`` (0 to 0.1 m) or ``"flat"``.
+        overrides: :class:`~dqwarp.tasks.locomotion.LocomotionConfig` fields set on top of the trained ones
+            (a diagnostic, e.g. ``{"motor_strength": (1.3, 1.3)}``; the protocol's own fields, such as the
+            command ranges, may be changed too, and the report then no longer measures the issue's protocol). The
+            report lists them under ``"overrides"``.
+        progress: Show a progress bar.
+    """
     import numpy as np
     import torch
     from tqdm import tqdm
@@ -143,6 +159,7 @@ def evaluate_llp(
         push_interval_s=0.0,
         terrain_curriculum=False,
     )
+    cfg = dataclasses.replace(cfg, **(overrides or {}))
     task = LocomotionTask(cfg)
     policy = load_llp_policy(task, checkpoint)
     rounds = -(-episodes // num_envs)
@@ -252,6 +269,7 @@ def evaluate_llp(
         "seed": seed,
         "checkpoint": str(checkpoint),
         "checkpoint_sha256": _sha256(checkpoint),
+        "overrides": dict(overrides or {}),
         "task": {k: v for k, v in dataclasses.asdict(cfg).items() if k != "reward_terms"},
     }
 
@@ -417,7 +435,8 @@ def main(argv: list[str] | None = None) -> int:
         "--set",
         action="append",
         metavar="KEY=VALUE",
-        help="bench: override a field of the benchmark's low-level task (LocomotionConfig; JSON value; diagnostic)",
+        help="override a field of the low-level task (LocomotionConfig; JSON value; a diagnostic: llp, on top of the "
+        "checkpoint's trained fields, e.g. --set motor_strength=[1.3,1.3]; bench, of the benchmark's low-level task)",
     )
     ap.add_argument(
         "--expert",
@@ -437,8 +456,12 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     if args.stage == "bench":
         return _main_bench(args)
-    if args.set or args.expert or args.task:
-        raise SystemExit("--set, --expert and --task are options of the benchmark (--stage bench)")
+    if args.expert or args.task:
+        raise SystemExit("--expert and --task are options of the benchmark (--stage bench)")
+    from dqwarp.tasks.locomotion import LocomotionConfig
+    from dqwarp.train import parse_overrides
+
+    overrides = parse_overrides(args.set, LocomotionConfig)
     episodes = 256 if args.episodes is None else args.episodes
     if episodes < 1:
         raise SystemExit("--episodes must be >= 1")
@@ -448,6 +471,7 @@ def main(argv: list[str] | None = None) -> int:
         num_envs=args.num_envs or 64,
         seed=args.seed,
         terrain=args.terrain,
+        overrides=overrides,
         progress=not args.no_progress,
     )
     text = json.dumps(report, indent=1, default=str)

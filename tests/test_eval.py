@@ -56,6 +56,23 @@ def test_llp_eval_of_the_default_checkpoint(tmp_path):
     assert rep["checkpoint_sha256"] == hashlib.sha256(DEFAULT_LLP_CHECKPOINT.read_bytes()).hexdigest()
 
 
+@pytest.mark.skipif(not DEFAULT_LLP_CHECKPOINT.is_file(), reason="no committed LLP checkpoint")
+def test_llp_eval_set_changes_the_task_and_is_reported(tmp_path):
+    """``--set`` evaluates under other conditions (a diagnostic): the task the report lists has the value, and the
+    report names the override; an unknown field is refused with the list of fields."""
+    out = tmp_path / "eval.json"
+    args = ("--stage", "llp", "--episodes", "1", "--num-envs", "1", "--json", str(out))
+    r = _eval_cli(*args, "--set", "motor_strength=[1.3,1.3]", "--set", "added_mass_kg=[0,0]")
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
+    rep = json.loads(out.read_text())
+    assert rep["overrides"] == {"motor_strength": [1.3, 1.3], "added_mass_kg": [0, 0]}
+    assert rep["task"]["motor_strength"] == [1.3, 1.3] and rep["task"]["added_mass_kg"] == [0, 0]
+    from dqwarp.eval import main
+
+    with pytest.raises(SystemExit, match="--set 'strength=1': expected key=value with key one of"):
+        main(["--stage", "llp", "--set", "strength=1"])
+
+
 def test_missing_checkpoint_is_named(tmp_path):
     missing = tmp_path / "nope.pt"
     r = _eval_cli("--stage", "llp", "--checkpoint", str(missing), "--episodes", "1", "--num-envs", "1")
