@@ -12,6 +12,11 @@ Metrics (all over control steps before each world's first termination in an epis
 * ``vx_rms_error`` [m/s]: RMS of ``c_vx - v_x`` (base frame), over steps with a walking command;
   ``vx_rms_error_forward`` / ``_backward`` over those with ``c_vx > 0.2`` / ``< -0.2`` (a run trained on a
   forward-only curriculum shows it there).
+* ``vx_rms_error_se``, ``yaw_rate_rms_error_se`` [m/s, rad/s]: standard errors of those two RMS errors over the
+  episodes (:func:`rms_standard_error`: each episode an independent sample of its squared errors; 256 episodes of
+  iteration 7975 give 0.0032 m/s and 0.0029 rad/s). That is the uncertainty of one figure against a fixed bar; two
+  checkpoints evaluated on the same seed meet the same commands, terrain and randomisation, and their difference
+  varies less.
 * ``vx_rms_error_settled``, ``yaw_rate_rms_error_settled``: the same over the steps at least ``SETTLE_S`` after the
   world's last command change (the commands jump at once, by up to 1.6 m/s and 2 rad/s: the transients after a
   jump weigh heavily in the RMS; these are the steady-state errors).
@@ -43,7 +48,14 @@ import json
 import sys
 from pathlib import Path
 
-__all__ = ["DEFAULT_LLP_CHECKPOINT", "evaluate_bench", "evaluate_llp", "main", "trained_task_overrides"]
+__all__ = [
+    "DEFAULT_LLP_CHECKPOINT",
+    "evaluate_bench",
+    "evaluate_llp",
+    "main",
+    "rms_standard_error",
+    "trained_task_overrides",
+]
 
 REPO = Path(__file__).resolve().parents[1]
 REACH_M = (0.2, 0.75)
@@ -96,6 +108,32 @@ def trained_task_overrides(checkpoint: Path) -> dict:
     from dqwarp.train import saved_task_fields
 
     return saved_task_fields(Path(checkpoint).with_name("config.json"), exclude=_PER_EVAL_FIELDS)
+
+
+def rms_standard_error(sq_sums, counts) -> float:
+    """Standard error of ``sqrt(sum(sq_sums) / sum(counts))``, the RMS over all samples of all episodes.
+
+    The episodes are the independent units: the ratio estimator's variance by the delta method,
+    ``var(MSE) = k / (k - 1) * sum((s_i - MSE n_i)^2) / (sum n_i)^2``, then ``se(RMS) = se(MSE) / (2 RMS)``.
+
+    Args:
+        sq_sums: Per-episode sums of squared errors, (k,).
+        counts: Per-episode numbers of samples, (k,) (episodes without one count as samples of nothing).
+
+    Returns:
+        The standard error (NaN with fewer than two episodes or no sample).
+    """
+    import numpy as np
+
+    s, n = np.asarray(sq_sums, dtype=np.float64), np.asarray(counts, dtype=np.float64)
+    k, total = s.size, n.sum()
+    if k < 2 or total <= 0:
+        return float("nan")
+    mse = s.sum() / total
+    if mse <= 0:
+        return 0.0
+    var = k / (k - 1) * np.square(s - mse * n).sum() / total**2
+    return float(np.sqrt(var) / (2 * np.sqrt(mse)))
 
 
 def load_llp_policy(task, checkpoint: Path):
@@ -166,6 +204,7 @@ def evaluate_llp(
     T = task.max_episode_length
     vx_err, yaw_err, ee_stand, ee_walk, ee_all, orn = [], [], [], [], [], []
     vx_err_fwd, vx_err_bwd, vy, vx_settled, yaw_settled, vx_since = [], [], [], [], [], []
+    per_episode = {"vx": ([], []), "yaw": ([], [])}  # per-episode sums of squared errors and their counts
     settle_steps = round(SETTLE_S / task.control_dt)
     reach_n = reach_ok = 0
     shoulder = task.world.body_index["link02"]
@@ -183,6 +222,8 @@ def evaluate_llp(
         last_cmd = task.commands_t.clone()
         # control steps since each world's last command change (the reset's commands: 0 at the first step)
         since = torch.full((num_envs,), -1, dtype=torch.long)
+        ep_sq = {key: torch.zeros(num_envs, dtype=torch.float64) for key in per_episode}
+        ep_n = torch.zeros(num_envs, dtype=torch.long)
         for t in range(T):
             with torch.inference_mode():
                 actions = policy(obs)
@@ -203,6 +244,9 @@ def evaluate_llp(
             v = _rotate_inv(q, task.world.root_vel[:, :3])
             w = _rotate_inv(q, task.world.root_vel[:, 3:6])
             sel = m & walking
+            ep_sq["vx"] += torch.where(sel, cmd[:, 0] - v[:, 0], 0.0).double().square()
+            ep_sq["yaw"] += torch.where(sel, cmd[:, 1] - w[:, 2], 0.0).double().square()
+            ep_n += sel
             vx_err.append((cmd[sel, 0] - v[sel, 0]).numpy())
             vx_since.append(since[sel].numpy())
             fwd, bwd = sel & (cmd[:, 0] > 0.2), sel & (cmd[:, 0] < -0.2)
@@ -230,6 +274,9 @@ def evaluate_llp(
             fell |= fell_now
             alive &= ~dones
             bar.update(1)
+        for key, (sums, counts) in per_episode.items():
+            sums.append(ep_sq[key].numpy())
+            counts.append(ep_n.numpy())
         falls += int(fell.sum())
         done_eps += num_envs
     bar.close()
@@ -245,13 +292,16 @@ def evaluate_llp(
         hi = round(0.1 * (k + 1), 1) if k < n_bins else None
         by_time.append({"from_s": round(0.1 * k, 1), "to_s": hi, "rms": rms(vx_all[m]), "steps": int(m.sum())})
     med = lambda x: float(np.median(x)) if x.size else float("nan")  # noqa: E731
+    se = {key: rms_standard_error(cat(sums), cat(counts)) for key, (sums, counts) in per_episode.items()}
     return {
         "vx_rms_error": rms(cat(vx_err)),
+        "vx_rms_error_se": se["vx"],
         "vx_rms_error_forward": rms(cat(vx_err_fwd)),
         "vx_rms_error_backward": rms(cat(vx_err_bwd)),
         "vx_rms_error_settled": rms(cat(vx_settled)),
         "vx_rms_error_by_time": by_time,
         "yaw_rate_rms_error": rms(yaw_all),
+        "yaw_rate_rms_error_se": se["yaw"],
         "yaw_rate_rms_error_settled": rms(cat(yaw_settled)),
         "yaw_rate_mean_error": float(np.mean(yaw_all)) if yaw_all.size else float("nan"),
         "vy_rms": rms(cat(vy)),

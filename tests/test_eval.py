@@ -12,6 +12,7 @@ from dqwarp.eval import DEFAULT_LLP_CHECKPOINT
 
 KEYS = (
     "vx_rms_error",
+    "vx_rms_error_se",
     "vx_rms_error_settled",
     "vx_rms_error_by_time",
     "yaw_rate_rms_error_settled",
@@ -44,6 +45,7 @@ def test_llp_eval_of_the_default_checkpoint(tmp_path):
     rep = json.loads(out.read_text())
     assert all(k in rep for k in KEYS)
     assert rep["episodes"] == 2 and 0.0 <= rep["fall_rate"] <= 1.0
+    assert rep["vx_rms_error_se"] >= 0.0 and rep["yaw_rate_rms_error_se"] >= 0.0
     # two robots spawned within 0.5 m of the centre of the 16 m terrain stay far from its edge for 10 s
     assert rep["edge_falls"] == 0 and rep["edge_distance_min_m"] > 0.5
     # the step-response bins tile the time since a command change and split the walking steps' squared error
@@ -71,6 +73,25 @@ def test_llp_eval_set_changes_the_task_and_is_reported(tmp_path):
 
     with pytest.raises(SystemExit, match="--set 'strength=1': expected key=value with key one of"):
         main(["--stage", "llp", "--set", "strength=1"])
+
+
+def test_rms_standard_error_over_episodes():
+    """Equal sample counts: the delta-method error of the pooled RMS is that of the mean of the per-episode mean
+    squares, sd / sqrt(k), through the square root (1 / (2 RMS)); unequal counts: close to a bootstrap's."""
+    import numpy as np
+
+    from dqwarp.eval import rms_standard_error
+
+    rng = np.random.default_rng(0)
+    m = rng.uniform(0.01, 0.05, 40)  # per-episode mean squares
+    n = np.full(40, 300)
+    want = m.std(ddof=1) / np.sqrt(40) / (2 * np.sqrt(m.mean()))
+    assert rms_standard_error(m * n, n) == pytest.approx(want, rel=1e-9)
+    n = rng.integers(50, 500, 200)
+    s = rng.uniform(0.01, 0.05, 200) * n
+    boot = [np.sqrt(s[i].sum() / n[i].sum()) for i in rng.integers(0, 200, (4000, 200))]
+    assert rms_standard_error(s, n) == pytest.approx(np.std(boot), rel=0.1)
+    assert np.isnan(rms_standard_error([1.0], [3])) and rms_standard_error([0.0, 0.0], [2, 2]) == 0.0
 
 
 def test_missing_checkpoint_is_named(tmp_path):
