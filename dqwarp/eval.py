@@ -53,6 +53,7 @@ __all__ = [
     "evaluate_bench",
     "evaluate_llp",
     "main",
+    "rms_difference_standard_error",
     "rms_standard_error",
     "trained_task_overrides",
 ]
@@ -110,6 +111,19 @@ def trained_task_overrides(checkpoint: Path) -> dict:
     return saved_task_fields(Path(checkpoint).with_name("config.json"), exclude=_PER_EVAL_FIELDS)
 
 
+def _rms_influence(sq_sums, counts):
+    """Per-episode linearised influence on the pooled RMS ``sqrt(sum s / sum n)``: ``(s_i - MSE n_i) / (2 RMS N)``
+    (the delta method; ``None`` with no sample or no error)."""
+    import numpy as np
+
+    s, n = np.asarray(sq_sums, dtype=np.float64), np.asarray(counts, dtype=np.float64)
+    total = n.sum()
+    if total <= 0 or s.sum() <= 0:
+        return None
+    mse = s.sum() / total
+    return (s - mse * n) / (2 * np.sqrt(mse) * total)
+
+
 def rms_standard_error(sq_sums, counts) -> float:
     """Standard error of ``sqrt(sum(sq_sums) / sum(counts))``, the RMS over all samples of all episodes.
 
@@ -121,19 +135,40 @@ def rms_standard_error(sq_sums, counts) -> float:
         counts: Per-episode numbers of samples, (k,) (episodes without one count as samples of nothing).
 
     Returns:
-        The standard error (NaN with fewer than two episodes or no sample).
+        The standard error (NaN with fewer than two episodes or no sample; 0 with no error).
     """
     import numpy as np
 
-    s, n = np.asarray(sq_sums, dtype=np.float64), np.asarray(counts, dtype=np.float64)
-    k, total = s.size, n.sum()
-    if k < 2 or total <= 0:
+    k = np.asarray(sq_sums).size
+    if k < 2 or np.asarray(counts, dtype=np.float64).sum() <= 0:
         return float("nan")
-    mse = s.sum() / total
-    if mse <= 0:
-        return 0.0
-    var = k / (k - 1) * np.square(s - mse * n).sum() / total**2
-    return float(np.sqrt(var) / (2 * np.sqrt(mse)))
+    phi = _rms_influence(sq_sums, counts)
+    return 0.0 if phi is None else float(np.sqrt(k / (k - 1) * np.square(phi).sum()))
+
+
+def rms_difference_standard_error(a_sums, a_counts, b_sums, b_counts) -> float:
+    """Standard error of ``RMS_a - RMS_b`` for two evaluations of the same episodes (same seed, worlds and
+    episode count: the same commands, terrain and randomisation), paired episode by episode.
+
+    Args:
+        a_sums, a_counts: Per-episode sums of squared errors and sample counts of the first evaluation, (k,).
+        b_sums, b_counts: The same of the second, (k,), episode ``i`` the same episode as the first's ``i``.
+
+    Returns:
+        The standard error (NaN with fewer than two episodes or no sample).
+
+    Raises:
+        ValueError: If the two hold different numbers of episodes.
+    """
+    import numpy as np
+
+    k = np.asarray(a_sums).size
+    if np.asarray(b_sums).size != k:
+        raise ValueError(f"paired evaluations need the same episodes: {k} against {np.asarray(b_sums).size}")
+    pa, pb = _rms_influence(a_sums, a_counts), _rms_influence(b_sums, b_counts)
+    if k < 2 or pa is None or pb is None:
+        return float("nan")
+    return float(np.sqrt(k / (k - 1) * np.square(pa - pb).sum()))
 
 
 def load_llp_policy(task, checkpoint: Path):
@@ -320,6 +355,13 @@ def evaluate_llp(
         "checkpoint": str(checkpoint),
         "checkpoint_sha256": _sha256(checkpoint),
         "overrides": dict(overrides or {}),
+        # per episode (round by round, world by world): sums of squared errors over its walking steps and their
+        # number, for paired comparisons of two checkpoints on the same episodes (tools/llp_compare.py)
+        "per_episode": {
+            "vx_sq_sum": cat(per_episode["vx"][0]).tolist(),
+            "yaw_rate_sq_sum": cat(per_episode["yaw"][0]).tolist(),
+            "walking_steps": cat(per_episode["vx"][1]).tolist(),
+        },
         "task": {k: v for k, v in dataclasses.asdict(cfg).items() if k != "reward_terms"},
     }
 
@@ -524,11 +566,11 @@ def main(argv: list[str] | None = None) -> int:
         overrides=overrides,
         progress=not args.no_progress,
     )
-    text = json.dumps(report, indent=1, default=str)
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(text + "\n")
-    print(text)
+        args.json.write_text(json.dumps(report, indent=1, default=str) + "\n")
+    # the per-episode sums (768 numbers for 256 episodes) only in the file
+    print(json.dumps({k: v for k, v in report.items() if k != "per_episode"}, indent=1, default=str))
     return 0
 
 

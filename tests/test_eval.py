@@ -5,6 +5,7 @@ import json
 import re
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -92,6 +93,58 @@ def test_rms_standard_error_over_episodes():
     boot = [np.sqrt(s[i].sum() / n[i].sum()) for i in rng.integers(0, 200, (4000, 200))]
     assert rms_standard_error(s, n) == pytest.approx(np.std(boot), rel=0.1)
     assert np.isnan(rms_standard_error([1.0], [3])) and rms_standard_error([0.0, 0.0], [2, 2]) == 0.0
+
+
+def test_paired_difference_error_and_the_compare_tool(tmp_path):
+    """Two evaluations of the same episodes: the paired error of their RMS difference matches a paired bootstrap's,
+    is far below the unpaired one when the episodes dominate the spread, and is 0 for identical reports; the tool
+    prints the difference and refuses reports of other episodes."""
+    import numpy as np
+
+    from dqwarp.eval import rms_difference_standard_error, rms_standard_error
+
+    rng = np.random.default_rng(1)
+    k = 256
+    n = rng.integers(100, 400, k)
+    hard = rng.uniform(0.005, 0.06, k)  # the episode's difficulty, shared by both checkpoints
+    a, b = hard * n, (hard * 0.9 + rng.uniform(0, 0.004, k)) * n
+    se = rms_difference_standard_error(a, n, b, n)
+    rms = lambda s, c: np.sqrt(s.sum() / c.sum())  # noqa: E731
+    boot = [rms(a[i], n[i]) - rms(b[i], n[i]) for i in rng.integers(0, k, (4000, k))]
+    assert se == pytest.approx(np.std(boot), rel=0.1)
+    assert se < 0.5 * np.hypot(rms_standard_error(a, n), rms_standard_error(b, n))
+    assert rms_difference_standard_error(a, n, a, n) == 0.0
+    with pytest.raises(ValueError, match="same episodes"):
+        rms_difference_standard_error(a, n, b[:-1], n[:-1])
+
+    def report(path, sums, seed=0):
+        rep = {
+            "checkpoint": str(path),
+            "seed": seed,
+            "episodes": k,
+            "terrain": "rough",
+            "episode_s": 10.0,
+            "overrides": {},
+            "task": {"num_envs": 64},
+            "vx_rms_error": float(rms(sums, n)),
+            "vx_rms_error_se": rms_standard_error(sums, n),
+            "yaw_rate_rms_error": float(rms(sums, n)),
+            "yaw_rate_rms_error_se": rms_standard_error(sums, n),
+            "per_episode": {"vx_sq_sum": sums.tolist(), "yaw_rate_sq_sum": sums.tolist(), "walking_steps": n.tolist()},
+        }
+        path.write_text(json.dumps(rep))
+        return path
+
+    tool = [sys.executable, str(Path(__file__).resolve().parents[1] / "tools" / "llp_compare.py")]
+    pa, pb, out = report(tmp_path / "a.json", a), report(tmp_path / "b.json", b), tmp_path / "cmp.json"
+    r = subprocess.run([*tool, str(pa), str(pb), "--json", str(out)], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr[-2000:]
+    row = json.loads(out.read_text())["rows"][0]
+    assert row["metric"] == "vx_rms_error" and row["diff"] == pytest.approx(rms(a, n) - rms(b, n))
+    assert row["diff_se"] == pytest.approx(se) and f"{row['diff']:+9.4f}" in r.stdout
+    other = report(tmp_path / "c.json", b, seed=1)
+    r = subprocess.run([*tool, str(pa), str(other)], capture_output=True, text=True, timeout=120)
+    assert r.returncode != 0 and "differ in ['seed']" in r.stderr
 
 
 def test_missing_checkpoint_is_named(tmp_path):
