@@ -12,11 +12,12 @@ Metrics (all over control steps before each world's first termination in an epis
 * ``vx_rms_error`` [m/s]: RMS of ``c_vx - v_x`` (base frame), over steps with a walking command;
   ``vx_rms_error_forward`` / ``_backward`` over those with ``c_vx > 0.2`` / ``< -0.2`` (a run trained on a
   forward-only curriculum shows it there).
-* ``vx_rms_error_se``, ``yaw_rate_rms_error_se`` [m/s, rad/s]: standard errors of those two RMS errors over the
-  episodes (:func:`rms_standard_error`: each episode an independent sample of its squared errors; 256 episodes of
-  iteration 7975 give 0.0032 m/s and 0.0029 rad/s). That is the uncertainty of one figure against a fixed bar; two
-  checkpoints evaluated on the same seed meet the same commands, terrain and randomisation, and their difference
-  varies less.
+* ``vx_rms_error_se``, ``yaw_rate_rms_error_se`` [m/s, rad/s]: standard errors of those two RMS errors
+  (:func:`rms_standard_error`, clustered by world: a world's episodes share its randomised mass, COM offset and
+  friction; 256 episodes in 64 worlds of iteration 7975 give 0.0035 m/s and 0.0031 rad/s). That is the
+  uncertainty of one figure against a fixed bar; two checkpoints evaluated on the same seed meet the same
+  commands, terrain and randomisation, and their difference varies less (``tools/llp_compare.py``, from the
+  report's ``per_episode`` sums).
 * ``vx_rms_error_settled``, ``yaw_rate_rms_error_settled``: the same over the steps at least ``SETTLE_S`` after the
   world's last command change (the commands jump at once, by up to 1.6 m/s and 2 rad/s: the transients after a
   jump weigh heavily in the RMS; these are the steady-state errors).
@@ -111,64 +112,100 @@ def trained_task_overrides(checkpoint: Path) -> dict:
     return saved_task_fields(Path(checkpoint).with_name("config.json"), exclude=_PER_EVAL_FIELDS)
 
 
-def _rms_influence(sq_sums, counts):
-    """Per-episode linearised influence on the pooled RMS ``sqrt(sum s / sum n)``: ``(s_i - MSE n_i) / (2 RMS N)``
-    (the delta method; ``None`` with no sample or no error)."""
+def _cluster_totals(sq_sums, counts, clusters):
+    """Per-cluster sums of ``sq_sums`` and ``counts`` (each (k,)); ``clusters`` (k,) int labels, or None: each
+    entry its own cluster. Returns two float64 arrays of the clusters' totals, in label order.
+
+    Raises:
+        ValueError: If the three arrays differ in length.
+    """
     import numpy as np
 
-    s, n = np.asarray(sq_sums, dtype=np.float64), np.asarray(counts, dtype=np.float64)
+    s, n = np.asarray(sq_sums, dtype=np.float64).ravel(), np.asarray(counts, dtype=np.float64).ravel()
+    if s.size != n.size or (clusters is not None and np.asarray(clusters).size != s.size):
+        raise ValueError(f"sums, counts and clusters differ in length: {s.size}, {n.size}")
+    if clusters is None:
+        return s, n
+    _, label = np.unique(np.asarray(clusters).ravel(), return_inverse=True)
+    return np.bincount(label, weights=s), np.bincount(label, weights=n)
+
+
+def _rms_influence(s, n):
+    """Linearised influence of each cluster on the pooled RMS ``sqrt(sum s / sum n)`` (the delta method).
+
+    Args:
+        s: Per-cluster sums of squared errors, (k,) float64 [unit^2].
+        n: Per-cluster sample counts, (k,) float64, at least one sample in all.
+
+    Returns:
+        ``(s_i - MSE n_i) / (2 RMS N)``, (k,) [unit]; zeros when every error is 0.
+    """
+    import numpy as np
+
     total = n.sum()
-    if total <= 0 or s.sum() <= 0:
-        return None
     mse = s.sum() / total
+    if mse <= 0:
+        return np.zeros_like(s)
     return (s - mse * n) / (2 * np.sqrt(mse) * total)
 
 
-def rms_standard_error(sq_sums, counts) -> float:
+def rms_standard_error(sq_sums, counts, clusters=None) -> float:
     """Standard error of ``sqrt(sum(sq_sums) / sum(counts))``, the RMS over all samples of all episodes.
 
-    The episodes are the independent units: the ratio estimator's variance by the delta method,
-    ``var(MSE) = k / (k - 1) * sum((s_i - MSE n_i)^2) / (sum n_i)^2``, then ``se(RMS) = se(MSE) / (2 RMS)``.
+    The clusters (by default each episode; the evaluation passes its worlds, whose randomised mass, COM and
+    friction all their episodes share) are the independent units: the ratio estimator's variance by the delta
+    method, ``var(MSE) = k / (k - 1) * sum((s_c - MSE n_c)^2) / (sum n)^2`` over the k clusters' totals, then
+    ``se(RMS) = se(MSE) / (2 RMS)``.
 
     Args:
-        sq_sums: Per-episode sums of squared errors, (k,).
+        sq_sums: Per-episode sums of squared errors, (k,) [unit^2].
         counts: Per-episode numbers of samples, (k,) (episodes without one count as samples of nothing).
+        clusters: Optional cluster label of each episode, (k,) int.
 
     Returns:
-        The standard error (NaN with fewer than two episodes or no sample; 0 with no error).
-    """
-    import numpy as np
-
-    k = np.asarray(sq_sums).size
-    if k < 2 or np.asarray(counts, dtype=np.float64).sum() <= 0:
-        return float("nan")
-    phi = _rms_influence(sq_sums, counts)
-    return 0.0 if phi is None else float(np.sqrt(k / (k - 1) * np.square(phi).sum()))
-
-
-def rms_difference_standard_error(a_sums, a_counts, b_sums, b_counts) -> float:
-    """Standard error of ``RMS_a - RMS_b`` for two evaluations of the same episodes (same seed, worlds and
-    episode count: the same commands, terrain and randomisation), paired episode by episode.
-
-    Args:
-        a_sums, a_counts: Per-episode sums of squared errors and sample counts of the first evaluation, (k,).
-        b_sums, b_counts: The same of the second, (k,), episode ``i`` the same episode as the first's ``i``.
-
-    Returns:
-        The standard error (NaN with fewer than two episodes or no sample).
+        The standard error [unit] (NaN with fewer than two clusters or no sample; 0 with no error).
 
     Raises:
-        ValueError: If the two hold different numbers of episodes.
+        ValueError: If the arrays differ in length.
     """
     import numpy as np
 
-    k = np.asarray(a_sums).size
-    if np.asarray(b_sums).size != k:
-        raise ValueError(f"paired evaluations need the same episodes: {k} against {np.asarray(b_sums).size}")
-    pa, pb = _rms_influence(a_sums, a_counts), _rms_influence(b_sums, b_counts)
-    if k < 2 or pa is None or pb is None:
+    s, n = _cluster_totals(sq_sums, counts, clusters)
+    if s.size < 2 or n.sum() <= 0:
         return float("nan")
-    return float(np.sqrt(k / (k - 1) * np.square(pa - pb).sum()))
+    k = s.size
+    return float(np.sqrt(k / (k - 1) * np.square(_rms_influence(s, n)).sum()))
+
+
+def rms_difference_standard_error(a_sums, a_counts, b_sums, b_counts, clusters=None) -> float:
+    """Standard error of ``RMS_a - RMS_b`` for two evaluations of the same episodes (same seed, worlds and
+    episode count: the same commands, terrain and randomisation), paired cluster by cluster.
+
+    Args:
+        a_sums: Per-episode sums of squared errors of the first evaluation, (k,) [unit^2].
+        a_counts: Its per-episode sample counts, (k,).
+        b_sums: The same of the second evaluation, (k,), episode ``i`` the same episode as the first's ``i``.
+        b_counts: Its per-episode sample counts, (k,).
+        clusters: Optional cluster label of each episode (the same in both), (k,) int; by default each episode.
+
+    Returns:
+        The standard error [unit] (NaN with fewer than two clusters or no sample in one of the two).
+
+    Raises:
+        ValueError: If the two hold different numbers of episodes or an array differs in length.
+    """
+    import numpy as np
+
+    if np.asarray(a_sums).size != np.asarray(b_sums).size:
+        raise ValueError(
+            f"paired evaluations need the same episodes: {np.asarray(a_sums).size} against {np.asarray(b_sums).size}"
+        )
+    sa, na = _cluster_totals(a_sums, a_counts, clusters)
+    sb, nb = _cluster_totals(b_sums, b_counts, clusters)
+    if sa.size < 2 or na.sum() <= 0 or nb.sum() <= 0:
+        return float("nan")
+    k = sa.size
+    return float(np.sqrt(k / (k - 1) * np.square(_rms_influence(sa, na) - _rms_influence(sb, nb)).sum()))
 
 
 def load_llp_policy(task, checkpoint: Path):
@@ -239,7 +276,7 @@ def evaluate_llp(
     T = task.max_episode_length
     vx_err, yaw_err, ee_stand, ee_walk, ee_all, orn = [], [], [], [], [], []
     vx_err_fwd, vx_err_bwd, vy, vx_settled, yaw_settled, vx_since = [], [], [], [], [], []
-    per_episode = {"vx": ([], []), "yaw": ([], [])}  # per-episode sums of squared errors and their counts
+    ep_sums, ep_counts = {"vx": [], "yaw": []}, []  # per-episode sums of squared errors, walking steps
     settle_steps = round(SETTLE_S / task.control_dt)
     reach_n = reach_ok = 0
     shoulder = task.world.body_index["link02"]
@@ -257,7 +294,7 @@ def evaluate_llp(
         last_cmd = task.commands_t.clone()
         # control steps since each world's last command change (the reset's commands: 0 at the first step)
         since = torch.full((num_envs,), -1, dtype=torch.long)
-        ep_sq = {key: torch.zeros(num_envs, dtype=torch.float64) for key in per_episode}
+        ep_sq = {key: torch.zeros(num_envs, dtype=torch.float64) for key in ep_sums}
         ep_n = torch.zeros(num_envs, dtype=torch.long)
         for t in range(T):
             with torch.inference_mode():
@@ -309,9 +346,9 @@ def evaluate_llp(
             fell |= fell_now
             alive &= ~dones
             bar.update(1)
-        for key, (sums, counts) in per_episode.items():
+        for key, sums in ep_sums.items():
             sums.append(ep_sq[key].numpy())
-            counts.append(ep_n.numpy())
+        ep_counts.append(ep_n.numpy())
         falls += int(fell.sum())
         done_eps += num_envs
     bar.close()
@@ -327,7 +364,9 @@ def evaluate_llp(
         hi = round(0.1 * (k + 1), 1) if k < n_bins else None
         by_time.append({"from_s": round(0.1 * k, 1), "to_s": hi, "rms": rms(vx_all[m]), "steps": int(m.sum())})
     med = lambda x: float(np.median(x)) if x.size else float("nan")  # noqa: E731
-    se = {key: rms_standard_error(cat(sums), cat(counts)) for key, (sums, counts) in per_episode.items()}
+    # a world keeps its randomised mass, COM offset and friction over the rounds: its episodes are one cluster
+    world_of = np.arange(done_eps) % num_envs
+    se = {key: rms_standard_error(cat(sums), cat(ep_counts), world_of) for key, sums in ep_sums.items()}
     return {
         "vx_rms_error": rms(cat(vx_err)),
         "vx_rms_error_se": se["vx"],
@@ -355,12 +394,13 @@ def evaluate_llp(
         "checkpoint": str(checkpoint),
         "checkpoint_sha256": _sha256(checkpoint),
         "overrides": dict(overrides or {}),
-        # per episode (round by round, world by world): sums of squared errors over its walking steps and their
-        # number, for paired comparisons of two checkpoints on the same episodes (tools/llp_compare.py)
+        # per episode (round by round, world by world): sums of squared errors over its walking steps, their
+        # number and the episode's world, for paired comparisons of two checkpoints (tools/llp_compare.py)
         "per_episode": {
-            "vx_sq_sum": cat(per_episode["vx"][0]).tolist(),
-            "yaw_rate_sq_sum": cat(per_episode["yaw"][0]).tolist(),
-            "walking_steps": cat(per_episode["vx"][1]).tolist(),
+            "vx_sq_sum": cat(ep_sums["vx"]).tolist(),
+            "yaw_rate_sq_sum": cat(ep_sums["yaw"]).tolist(),
+            "walking_steps": cat(ep_counts).tolist(),
+            "world": world_of.tolist(),
         },
         "task": {k: v for k, v in dataclasses.asdict(cfg).items() if k != "reward_terms"},
     }

@@ -41,11 +41,17 @@ def _eval_cli(*args: str) -> subprocess.CompletedProcess:
 @pytest.mark.skipif(not DEFAULT_LLP_CHECKPOINT.is_file(), reason="no committed LLP checkpoint")
 def test_llp_eval_of_the_default_checkpoint(tmp_path):
     out = tmp_path / "eval.json"
-    r = _eval_cli("--stage", "llp", "--episodes", "2", "--num-envs", "2", "--json", str(out))
+    r = _eval_cli("--stage", "llp", "--episodes", "4", "--num-envs", "2", "--json", str(out))
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
     rep = json.loads(out.read_text())
     assert all(k in rep for k in KEYS)
-    assert rep["episodes"] == 2 and 0.0 <= rep["fall_rate"] <= 1.0
+    assert rep["episodes"] == 4 and 0.0 <= rep["fall_rate"] <= 1.0
+    # two rounds of two worlds: one entry per episode, labelled with its world, pooling to the reported RMS
+    pe = rep["per_episode"]
+    assert pe["world"] == [0, 1, 0, 1] and len(pe["vx_sq_sum"]) == len(pe["walking_steps"]) == 4
+    steps = sum(pe["walking_steps"])
+    assert (sum(pe["vx_sq_sum"]) / steps) ** 0.5 == pytest.approx(rep["vx_rms_error"], rel=1e-5)
+    assert (sum(pe["yaw_rate_sq_sum"]) / steps) ** 0.5 == pytest.approx(rep["yaw_rate_rms_error"], rel=1e-5)
     assert rep["vx_rms_error_se"] >= 0.0 and rep["yaw_rate_rms_error_se"] >= 0.0
     # two robots spawned within 0.5 m of the centre of the 16 m terrain stay far from its edge for 10 s
     assert rep["edge_falls"] == 0 and rep["edge_distance_min_m"] > 0.5
@@ -78,7 +84,8 @@ def test_llp_eval_set_changes_the_task_and_is_reported(tmp_path):
 
 def test_rms_standard_error_over_episodes():
     """Equal sample counts: the delta-method error of the pooled RMS is that of the mean of the per-episode mean
-    squares, sd / sqrt(k), through the square root (1 / (2 RMS)); unequal counts: close to a bootstrap's."""
+    squares, sd / sqrt(k), through the square root (1 / (2 RMS)); counts that go with the errors: a bootstrap's
+    (an error that ignored the counts is 14 % off); clusters: the error of the clusters' totals."""
     import numpy as np
 
     from dqwarp.eval import rms_standard_error
@@ -88,11 +95,22 @@ def test_rms_standard_error_over_episodes():
     n = np.full(40, 300)
     want = m.std(ddof=1) / np.sqrt(40) / (2 * np.sqrt(m.mean()))
     assert rms_standard_error(m * n, n) == pytest.approx(want, rel=1e-9)
-    n = rng.integers(50, 500, 200)
-    s = rng.uniform(0.01, 0.05, 200) * n
-    boot = [np.sqrt(s[i].sum() / n[i].sum()) for i in rng.integers(0, 200, (4000, 200))]
-    assert rms_standard_error(s, n) == pytest.approx(np.std(boot), rel=0.1)
+    k = 300
+    n = rng.integers(20, 500, k)
+    m = 0.002 + 0.0001 * n * rng.uniform(0.5, 1.5, k)  # longer episodes err more
+    s = m * n
+    boot = np.std([np.sqrt(s[i].sum() / n[i].sum()) for i in rng.integers(0, k, (8000, k))])
+    got = rms_standard_error(s, n)
+    assert got == pytest.approx(boot, rel=0.05)
+    ignoring_counts = m.std(ddof=1) / np.sqrt(k) / (2 * np.sqrt(m.mean()))
+    assert abs(ignoring_counts / boot - 1) > 0.1  # so the tolerance above would catch it
+    world = np.arange(k) % 50
+    totals_s, totals_n = np.bincount(world, weights=s), np.bincount(world, weights=n)
+    assert rms_standard_error(s, n, world) == pytest.approx(rms_standard_error(totals_s, totals_n), rel=1e-12)
+    assert rms_standard_error(s, n, np.arange(k)) == pytest.approx(got, rel=1e-12)
     assert np.isnan(rms_standard_error([1.0], [3])) and rms_standard_error([0.0, 0.0], [2, 2]) == 0.0
+    with pytest.raises(ValueError, match="differ in length"):
+        rms_standard_error(s, n[:-1])
 
 
 def test_paired_difference_error_and_the_compare_tool(tmp_path):
@@ -109,6 +127,11 @@ def test_paired_difference_error_and_the_compare_tool(tmp_path):
     hard = rng.uniform(0.005, 0.06, k)  # the episode's difficulty, shared by both checkpoints
     a, b = hard * n, (hard * 0.9 + rng.uniform(0, 0.004, k)) * n
     se = rms_difference_standard_error(a, n, b, n)
+    world = np.arange(k) % 64
+    assert rms_difference_standard_error(a, n, b, n, world) == pytest.approx(
+        rms_difference_standard_error(*(np.bincount(world, weights=x) for x in (a, n, b, n))), rel=1e-12
+    )
+    assert rms_difference_standard_error(a, n, np.zeros(k), n) == pytest.approx(rms_standard_error(a, n), rel=1e-12)
     rms = lambda s, c: np.sqrt(s.sum() / c.sum())  # noqa: E731
     boot = [rms(a[i], n[i]) - rms(b[i], n[i]) for i in rng.integers(0, k, (4000, k))]
     assert se == pytest.approx(np.std(boot), rel=0.1)
@@ -130,7 +153,12 @@ def test_paired_difference_error_and_the_compare_tool(tmp_path):
             "vx_rms_error_se": rms_standard_error(sums, n),
             "yaw_rate_rms_error": float(rms(sums, n)),
             "yaw_rate_rms_error_se": rms_standard_error(sums, n),
-            "per_episode": {"vx_sq_sum": sums.tolist(), "yaw_rate_sq_sum": sums.tolist(), "walking_steps": n.tolist()},
+            "per_episode": {
+                "vx_sq_sum": sums.tolist(),
+                "yaw_rate_sq_sum": sums.tolist(),
+                "walking_steps": n.tolist(),
+                "world": world.tolist(),
+            },
         }
         path.write_text(json.dumps(rep))
         return path
@@ -141,7 +169,8 @@ def test_paired_difference_error_and_the_compare_tool(tmp_path):
     assert r.returncode == 0, r.stderr[-2000:]
     row = json.loads(out.read_text())["rows"][0]
     assert row["metric"] == "vx_rms_error" and row["diff"] == pytest.approx(rms(a, n) - rms(b, n))
-    assert row["diff_se"] == pytest.approx(se) and f"{row['diff']:+9.4f}" in r.stdout
+    assert row["diff_se"] == pytest.approx(rms_difference_standard_error(a, n, b, n, world))
+    assert f"{row['diff']:+9.4f}" in r.stdout
     other = report(tmp_path / "c.json", b, seed=1)
     r = subprocess.run([*tool, str(pa), str(other)], capture_output=True, text=True, timeout=120)
     assert r.returncode != 0 and "differ in ['seed']" in r.stderr

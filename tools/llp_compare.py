@@ -3,9 +3,11 @@
 ``python tools/llp_compare.py A.json B.json`` reads two reports of ``python -m dqwarp.eval --stage llp --json``
 written with the same seed, episodes, worlds and terrain (so episode ``i`` is the same commands, terrain and
 randomisation in both) and prints, for the forward speed and the yaw rate, ``A``, ``B``, ``A - B`` and the standard
-error of the difference paired episode by episode (:func:`dqwarp.eval.rms_difference_standard_error`), next to
-each figure's own standard error. A difference of two or more paired standard errors is unlikely to be sampling.
-``--json OUT`` also writes the table.
+error of the difference paired world by world (:func:`dqwarp.eval.rms_difference_standard_error`; a world's
+episodes share its randomised mass, COM offset and friction), next to each figure's own standard error. A
+difference of two or more paired standard errors is unlikely to be sampling. The pairing is exact until a robot
+falls: the reset after a fall draws from that world's random stream, so its later episodes differ between the two
+evaluations (noise in the difference, not a bias). ``--json OUT`` also writes the table.
 """
 
 from __future__ import annotations
@@ -24,6 +26,32 @@ METRICS = (("vx_rms_error", "vx_sq_sum", "m/s"), ("yaw_rate_rms_error", "yaw_rat
 """(report key, per-episode key, unit) of the compared errors."""
 SAME = ("seed", "episodes", "terrain", "episode_s", "overrides")
 """Report fields that must agree for the episodes to be the same."""
+SAME_TASK = (
+    "num_envs",
+    "world_offset",
+    "cmd_period_s",
+    "vx_range",
+    "yaw_range",
+    "stand_prob",
+    "ee_center",
+    "ee_l_range",
+    "ee_pitch_range",
+    "ee_yaw_range",
+    "ee_traj_time_s",
+    "ee_hold_time_s",
+    "ee_rpy_noise",
+    "motor_strength",
+    "added_mass_kg",
+    "com_offset_m",
+    "friction_range",
+    "spawn_xy",
+    "spawn_yaw",
+    "base_height",
+    "push_interval_s",
+    "push_vel",
+)
+"""Task fields (the report's ``"task"``) that shape the episodes' commands, randomisation and spawns; the
+dynamics a checkpoint was trained with (gains, action scale, gait prior) may differ."""
 
 
 def _load(path: Path) -> dict:
@@ -40,17 +68,17 @@ def compare(a: dict, b: dict) -> list[dict]:
     """Rows ``{"metric", "unit", "a", "b", "diff", "diff_se", "a_se", "b_se"}`` of two reports of the same episodes.
 
     Raises:
-        SystemExit: If the reports are not of the same episodes (seed, episodes, terrain, worlds, overrides).
+        SystemExit: If the reports are not of the same episodes (:data:`SAME`, :data:`SAME_TASK`).
     """
     bad = [k for k in SAME if a.get(k) != b.get(k)]
-    if a.get("task", {}).get("num_envs") != b.get("task", {}).get("num_envs"):
-        bad.append("num_envs")
+    bad += [k for k in SAME_TASK if a.get("task", {}).get(k) != b.get("task", {}).get(k)]
     if bad:
         raise SystemExit(f"the reports are not of the same episodes: they differ in {bad}")
     rows = []
     n_a, n_b = a["per_episode"]["walking_steps"], b["per_episode"]["walking_steps"]
+    world = a["per_episode"].get("world")  # the same in both (same worlds and episodes); None: per episode
     for key, per, unit in METRICS:
-        se = rms_difference_standard_error(a["per_episode"][per], n_a, b["per_episode"][per], n_b)
+        se = rms_difference_standard_error(a["per_episode"][per], n_a, b["per_episode"][per], n_b, world)
         rows.append(
             {
                 "metric": key,

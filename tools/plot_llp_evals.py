@@ -55,13 +55,22 @@ def main(argv: list[str] | None = None) -> int:
     for run in dict.fromkeys(r["run"] for r in rows):
         rs = [r for r in rows if r["run"] == run]
         x = [r["iteration"] for r in rs]
-        se = [r["vx_rms_error_se"] or 0.0 for r in rs]
-        line = ax.errorbar(x, [r["vx_rms_error"] for r in rs], yerr=se, marker="o", capsize=3, label=f"{run}")
-        ax.plot(x, [r["vx_rms_error_settled"] for r in rs], marker=".", ls=":", color=line[0].get_color())
+        (line,) = ax.plot(x, [r["vx_rms_error"] for r in rs], marker="o", label=f"{run}")
+        known = [r for r in rs if r["vx_rms_error_se"] is not None]  # error bars only where the SE was measured
+        if known:
+            ax.errorbar(
+                [r["iteration"] for r in known],
+                [r["vx_rms_error"] for r in known],
+                yerr=[r["vx_rms_error_se"] for r in known],
+                ls="none",
+                capsize=3,
+                color=line.get_color(),
+            )
+        ax.plot(x, [r["vx_rms_error_settled"] for r in rs], marker=".", ls=":", color=line.get_color())
     ax.axhline(VX_BAR, color="k", ls="--", lw=1, label=f"bar {VX_BAR} m/s")
     ax.set_xlabel("training iteration")
     ax.set_ylabel("forward-speed RMS error [m/s]")
-    ax.set_title("LLP evaluations, 256 episodes each (solid: vx_rms_error +- SE; dotted: settled, >= 1 s)")
+    ax.set_title("LLP evaluations (solid: vx_rms_error, +- SE where measured; dotted: settled, >= 1 s)")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8, ncol=2)
     fig.tight_layout()
