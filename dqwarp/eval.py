@@ -50,6 +50,7 @@ import sys
 from pathlib import Path
 
 __all__ = [
+    "BENCH_LLP_CHECKPOINT",
     "DEFAULT_LLP_CHECKPOINT",
     "evaluate_bench",
     "evaluate_llp",
@@ -68,6 +69,12 @@ EDGE_M = 0.5
 """A fall counts as an edge fall when the base was this close [m] to the terrain's edge (about the trunk's half
 length)."""
 DEFAULT_LLP_CHECKPOINT = REPO / "checkpoints" / "llp" / "model.pt"
+"""The default low-level policy (``--stage llp``): the best evaluated checkpoint (checkpoints/llp/REPORT.md)."""
+BENCH_LLP_CHECKPOINT = REPO / "checkpoints" / "llp" / "bench" / "model.pt"
+"""The low-level policy the benchmark runs on by default (``--stage bench``, :class:`~dqwarp.tasks.dqbench.BenchTask`):
+pinned, so that a retrained LLP does not change the benchmark's figures; the scripted expert's settings were chosen
+and its table measured on it (iteration 6925 of run v25, sha256 7647e393...; docs/dqbench.md). ``--checkpoint``
+runs the benchmark on another."""
 EVALUATOR_BENCH_FIELDS = (
     "num_envs",
     "seed",
@@ -540,7 +547,12 @@ def main(argv: list[str] | None = None) -> int:
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
     ap.add_argument("--stage", choices=("llp", "bench"), default="bench", help="what to evaluate")
-    ap.add_argument("--checkpoint", type=Path, default=None, help=f"LLP checkpoint (default {DEFAULT_LLP_CHECKPOINT})")
+    ap.add_argument(
+        "--checkpoint",
+        type=Path,
+        default=None,
+        help=f"LLP checkpoint (llp: default {DEFAULT_LLP_CHECKPOINT}; bench: the pinned {BENCH_LLP_CHECKPOINT})",
+    )
     ap.add_argument(
         "--episodes", type=int, default=None, help="llp: episodes of 10 s (256); bench: per level, split and seed (32)"
     )
@@ -640,7 +652,7 @@ def _main_bench(args) -> int:
     dirty = subprocess.run(
         ["git", "status", "--porcelain", "--untracked-files=no"], capture_output=True, text=True, cwd=REPO
     )
-    llp = Path(args.checkpoint or DEFAULT_LLP_CHECKPOINT)
+    llp = Path(args.checkpoint or BENCH_LLP_CHECKPOINT)
     llp_sha = _sha256(llp) if llp.is_file() else None
     records = evaluate_bench(
         args.policy,

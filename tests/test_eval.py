@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from dqwarp.eval import DEFAULT_LLP_CHECKPOINT
+from dqwarp.eval import BENCH_LLP_CHECKPOINT, DEFAULT_LLP_CHECKPOINT
 
 KEYS = (
     "vx_rms_error",
@@ -252,6 +252,7 @@ def test_bench_eval_end_to_end_writes_the_reports_with_their_provenance(tmp_path
     assert cell["episodes"] == 1 and cell["successes"] in (0, 1)
     assert cell["gsr"]["mean"] == cell["successes"] and 0.0 <= cell["ossr"]["mean"] <= cell["gsr"]["mean"]
     meta = rep["meta"]
-    assert meta["llp_checkpoint_sha256"] == hashlib.sha256(DEFAULT_LLP_CHECKPOINT.read_bytes()).hexdigest()
+    # the benchmark runs on its pinned LLP, not on the LLP stage's default
+    assert meta["llp_checkpoint_sha256"] == hashlib.sha256(BENCH_LLP_CHECKPOINT.read_bytes()).hexdigest()
     assert meta["policy"] == "scripted"
     assert re.fullmatch(r"[0-9a-f]{7,40}( \(modified\))?", meta["commit"]), meta["commit"]

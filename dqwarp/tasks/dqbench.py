@@ -103,7 +103,8 @@ class BenchConfig:
     render: bool = False
     """Render the ``"images"`` group (dqwarp.render) after every high-level step."""
     llp_checkpoint: str | None = None
-    """Frozen low-level policy; ``None``: the committed default (``checkpoints/llp/model.pt``)."""
+    """Frozen low-level policy; ``None``: the benchmark's pinned one (``checkpoints/llp/bench/model.pt``,
+    :data:`dqwarp.eval.BENCH_LLP_CHECKPOINT`)."""
     low: LocomotionConfig = field(
         default_factory=lambda: make_locomotion_cfg(
             spawn_xy=0.0,
@@ -193,7 +194,7 @@ class BenchTask:
         import torch
         from tensordict import TensorDict
 
-        from dqwarp.eval import DEFAULT_LLP_CHECKPOINT, load_llp_policy
+        from dqwarp.eval import BENCH_LLP_CHECKPOINT, load_llp_policy
         from dqwarp.grasps import stack_grasp_banks
         from dqwarp.platform import PlatformTrajectory, make_platform_cfg
 
@@ -201,7 +202,7 @@ class BenchTask:
         self.num_envs = n = cfg.num_envs
         self.num_actions = kb.N_HL_ACTIONS
         self.max_episode_length = cfg.max_steps
-        ckpt = cfg.llp_checkpoint or str(DEFAULT_LLP_CHECKPOINT)
+        ckpt = cfg.llp_checkpoint or str(BENCH_LLP_CHECKPOINT)
         low_cfg = dataclasses.replace(cfg.low, **llp_task_fields(ckpt))
         low_cfg = dataclasses.replace(
             low_cfg,
