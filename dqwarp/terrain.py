@@ -110,7 +110,11 @@ def make_terrain_cfg(**overrides) -> TerrainConfig:
 
 
 def add_terrain(
-    builder: newton.ModelBuilder, cfg: TerrainConfig, *, shape_cfg: newton.ModelBuilder.ShapeConfig | None = None
+    builder: newton.ModelBuilder,
+    cfg: TerrainConfig,
+    *,
+    shape_cfg: newton.ModelBuilder.ShapeConfig | None = None,
+    shared_asset: bool = False,
 ) -> int:
     """Add the terrain heightfield of the builder's current world, centred at the world origin.
 
@@ -126,6 +130,8 @@ def add_terrain(
         builder: Builder inside a world context.
         cfg: Terrain configuration.
         shape_cfg: Contact properties of the terrain; ``builder.default_shape_cfg`` if ``None``.
+        shared_asset: Start every world's heights at zero, so that ``SolverMuJoCo`` compiles one heightfield asset
+            for all worlds (the MuJoCo C backend, whose per-world models each hold their own heights).
 
     Returns:
         Index of the heightfield shape.
@@ -135,7 +141,7 @@ def add_terrain(
         raise ValueError("add_terrain() must be called inside builder.begin_world() / end_world()")
     nrow, ncol = cfg.grid_shape
     half_x, half_y = cfg.half_extent_m
-    if cfg.mode == "rough":
+    if cfg.mode == "rough" and not shared_asset:
         data = np.random.default_rng(world).uniform(0.0, 1.0, size=(nrow, ncol))
     else:
         data = np.zeros((nrow, ncol))
@@ -172,6 +178,7 @@ class Terrain:
         cfg: TerrainConfig,
         seed: int = 0,
         world_offset: int = 0,
+        on_resample=None,
     ):
         """Bind the terrain to a finalized model and its MuJoCo solver and sample the initial terrain.
 
@@ -182,6 +189,11 @@ class Terrain:
             seed: RNG seed; equal seeds give equal terrains.
             world_offset: Global index of the model's first world: world ``w`` is seeded with
                 ``wp.rand_init(seed, world_offset + w)``, so a shard of a larger set of worlds draws the same terrain.
+            on_resample: ``None``: the heights go into ``solver.mjw_model.hfield_data`` (mujoco_warp; one asset per
+                world). Otherwise the worlds share one asset (:func:`add_terrain` with ``shared_asset=True``), the
+                normalised heights go into :attr:`normalized` (num_worlds, nrow * ncol) instead, and
+                ``on_resample(mask)`` is called after every resample with the resampled worlds' mask (``None``:
+                all); the MuJoCo C backend copies them into its models there.
         """
         if not isinstance(solver, newton.solvers.SolverMuJoCo) or solver.use_mujoco_cpu:
             raise TypeError("Terrain needs a SolverMuJoCo running mujoco_warp (use_mujoco_cpu=False)")
@@ -189,12 +201,20 @@ class Terrain:
         self.num_worlds = model.world_count
         self.device = model.device
         shapes = self._find_terrain_shapes(model)
-        hfield_adr = self._find_hfield_addresses(solver, shapes)
         elevation_adr = self._find_elevation_addresses(model, shapes)
-        self._hfield_data = solver.mjw_model.hfield_data
         self._elevations = model.heightfield_elevations
-
         nrow, ncol = cfg.grid_shape
+        self._on_resample = on_resample
+        self.normalized = None
+        """Normalised heights (num_worlds, nrow * ncol) in [0, 1], or ``None`` (they live in mujoco_warp's model)."""
+        if on_resample is None:
+            hfield_adr = self._find_hfield_addresses(solver, shapes)
+            self._hfield_data = solver.mjw_model.hfield_data
+        else:
+            hfield_adr = np.arange(self.num_worlds) * (nrow * ncol)
+            self.normalized = wp.zeros((self.num_worlds, nrow * ncol), dtype=wp.float32, device=self.device)
+            self._hfield_data = self.normalized.flatten()
+
         self.heights = wp.zeros((self.num_worlds, nrow, ncol), dtype=wp.float32, device=self.device)
         self.rng_state = wp.zeros(self.num_worlds, dtype=wp.uint32, device=self.device)
         self.scale = wp.ones(self.num_worlds, dtype=wp.float32, device=self.device)
@@ -255,6 +275,8 @@ class Terrain:
             outputs=[self.heights, self._hfield_data, self._elevations],
             device=self.device,
         )
+        if self._on_resample is not None:
+            self._on_resample(env_mask)
 
     def _find_terrain_shapes(self, model: newton.Model) -> np.ndarray:
         """Return the heightfield shape of each world, shape (num_worlds,), checked against the config."""

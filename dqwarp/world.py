@@ -22,7 +22,11 @@ from dqwarp import b1z1_constants as rc
 from dqwarp.kernels import world as kw
 from dqwarp.terrain import TerrainConfig, make_terrain_cfg
 
-__all__ = ["World", "WorldConfig", "make_world_cfg"]
+__all__ = ["PHYSICS_BACKENDS", "World", "WorldConfig", "default_physics", "make_world_cfg", "validate_physics"]
+
+PHYSICS_BACKENDS = ("mujoco_warp", "mujoco_c")
+"""Valid values of :attr:`WorldConfig.physics`: mujoco_warp (a captured Warp graph; the CUDA path) or MuJoCo C
+batches (``mujoco.batch``; CPU only), both stepping the model Newton builds (:mod:`dqwarp.physics_c`)."""
 
 _VALID_DEVICES_HINT = "'cpu' or 'cuda' / 'cuda:N' (when a CUDA device is present)"
 
@@ -37,6 +41,11 @@ class WorldConfig:
     """Warp device: ``"cpu"`` (default) or a CUDA device."""
     seed: int = 0
     """Seed of object assignment, terrain and resets."""
+    physics: str = "mujoco_warp"
+    """Physics backend, one of :data:`PHYSICS_BACKENDS`: ``"mujoco_warp"`` (CPU or CUDA) or ``"mujoco_c"`` (CPU
+    only). :func:`default_physics` gives the default for a device."""
+    physics_threads: int = 1
+    """Threads of the MuJoCo C batch (``mujoco_c`` only); 1 steps the worlds on the calling thread."""
     world_offset: int = 0
     """Global index of the first world (a shard of a larger set of worlds): the object assignment and the terrain
     RNG of a world depend on the seed and its global index only."""
@@ -117,7 +126,23 @@ def make_world_cfg(**overrides) -> WorldConfig:
     return dataclasses.replace(WorldConfig(), **overrides)
 
 
+def default_physics(device: str) -> str:
+    """The default physics backend on ``device``: MuJoCo C on the CPU, mujoco_warp on CUDA."""
+    return "mujoco_warp" if str(device).startswith("cuda") else "mujoco_c"
+
+
+def validate_physics(physics: str, device: str) -> None:
+    """Refuse an unknown backend or ``mujoco_c`` on a CUDA device (``ValueError`` naming the valid choices)."""
+    if physics not in PHYSICS_BACKENDS:
+        raise ValueError(f"unknown physics {physics!r}: valid are {', '.join(PHYSICS_BACKENDS)}")
+    if physics == "mujoco_c" and str(device).startswith("cuda"):
+        raise ValueError(f"physics 'mujoco_c' runs on the CPU only, not on {device!r}: use 'mujoco_warp' on CUDA")
+
+
 def _validate(cfg: WorldConfig) -> None:
+    validate_physics(cfg.physics, cfg.device)
+    if cfg.physics_threads < 1:
+        raise ValueError(f"physics_threads must be >= 1, got {cfg.physics_threads}")
     if cfg.num_worlds < 1:
         raise ValueError(f"num_worlds must be >= 1, got {cfg.num_worlds}")
     if cfg.world_offset < 0:
@@ -229,6 +254,8 @@ class World:
         newton.solvers.SolverMuJoCo.register_custom_attributes(main)
         from dqwarp.terrain import add_terrain
 
+        use_c = cfg.physics == "mujoco_c"
+
         # robot shapes that do not collide with the ground (terrain or plane): all but the foot spheres and the trunk
         feet = set(rc.FEET_BODIES)
 
@@ -261,7 +288,7 @@ class World:
             off_ground = [shape0 + s for s in robot_off_ground]
             if not cfg.with_objects:
                 if cfg.terrain.mode != "flat":
-                    _filter_ground(add_terrain(main, cfg.terrain), off_ground)
+                    _filter_ground(add_terrain(main, cfg.terrain, shared_asset=use_c), off_ground)
                 else:
                     _filter_ground(None, off_ground)
                 main.end_world()
@@ -307,7 +334,7 @@ class World:
             for mesh in meshes:
                 main.add_shape_convex_hull(obj, mesh=mesh, cfg=ocfg)
             if cfg.terrain.mode != "flat":
-                _filter_ground(add_terrain(main, cfg.terrain), off_ground)
+                _filter_ground(add_terrain(main, cfg.terrain, shared_asset=use_c), off_ground)
             else:
                 _filter_ground(None, off_ground)
             main.end_world()
@@ -326,23 +353,46 @@ class World:
         self.ee_body = self.body_index[rc.EE_BODY]
         self.ee_offset = wp.vec3(*spec["frames"]["ee"]["pos"])
 
-        self.solver = newton.solvers.SolverMuJoCo(
-            model,
-            nconmax=cfg.nconmax,
-            njmax=cfg.njmax,
-            iterations=cfg.solver_iterations,
-            ls_iterations=cfg.ls_iterations,
-            enable_multiccd=cfg.multiccd,
-            cone=cfg.contact_cone,
-            impratio=cfg.contact_impratio,
-        )
+        from dqwarp.physics_c import capture_compiled_specs
+
+        with capture_compiled_specs() as compiled:
+            self.solver = newton.solvers.SolverMuJoCo(
+                model,
+                nconmax=cfg.nconmax,
+                njmax=cfg.njmax,
+                iterations=cfg.solver_iterations,
+                ls_iterations=cfg.ls_iterations,
+                enable_multiccd=cfg.multiccd,
+                cone=cfg.contact_cone,
+                impratio=cfg.contact_impratio,
+            )
+        mj_spec = next((sp for sp, m in compiled if m is self.solver.mj_model), None)
         self.state_0, self.state_1 = model.state(), model.state()
         self.control = model.control()
         self.terrain = None
+        self.physics = None
+        """The MuJoCo C backend (:class:`dqwarp.physics_c.MujocoCPhysics`), or ``None`` on mujoco_warp."""
         if cfg.terrain.mode != "flat":
             from dqwarp.terrain import Terrain
 
-            self.terrain = Terrain(model, self.solver, cfg.terrain, seed=cfg.seed, world_offset=cfg.world_offset)
+            self.terrain = Terrain(
+                model,
+                self.solver,
+                cfg.terrain,
+                seed=cfg.seed,
+                world_offset=cfg.world_offset,
+                on_resample=self._upload_terrain if use_c else None,
+            )
+        if use_c:
+            from dqwarp.physics_c import MujocoCPhysics
+
+            self.physics = MujocoCPhysics(
+                self.solver,
+                mj_spec,
+                cfg.dt,
+                nthread=cfg.physics_threads,
+                terrain_data=self.terrain.normalized if self.terrain is not None else None,
+            )
 
         # buffers (owners allocate, kernels write)
         dev = self.device
@@ -404,16 +454,28 @@ class World:
         self._graph = None
         self._simulate()  # warm-up: compiles kernels and fills the solver's lazy buffers
         self.reset(self._all_mask)
-        if cfg.capture:
-            self.capture()
+        if cfg.capture and self.physics is None:
+            self.capture()  # MuJoCo C steps from the host: its control step is launched eagerly
         self.step_count = 0
+
+    def _upload_terrain(self, mask) -> None:
+        if self.physics is not None:  # None while the terrain draws its first heights
+            self.physics.upload_terrain(mask)
+
+    def notify_model_changed(self, flags) -> None:
+        """Propagate changed Newton model fields (``newton.ModelFlags``) to the physics backend's model."""
+        self.solver.notify_model_changed(flags)
+        if self.physics is not None:
+            self.physics.sync_model()
 
     # ------------------------------------------------------------------ stepping
     def capture(self) -> None:
         """Record the control step (every substep, the substep hook included) as the Warp graph that :meth:`step`
         replays. Warm the step up first (one eager step compiles the kernels and fills the solver's lazy buffers).
         An owner whose hook needs state built on the world constructs it with ``capture=False`` and calls this
-        when that state exists."""
+        when that state exists. A no-op on the MuJoCo C backend, which steps from the host."""
+        if self.physics is not None:
+            return
         with wp.ScopedCapture(device=self.device) as cap:
             self._simulate()
         self._graph = cap.graph
@@ -541,6 +603,7 @@ class World:
 
     def __repr__(self) -> str:
         return (
-            f"World(num_worlds={self.num_worlds}, device={self.device}, terrain={self.cfg.terrain.mode}, "
+            f"World(num_worlds={self.num_worlds}, device={self.device}, physics={self.cfg.physics}, "
+            f"terrain={self.cfg.terrain.mode}, "
             f"dt={self.cfg.dt}, substeps={self.cfg.substeps}, captured={self._graph is not None})"
         )

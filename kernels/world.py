@@ -169,3 +169,75 @@ def reset_worlds_kernel(
     joint_q[pc + 6] = 1.0
     joint_q[oc + 6] = 1.0
     ref_pos[w] = platform_pos[w]
+
+
+@wp.kernel
+def push_state_to_batch_kernel(
+    qpos: wp.array2d[float],
+    qvel: wp.array2d[float],
+    ctrl: wp.array2d[float],
+    qfrc_applied: wp.array2d[float],
+    xfrc_applied: wp.array2d[wp.spatial_vector],
+    qpos_off: int,
+    qvel_off: int,
+    ctrl_off: int,
+    qfrc_off: int,
+    xfrc_off: int,
+    # output
+    batch_state: wp.array2d[wp.float64],
+):
+    """Copy one world's MuJoCo inputs (mujoco_warp's ``Data`` layout, float32) into its MuJoCo C batch row (float64).
+
+    ``batch_state`` (num_worlds, nstate) is the ``mujoco.batch.Batch.state`` of the MuJoCo C backend; the offsets
+    are the columns where each component starts in a row.
+    """
+    w = wp.tid()
+    for i in range(qpos.shape[1]):
+        batch_state[w, qpos_off + i] = wp.float64(qpos[w, i])
+    for i in range(qvel.shape[1]):
+        batch_state[w, qvel_off + i] = wp.float64(qvel[w, i])
+        batch_state[w, qfrc_off + i] = wp.float64(qfrc_applied[w, i])
+    for i in range(ctrl.shape[1]):
+        batch_state[w, ctrl_off + i] = wp.float64(ctrl[w, i])
+    for b in range(xfrc_applied.shape[1]):
+        f = xfrc_applied[w, b]
+        for k in range(6):
+            batch_state[w, xfrc_off + 6 * b + k] = wp.float64(f[k])
+
+
+@wp.kernel
+def pull_state_from_batch_kernel(
+    batch_state: wp.array2d[wp.float64],
+    warning: wp.array3d[wp.int32],
+    qpos_off: int,
+    qvel_off: int,
+    # output
+    warning_seen: wp.array2d[wp.int32],
+    qpos: wp.array2d[float],
+    qvel: wp.array2d[float],
+):
+    """Copy one world's integrated MuJoCo C state (float64) back into mujoco_warp's ``Data`` layout (float32).
+
+    MuJoCo C answers a diverging simulation (warnings ``mjWARN_BADQPOS``, ``BADQVEL``, ``BADQACC``: rows 3-5 of
+    ``warning[w]``, ``mujoco.mjtWarning``, whose counts in column 1 rise) by resetting it to the model's ``qpos0`` in place. Such a world is
+    written back as NaN instead, so that :class:`~dqwarp.world.World` flags it non-finite and the task resets it as
+    it does on mujoco_warp.
+    """
+    w = wp.tid()
+    bad = False
+    for k in range(3, 6):
+        c = warning[w, k, 1]
+        if c != warning_seen[w, k]:
+            bad = True
+            warning_seen[w, k] = c
+    nan = wp.nan
+    for i in range(qpos.shape[1]):
+        if bad:
+            qpos[w, i] = nan
+        else:
+            qpos[w, i] = float(batch_state[w, qpos_off + i])
+    for i in range(qvel.shape[1]):
+        if bad:
+            qvel[w, i] = nan
+        else:
+            qvel[w, i] = float(batch_state[w, qvel_off + i])

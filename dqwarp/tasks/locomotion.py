@@ -463,7 +463,7 @@ class LocomotionTask:
             if wid >= 0 and (shape_body[s] < 0 or shape_body[s] - wid * bpw < w.robot_bodies):
                 shape_mu[s] = mu[wid]
         m.shape_material_mu.assign(shape_mu)
-        w.solver.notify_model_changed(newton.ModelFlags.BODY_INERTIAL_PROPERTIES | newton.ModelFlags.SHAPE_PROPERTIES)
+        w.notify_model_changed(newton.ModelFlags.BODY_INERTIAL_PROPERTIES | newton.ModelFlags.SHAPE_PROPERTIES)
         params = np.concatenate([added[:, None], dcom, mu[:, None]], 1).astype(np.float32)
         return wp.array(params, dtype=float, device=w.device)
 
