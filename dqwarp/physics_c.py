@@ -155,11 +155,15 @@ class MujocoCPhysics:
 
         self._offsets = {k: column(k) for k in ("qpos", "qvel", "ctrl", "qfrc_applied", "xfrc_applied")}
         self._warning = wp.array(self.batch.warning, dtype=wp.int32, device="cpu", copy=False)
+        self.diverged = wp.zeros(n, dtype=wp.bool, device="cpu")
+        """Worlds that MuJoCo C reset in place after a divergence (N,); cleared by the world's reset."""
         self._warning_seen = wp.array(self.batch.warning[:, :, 1].copy(), dtype=wp.int32, device="cpu")
         self._mjw_data = mjw_data
         self._push_inputs = [mjw_data.qpos, mjw_data.qvel, mjw_data.ctrl, mjw_data.qfrc_applied,
                              mjw_data.xfrc_applied] + [self._offsets[k] for k in ("qpos", "qvel", "ctrl",
                                                                                    "qfrc_applied", "xfrc_applied")]
+        self._recording: list | None = None
+        self._graphs: list | None = None
         solver._mujoco_warp_step = self.integrate
 
     # ------------------------------------------------------------------ model
@@ -210,15 +214,48 @@ class MujocoCPhysics:
             self.models[w].hfield_data[:] = self._terrain_np[w]
 
     # ------------------------------------------------------------------ stepping
+    def capture(self, simulate) -> None:
+        """Record ``simulate()`` (one control step) as Warp graphs split at every ``mj_step``, for :meth:`replay`.
+
+        The batch steps from the host, so it cannot sit inside a Warp graph: while recording, each integration
+        closes the graph recorded so far (Newton's push, this backend's copy into the batch) and opens the next
+        (the copy back, Newton's pull, the next substep's kernels)."""
+        graphs: list = []
+        self._recording = graphs
+        wp.capture_begin(device="cpu")
+        try:
+            simulate()
+        finally:
+            graphs.append(wp.capture_end(device="cpu"))
+            self._recording = None
+        self._graphs = graphs
+
+    @property
+    def captured(self) -> bool:
+        """Whether :meth:`capture` recorded the control step."""
+        return self._graphs is not None
+
+    def replay(self) -> None:
+        """One control step from the graphs of :meth:`capture`, with the batch's ``mj_step`` between them."""
+        graphs = self._graphs
+        for graph in graphs[:-1]:
+            wp.capture_launch(graph)
+            self.batch.step()
+        wp.capture_launch(graphs[-1])
+
     def integrate(self) -> None:
         """One physics step of every world: mujoco_warp's inputs into the batch, ``mj_step``, the state back."""
         wp.launch(kw.push_state_to_batch_kernel, dim=self.num_worlds, inputs=self._push_inputs,
                   outputs=[self._state], device="cpu")
-        self.batch.step()
+        if self._recording is not None:
+            self._recording.append(wp.capture_end(device="cpu"))
+            wp.capture_begin(device="cpu")
+        else:
+            self.batch.step()
         wp.launch(
             kw.pull_state_from_batch_kernel,
             dim=self.num_worlds,
             inputs=[self._state, self._warning, self._offsets["qpos"], self._offsets["qvel"]],
-            outputs=[self._warning_seen, self._mjw_data.qpos, self._mjw_data.qvel],
+            outputs=[self._warning_seen, self.diverged, self._mjw_data.qpos, self._mjw_data.qvel],
             device="cpu",
         )

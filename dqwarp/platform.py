@@ -270,6 +270,7 @@ def measure_object_slide(
     cfg: PlatformConfig | None = None,
     settle_s: float = 0.5,
     device: str = "cpu",
+    physics: str = "mujoco_warp",
 ) -> list[dict]:
     """Ride each object on the moving platform for one episode per level and measure how it moves on it.
 
@@ -315,6 +316,7 @@ def measure_object_slide(
         capture=False,
         seed=seed,
         device=device,
+        physics=physics,
     )
     world = World(wcfg, substep_hook=hook)
     # World assigns objects by a seeded permutation, cyclically: each block of k worlds holds every object once

@@ -396,6 +396,7 @@ class World:
 
         # buffers (owners allocate, kernels write)
         dev = self.device
+        self._diverged = self.physics.diverged if self.physics is not None else wp.zeros(n, dtype=wp.bool, device=dev)
         self._default_q = wp.array(model.joint_q.numpy().reshape(n, -1), dtype=float, device=dev)
         root0 = np.zeros((n, 7), dtype=np.float32)
         root0[:, 2] = cfg.base_height
@@ -454,8 +455,8 @@ class World:
         self._graph = None
         self._simulate()  # warm-up: compiles kernels and fills the solver's lazy buffers
         self.reset(self._all_mask)
-        if cfg.capture and self.physics is None:
-            self.capture()  # MuJoCo C steps from the host: its control step is launched eagerly
+        if cfg.capture:
+            self.capture()
         self.step_count = 0
 
     def _upload_terrain(self, mask) -> None:
@@ -473,8 +474,10 @@ class World:
         """Record the control step (every substep, the substep hook included) as the Warp graph that :meth:`step`
         replays. Warm the step up first (one eager step compiles the kernels and fills the solver's lazy buffers).
         An owner whose hook needs state built on the world constructs it with ``capture=False`` and calls this
-        when that state exists. A no-op on the MuJoCo C backend, which steps from the host."""
+        when that state exists. On the MuJoCo C backend, whose batch steps from the host, the graph is split at
+        every physics step (:meth:`dqwarp.physics_c.MujocoCPhysics.capture`)."""
         if self.physics is not None:
+            self.physics.capture(self._simulate)
             return
         with wp.ScopedCapture(device=self.device) as cap:
             self._simulate()
@@ -532,6 +535,7 @@ class World:
                 self.ee_offset,
                 self.platform_body,
                 self.object_body,
+                self._diverged,
             ],
             outputs=[
                 self._root_pose,
@@ -550,6 +554,8 @@ class World:
         """Advance every world by one control step (``substeps`` x ``dt``). No host synchronisation."""
         if self._graph is not None:
             wp.capture_launch(self._graph)
+        elif self.physics is not None and self.physics.captured:
+            self.physics.replay()
         else:
             self._simulate()
         self.step_count += 1
@@ -584,6 +590,7 @@ class World:
                 self.control.joint_target_q,
                 self.platform_ref_pos,
                 self.platform_ref_vel,
+                self._diverged,
             ],
             device=self.device,
         )
@@ -605,5 +612,6 @@ class World:
         return (
             f"World(num_worlds={self.num_worlds}, device={self.device}, physics={self.cfg.physics}, "
             f"terrain={self.cfg.terrain.mode}, "
-            f"dt={self.cfg.dt}, substeps={self.cfg.substeps}, captured={self._graph is not None})"
+            f"dt={self.cfg.dt}, substeps={self.cfg.substeps}, "
+            f"captured={self._graph is not None or (self.physics is not None and self.physics.captured)})"
         )

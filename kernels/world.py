@@ -71,6 +71,7 @@ def gather_world_state_kernel(
     ee_offset: wp.vec3,
     platform_body: int,
     object_body: int,
+    diverged: wp.array[wp.bool],
     # output
     root_pose: wp.array2d[float],
     root_vel: wp.array2d[float],
@@ -81,7 +82,8 @@ def gather_world_state_kernel(
     object_pose: wp.array2d[float],
     nonfinite: wp.array[wp.bool],
 ):
-    """Copy each world's state into fixed per-world buffers and flag worlds whose state is not finite.
+    """Copy each world's state into fixed per-world buffers and flag worlds whose state is not finite, or that the
+    physics backend reported as diverged (``diverged``, MuJoCo C's in-place resets).
 
     Poses are (px, py, pz, qx, qy, qz, qw) [m]; root velocity is (v, w) [m/s, rad/s] as in ``joint_qd``.
     """
@@ -113,7 +115,7 @@ def gather_world_state_kernel(
             platform_pose[w, i] = xp[i]
             object_pose[w, i] = xo[i]
             bad = bad or not (wp.isfinite(xp[i]) and wp.isfinite(xo[i]))
-    nonfinite[w] = bad
+    nonfinite[w] = bad or diverged[w]
 
 
 @wp.kernel
@@ -132,6 +134,7 @@ def reset_worlds_kernel(
     joint_target: wp.array[float],
     ref_pos: wp.array[wp.vec3],
     ref_vel: wp.array[wp.vec3],
+    diverged: wp.array[wp.bool],
 ):
     """Reset the masked worlds: robot at ``root_pose`` in its default joint pose (``joint_target`` too), platform and
     object at rest.
@@ -143,6 +146,7 @@ def reset_worlds_kernel(
     w = wp.tid()
     if not mask[w]:
         return
+    diverged[w] = False
     c0 = w * coords_per_world
     d0 = w * dofs_per_world
     for i in range(coords_per_world):
@@ -213,6 +217,7 @@ def pull_state_from_batch_kernel(
     qvel_off: int,
     # output
     warning_seen: wp.array2d[wp.int32],
+    diverged: wp.array[wp.bool],
     qpos: wp.array2d[float],
     qvel: wp.array2d[float],
 ):
@@ -230,6 +235,8 @@ def pull_state_from_batch_kernel(
         if c != warning_seen[w, k]:
             bad = True
             warning_seen[w, k] = c
+    if bad:
+        diverged[w] = True
     nan = wp.nan
     for i in range(qpos.shape[1]):
         if bad:

@@ -17,11 +17,11 @@ FINAL_SPEED_M_S = 0.02
 TILT_RAD = 0.05
 
 
-@pytest.fixture(scope="module")
-def world():
+@pytest.fixture(scope="module", params=["mujoco_warp", "mujoco_c"])
+def world(request):
     ids = tuple(o.ycb_id for o in load_manifest())
     return World(make_world_cfg(num_worlds=len(ids), objects=ids, leg_kp=250.0, leg_kd=6.0,
-                                terrain=make_terrain_cfg(mode="flat"), seed=0))
+                                terrain=make_terrain_cfg(mode="flat"), seed=0, physics=request.param))
 
 
 def test_each_object_rests_on_the_platform(world):

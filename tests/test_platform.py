@@ -254,9 +254,12 @@ def test_invalid_arguments():
         PlatformTrajectory(w, make_platform_cfg(), 1)
 
 
-def test_objects_ride_the_platform_through_every_level():
+@pytest.mark.parametrize("physics", ["mujoco_warp", "mujoco_c"])
+def test_objects_ride_the_platform_through_every_level(physics):
     """A ball and a box on the PD-driven platform, 15 s at each level 1-4: none falls off or slides far on it."""
-    rows = measure_object_slide(("055_baseball", "009_gelatin_box"), levels=(1, 2, 3, 4), seconds=15.0, seed=0)
+    rows = measure_object_slide(
+        ("055_baseball", "009_gelatin_box"), levels=(1, 2, 3, 4), seconds=15.0, seed=0, physics=physics
+    )
     assert len(rows) == 8 and {r["level"] for r in rows} == {1, 2, 3, 4}
     for r in rows:
         assert r["on_platform"], r

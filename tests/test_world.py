@@ -14,8 +14,12 @@ UPRIGHT = 0.95
 STEPS_2S = 100  # 100 control steps x 20 ms
 
 
-def _stand_cfg(mode: str, capture: bool = True, with_objects: bool = False):
+PHYSICS = ["mujoco_warp", "mujoco_c"]
+
+
+def _stand_cfg(mode: str, capture: bool = True, with_objects: bool = False, physics: str = "mujoco_warp"):
     return make_world_cfg(
+        physics=physics,
         num_worlds=8,
         leg_kp=250.0,
         leg_kd=6.0,
@@ -31,9 +35,10 @@ def _up_z(q):
     return 1.0 - 2.0 * (x * x + y * y)
 
 
+@pytest.mark.parametrize("physics", PHYSICS)
 @pytest.mark.parametrize("mode", ["flat", "rough"])
-def test_stands_for_two_seconds(mode):
-    w = World(_stand_cfg(mode))
+def test_stands_for_two_seconds(mode, physics):
+    w = World(_stand_cfg(mode, physics=physics))
     for _ in range(STEPS_2S):
         w.step()
     pose = w.root_pose.numpy()
@@ -49,9 +54,10 @@ def test_stands_for_two_seconds(mode):
     assert not w.nonfinite.numpy().any()
 
 
-def test_captured_equals_eager():
-    a = World(_stand_cfg("flat", capture=True))
-    b = World(_stand_cfg("flat", capture=False))
+@pytest.mark.parametrize("physics", PHYSICS)
+def test_captured_equals_eager(physics):
+    a = World(_stand_cfg("flat", capture=True, physics=physics))
+    b = World(_stand_cfg("flat", capture=False, physics=physics))
     for _ in range(25):
         a.step()
         b.step()
@@ -59,8 +65,9 @@ def test_captured_equals_eager():
     np.testing.assert_allclose(a.dof_pos.numpy(), b.dof_pos.numpy(), atol=1e-4)
 
 
-def test_nonfinite_world_is_flagged_and_reset():
-    w = World(_stand_cfg("flat"))
+@pytest.mark.parametrize("physics", PHYSICS)
+def test_nonfinite_world_is_flagged_and_reset(physics):
+    w = World(_stand_cfg("flat", physics=physics))
     w.step()
     qd = wp.to_torch(w.state_0.joint_qd).view(w.num_worlds, -1)
     qd[2, 0] = float("nan")  # blow world 2 up on purpose
