@@ -49,6 +49,8 @@ import json
 import sys
 from pathlib import Path
 
+from dqwarp.physics import add_physics_argument, resolve_physics
+
 __all__ = [
     "BENCH_LLP_CHECKPOINT",
     "DEFAULT_LLP_CHECKPOINT",
@@ -95,6 +97,8 @@ def _sha256(path: Path) -> str:
 _PER_EVAL_FIELDS = (
     "num_envs",
     "device",
+    "physics",
+    "physics_threads",
     "seed",
     "world_offset",
     "terrain",
@@ -597,8 +601,13 @@ def main(argv: list[str] | None = None) -> int:
         "--task gripper_open=-1.0",
     )
     ap.add_argument("--json", type=Path, default=None, help="write the report here")
+    add_physics_argument(ap)
     ap.add_argument("--no-progress", action="store_true", help="no progress bar")
     args = ap.parse_args(argv)
+    try:
+        args.physics = resolve_physics(args.physics, "cpu")
+    except ValueError as e:
+        raise SystemExit(f"dqwarp.eval: error: {e}") from None
     if args.stage == "bench":
         return _main_bench(args)
     if args.expert or args.task:
@@ -606,7 +615,7 @@ def main(argv: list[str] | None = None) -> int:
     from dqwarp.tasks.locomotion import LocomotionConfig
     from dqwarp.train import parse_overrides
 
-    overrides = parse_overrides(args.set, LocomotionConfig)
+    overrides = {"physics": args.physics, **parse_overrides(args.set, LocomotionConfig)}
     episodes = 256 if args.episodes is None else args.episodes
     if episodes < 1:
         raise SystemExit("--episodes must be >= 1")
@@ -644,7 +653,7 @@ def _main_bench(args) -> int:
     from dqwarp.train import parse_overrides
 
     expert_overrides = parse_overrides(args.expert, ExpertConfig, flag="--expert")
-    low_overrides = parse_overrides(args.set, LocomotionConfig)
+    low_overrides = {"physics": args.physics, **parse_overrides(args.set, LocomotionConfig)}
     bench_overrides = parse_overrides(args.task, BenchConfig, flag="--task")
     t0 = time.time()
     # provenance taken before the run (commits and edits made during a long run are not the figures' code)

@@ -15,11 +15,14 @@ terrain mesh shows the first episode's terrain).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import sys
 from pathlib import Path
 
 import numpy as np
+
+from dqwarp.physics import add_physics_argument, resolve_physics
 
 __all__ = ["export_episode", "main"]
 
@@ -39,12 +42,14 @@ def export_episode(
     spacing: float = 4.0,
     policy: str | None = None,
     level: int = 1,
+    physics: str = "mujoco_warp",
 ) -> Path:
     """Simulate ``worlds`` worlds and write the animated stage to ``out``.
 
     Args:
         policy: ``None`` (PD hold, ``steps`` control steps) or ``"scripted"`` (DQ-Bench episodes at ``level`` driven
             by the scripted expert, ``steps`` high-level steps).
+        physics: Physics backend (:data:`dqwarp.physics.PHYSICS_BACKENDS`).
     """
     from pxr import Gf, Sdf, Usd, UsdGeom
     from tqdm import tqdm
@@ -63,13 +68,15 @@ def export_episode(
                 leg_kp=250.0,
                 leg_kd=6.0,
                 terrain=make_terrain_cfg(mode=terrain),
+                physics=physics,
             )
         )
     elif policy == "scripted":
         from dqwarp.policies.scripted import ScriptedExpert
         from dqwarp.tasks.dqbench import BenchTask, make_bench_cfg
 
-        task = BenchTask(make_bench_cfg(num_envs=worlds, seed=seed, objects=objects, levels=(level,)))
+        low = dataclasses.replace(make_bench_cfg().low, physics=physics)
+        task = BenchTask(make_bench_cfg(num_envs=worlds, seed=seed, objects=objects, levels=(level,), low=low))
         expert = ScriptedExpert(task.num_envs, task.num_grasps)
         world = task.world
     else:
@@ -207,7 +214,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--terrain", choices=("rough", "flat"), default="rough", help="terrain (without --policy)")
     ap.add_argument("--policy", choices=("scripted",), default=None, help="run DQ-Bench episodes with this policy")
     ap.add_argument("--level", type=int, choices=(0, 1, 2, 3, 4), default=1, help="platform level with --policy")
+    add_physics_argument(ap)
     args = ap.parse_args(argv)
+    try:
+        args.physics = resolve_physics(args.physics)
+    except ValueError as e:
+        ap.error(str(e))
     objects = (args.object,) if args.object else "seen"
     path = export_episode(
         args.out,
@@ -218,6 +230,7 @@ def main(argv: list[str] | None = None) -> int:
         terrain=args.terrain,
         policy=args.policy,
         level=args.level,
+        physics=args.physics,
     )
     print(f"wrote {path}")
     return 0

@@ -780,7 +780,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--device", default="cpu", help="Warp device")
     parser.add_argument("--preview", type=Path, default=None, help="also write both views of world 0 into this PNG")
     parser.add_argument("--no-previews", action="store_true", help="skip the per-image PNG previews")
+    from dqwarp.physics import add_physics_argument, resolve_physics
+
+    add_physics_argument(parser)
     args = parser.parse_args(argv)
+    try:
+        args.physics = resolve_physics(args.physics, args.device)
+    except ValueError as e:
+        parser.error(str(e))
     try:
         _check_level(args.level)
     except ValueError as e:
@@ -800,6 +807,7 @@ def main(argv: list[str] | None = None) -> int:
             seed=args.seed,
             objects=objects,
             device=args.device,
+            physics=args.physics,
             terrain=make_terrain_cfg(mode=args.terrain),
             capture=False,
         ),

@@ -18,6 +18,8 @@ import sys
 import time
 from pathlib import Path
 
+from dqwarp.physics import add_physics_argument, resolve_physics
+
 __all__ = ["PRESETS", "SYMMETRY", "llp_train_cfg", "main", "parse_overrides", "reweighted"]
 
 PRESETS = {
@@ -283,9 +285,11 @@ def train_llp(args: argparse.Namespace) -> Path:
         preset["iterations"] = args.iterations
     run_dir.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(args.seed)
+    task_fields = {k: v for k, v in task_fields.items() if k not in ("physics", "physics_threads")}
     task_cfg = make_locomotion_cfg(
         num_envs=preset["num_envs"],
         device=args.device,
+        physics=args.physics,
         seed=args.seed,
         terrain=make_terrain_cfg(mode=args.terrain),
         **task_fields,
@@ -422,6 +426,7 @@ def _parser() -> argparse.ArgumentParser:
         default=1,
         help="processes that step the worlds (0: one per CPU core); more than 1 shards them (dqwarp.sharded)",
     )
+    add_physics_argument(ap)
     ap.add_argument("--no-progress", action="store_true", help="no progress bar")
     return ap
 
@@ -430,6 +435,10 @@ def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     if args.device != "cpu" and not args.device.startswith("cuda"):
         raise SystemExit(f"unknown device {args.device!r}: valid are 'cpu' or 'cuda[:N]'")
+    try:
+        args.physics = resolve_physics(args.physics, args.device)
+    except ValueError as e:
+        raise SystemExit(f"dqwarp.train: error: {e}") from None
     stages = ("llp", "teacher", "student") if args.stage == "all" else (args.stage,)
     for stage in stages:
         if stage == "llp":

@@ -20,13 +20,10 @@ import warp as wp
 
 from dqwarp import b1z1_constants as rc
 from dqwarp.kernels import world as kw
+from dqwarp.physics import PHYSICS_BACKENDS, default_physics, validate_physics
 from dqwarp.terrain import TerrainConfig, make_terrain_cfg
 
 __all__ = ["PHYSICS_BACKENDS", "World", "WorldConfig", "default_physics", "make_world_cfg", "validate_physics"]
-
-PHYSICS_BACKENDS = ("mujoco_warp", "mujoco_c")
-"""Valid values of :attr:`WorldConfig.physics`: mujoco_warp (a captured Warp graph; the CUDA path) or MuJoCo C
-batches (``mujoco.batch``; CPU only), both stepping the model Newton builds (:mod:`dqwarp.physics_c`)."""
 
 _VALID_DEVICES_HINT = "'cpu' or 'cuda' / 'cuda:N' (when a CUDA device is present)"
 
@@ -42,8 +39,8 @@ class WorldConfig:
     seed: int = 0
     """Seed of object assignment, terrain and resets."""
     physics: str = "mujoco_warp"
-    """Physics backend, one of :data:`PHYSICS_BACKENDS`: ``"mujoco_warp"`` (CPU or CUDA) or ``"mujoco_c"`` (CPU
-    only). :func:`default_physics` gives the default for a device."""
+    """Physics backend, one of :data:`dqwarp.physics.PHYSICS_BACKENDS`: ``"mujoco_warp"`` (CPU or CUDA) or
+    ``"mujoco_c"`` (CPU only). :func:`dqwarp.physics.default_physics` gives the default for a device."""
     physics_threads: int = 1
     """Threads of the MuJoCo C batch (``mujoco_c`` only); 1 steps the worlds on the calling thread."""
     world_offset: int = 0
@@ -124,19 +121,6 @@ class WorldConfig:
 def make_world_cfg(**overrides) -> WorldConfig:
     """The default world configuration, with keyword overrides (validated)."""
     return dataclasses.replace(WorldConfig(), **overrides)
-
-
-def default_physics(device: str) -> str:
-    """The default physics backend on ``device``: MuJoCo C on the CPU, mujoco_warp on CUDA."""
-    return "mujoco_warp" if str(device).startswith("cuda") else "mujoco_c"
-
-
-def validate_physics(physics: str, device: str) -> None:
-    """Refuse an unknown backend or ``mujoco_c`` on a CUDA device (``ValueError`` naming the valid choices)."""
-    if physics not in PHYSICS_BACKENDS:
-        raise ValueError(f"unknown physics {physics!r}: valid are {', '.join(PHYSICS_BACKENDS)}")
-    if physics == "mujoco_c" and str(device).startswith("cuda"):
-        raise ValueError(f"physics 'mujoco_c' runs on the CPU only, not on {device!r}: use 'mujoco_warp' on CUDA")
 
 
 def _validate(cfg: WorldConfig) -> None:

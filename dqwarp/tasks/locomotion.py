@@ -111,6 +111,10 @@ class LocomotionConfig:
 
     num_envs: int = 64
     device: str = "cpu"
+    physics: str = "mujoco_warp"
+    """Physics backend (:data:`dqwarp.world.PHYSICS_BACKENDS`)."""
+    physics_threads: int = 1
+    """Threads of the MuJoCo C batch (``physics="mujoco_c"``)."""
     seed: int = 0
     world_offset: int = 0
     """Global index of this task's first world. Every per-world random stream (resets, commands, terrain, domain
@@ -264,6 +268,8 @@ class LocomotionTask:
         wcfg = make_world_cfg(
             num_worlds=n,
             device=cfg.device,
+            physics=cfg.physics,
+            physics_threads=cfg.physics_threads,
             seed=cfg.seed,
             world_offset=cfg.world_offset,
             terrain=cfg.terrain,
