@@ -1,0 +1,1 @@
+"""Torch networks plugged into rsl-rl by class_name."""

@@ -1,0 +1,491 @@
+"""DSM: DQ-Net's dual-stream visual student, as an rsl-rl model (``class_name`` ``"dqwarp.models.dsm:DSMStudent"``).
+
+The network of the paper's appendix ("Student policy network details"; the facts in
+``reference/TEACHER_STUDENT.md`` 1.5 and 2.11), on dqwarp's observation groups:
+
+* **Frame CNN**, shared by the 3 frames of both views: each frame is 2 channels (target mask, mask x normalised
+  depth) of 54 x 96: Conv(2 -> 16, k5), MaxPool 2, ELU, Conv(16 -> 32, k3), ELU, flatten (32 x 23 x 44 = 32,384),
+  Linear(-> 128), ELU, Linear(128 -> 64): one 64-D token per frame.
+* **Per view a guided transformer** (wrist = the arm stream, base): the 3 frame tokens plus a sinusoidal temporal
+  encoding, a token ``Linear(state -> 64)`` of the robot state prepended (no encoding on it), 2 post-norm encoder
+  layers (d_model 64, 2 heads, feed-forward 2048 = PyTorch's default, as the original left it, ReLU, dropout 0.1);
+  the output is the mean of the 3 visual output tokens.
+* **Fusion**: ``[Linear(64 -> 64)(wrist), Linear(64 -> 64)(base), state]`` (64 + 64 + state dims), then the
+  3-layer ELU head ``fusion -> 128 -> 64 -> 9`` (rsl-rl's ``MLP``, :attr:`mlp`).
+* **Residual MLP** (the original code's, not in the paper; on by default because the paper's 5.37 M parameters
+  include it): ``[fusion, head action] -> 128 -> 64 -> 9`` (ELU), added to the head's action. The original trained
+  it only in a late phase (from 210,000 student timesteps, which the paper's 80,000-step run never reached); here
+  it trains with the rest unless ``freeze_residual``.
+
+Parameters with dqwarp's 67-D ``proprio`` (counted by hand in ``tests/test_models_student.py``): 5,369,643, of
+which the frame CNN is 4,158,992 (its 32,384 x 128 layer alone 4,145,280). With the original's 61-D state the same
+network has 5,367,339, the paper's 5.37 M.
+
+Observation groups (the ``student`` set): exactly one 4-D image group, dqwarp's ``"images"`` (N, 12, 54, 96) of
+:mod:`dqwarp.render`, channel ``(view * 3 + frame) * 2 + k`` (view 0 base, 1 wrist; frame 0 oldest; k 0 mask, 1
+mask x depth / 3 m), so channels 0-5 are the base view and 6-11 the wrist view, each (3 frames, 2); and one or
+more 1-D groups (``"proprio"`` (N, 67)), concatenated in the set's order into the robot state. The original
+interleaved the views (even channels base); nothing here assumes that.
+
+The output is the 9-D high-level action. The student's distribution defaults to a Gaussian with a fixed standard
+deviation of 0.01 (:data:`FIXED_STD_DISTRIBUTION`): distillation's loss uses the deterministic output, so the
+std gets no gradient; a tiny fixed one keeps rollouts near-deterministic and gives rsl-rl's runner the
+``output_std`` it logs every iteration.
+
+Export (:meth:`DSMStudent.as_jit`, :meth:`DSMStudent.as_onnx`, used by rsl-rl's runner ``export_policy_to_jit`` /
+``export_policy_to_onnx``) returns modules that take the raw groups ``(state, images)`` and give the deterministic
+action; rsl-rl's inherited versions would only copy the head.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+
+import torch
+from rsl_rl.models import MLPModel
+from rsl_rl.modules import MLP
+from tensordict import TensorDict
+from torch import nn
+
+__all__ = [
+    "FIXED_STD_DISTRIBUTION",
+    "DSMEncoder",
+    "DSMStudent",
+    "FrameCNN",
+    "GuidedTransformer",
+    "IMAGE_CHANNELS",
+    "StudentGroups",
+    "resolve_student_groups",
+]
+
+VIEWS = 2
+"""Camera views in the image group: 0 base, 1 wrist (``dqwarp.render``)."""
+FRAMES = 3
+"""Stacked frames per view, oldest first."""
+MODALITIES = 2
+"""Channels per frame: 0 target mask, 1 mask x normalised depth."""
+IMAGE_CHANNELS = VIEWS * FRAMES * MODALITIES
+"""Channels of the image group (12)."""
+
+FIXED_STD_DISTRIBUTION = {
+    "class_name": "GaussianDistribution",
+    "init_std": 0.01,
+    "std_type": "scalar",
+    "learn_std": False,
+}
+"""The students' default output distribution: Gaussian, fixed std 0.01 (action units); rsl-rl copies it."""
+
+
+class StudentGroups:
+    """Which observation groups a student reads, split into the robot state and the image stack.
+
+    Attributes:
+        groups: all groups of the obs set, in the set's order.
+        state_groups: the 1-D groups, concatenated in this order into the state.
+        image_group: the one 4-D group, (N, 12, H, W).
+        state_dim: width of the concatenated state.
+        image_hw: (H, W) [pixels] of the image group.
+    """
+
+    def __init__(self, groups, state_groups, image_group, state_dim, image_hw):
+        self.groups = groups
+        self.state_groups = state_groups
+        self.image_group = image_group
+        self.state_dim = state_dim
+        self.image_hw = image_hw
+
+
+def resolve_student_groups(obs: TensorDict, obs_groups: dict[str, list[str]], obs_set: str) -> StudentGroups:
+    """Split a student's obs set into its 1-D state groups and its one image group, validating the shapes.
+
+    Args:
+        obs: one observation ``TensorDict`` of the task (batch N).
+        obs_groups: rsl-rl's resolved mapping of obs sets to groups.
+        obs_set: the set this model reads (``"student"``).
+
+    Returns:
+        The split (:class:`StudentGroups`).
+
+    Raises:
+        ValueError: unless the set has exactly one (N, 12, H, W) group and at least one (N, D) group, and nothing
+            else.
+    """
+    groups = list(obs_groups[obs_set])
+    images = [g for g in groups if obs[g].dim() == 4]
+    state = [g for g in groups if obs[g].dim() == 2]
+    if len(images) != 1 or not state or len(images) + len(state) != len(groups):
+        shapes = {g: tuple(obs[g].shape) for g in groups}
+        raise ValueError(f"a student needs one (N, C, H, W) image group and 1-D state groups, got {shapes}")
+    shape = tuple(obs[images[0]].shape[1:])
+    if shape[0] != IMAGE_CHANNELS:
+        raise ValueError(f"image group '{images[0]}' must have {IMAGE_CHANNELS} channels, got shape {shape}")
+    state_dim = sum(int(obs[g].shape[-1]) for g in state)
+    return StudentGroups(groups, state, images[0], state_dim, (int(shape[1]), int(shape[2])))
+
+
+class _ImageStudent(MLPModel):
+    """An rsl-rl model whose inputs are 1-D state groups and one image group (shared by the students).
+
+    The state (concatenated 1-D groups) is what ``obs_normalizer`` normalises (off by default: the original fed raw
+    inputs); the images are used as they are.
+    """
+
+    def _get_obs_dim(self, obs: TensorDict, obs_groups: dict[str, list[str]], obs_set: str) -> tuple[list[str], int]:
+        """Resolve the groups (sets :attr:`student_groups`); the "obs dim" is the state's width."""
+        self.student_groups = resolve_student_groups(obs, obs_groups, obs_set)
+        return self.student_groups.groups, self.student_groups.state_dim
+
+    def _state(self, obs: TensorDict) -> torch.Tensor:
+        """The normalised robot state, (..., state_dim)."""
+        state = torch.cat([obs[g] for g in self.student_groups.state_groups], dim=-1)
+        return self.obs_normalizer(state)
+
+    def update_normalization(self, obs: TensorDict) -> None:
+        """Update the state normaliser from a batch of observations (images are not normalised)."""
+        if self.obs_normalization:
+            self.obs_normalizer.update(torch.cat([obs[g] for g in self.student_groups.state_groups], dim=-1))
+
+    @property
+    def export_input_names(self) -> list[str]:
+        """Names of the export inputs: the state groups (joined by ``+`` if several), then the image group."""
+        return ["+".join(self.student_groups.state_groups), self.student_groups.image_group]
+
+
+def conv_out_hw(image_hw: tuple[int, int], kernels: tuple[int, int] = (5, 3), pool: int = 2) -> tuple[int, int]:
+    """Spatial size [pixels] after conv(k0), max-pool, conv(k1), all unpadded with stride 1."""
+    h, w = image_hw
+    h, w = (h - kernels[0] + 1) // pool, (w - kernels[0] + 1) // pool
+    return h - kernels[1] + 1, w - kernels[1] + 1
+
+
+class FrameCNN(nn.Module):
+    """The CNN shared over frames and views: (B, 2, H, W) -> (B, out_dim).
+
+    Conv(in -> c0, k5), MaxPool 2, ELU, Conv(c0 -> c1, k3), ELU, flatten, Linear(-> hidden), ELU,
+    Linear(hidden -> out_dim) (no activation after the last layer, as in the original).
+
+    Args:
+        image_hw: input (H, W) [pixels].
+        in_channels: channels per frame (mask, depth).
+        channels: the two convolutions' output channels.
+        hidden_dim: width of the first fully connected layer.
+        out_dim: frame token width.
+    """
+
+    def __init__(
+        self,
+        image_hw: tuple[int, int],
+        *,
+        in_channels: int = MODALITIES,
+        channels: tuple[int, int] = (16, 32),
+        hidden_dim: int = 128,
+        out_dim: int = 64,
+    ):
+        super().__init__()
+        h, w = conv_out_hw(image_hw)
+        self.flat_dim = channels[1] * h * w
+        self.net = nn.Sequential(
+            nn.Conv2d(in_channels, channels[0], kernel_size=5),
+            nn.MaxPool2d(2),
+            nn.ELU(),
+            nn.Conv2d(channels[0], channels[1], kernel_size=3),
+            nn.ELU(),
+            nn.Flatten(),
+            nn.Linear(self.flat_dim, hidden_dim),
+            nn.ELU(),
+            nn.Linear(hidden_dim, out_dim),
+        )
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """Frames (B, in_channels, H, W) -> tokens (B, out_dim)."""
+        return self.net(x)
+
+
+def sinusoidal_encoding(max_len: int, dim: int) -> torch.Tensor:
+    """The transformer's sine/cosine position table (max_len, dim): even columns sin, odd cos."""
+    pos = torch.arange(max_len, dtype=torch.float32)[:, None]
+    freq = torch.exp(torch.arange(0, dim, 2, dtype=torch.float32) * (-math.log(10000.0) / dim))
+    table = torch.zeros(max_len, dim)
+    table[:, 0::2] = torch.sin(pos * freq)
+    table[:, 1::2] = torch.cos(pos * freq)
+    return table
+
+
+class GuidedTransformer(nn.Module):
+    """One view's stream: frame tokens guided by a prepended robot-state token.
+
+    ``tokens = [Linear(state), frames + PE]`` (1 + T tokens), a post-norm ``nn.TransformerEncoder``, then the mean
+    of the T visual output tokens.
+
+    Args:
+        state_dim: robot-state width.
+        d_model: token width.
+        num_heads: attention heads.
+        num_layers: encoder layers.
+        dim_feedforward: encoder feed-forward width (PyTorch's default 2048; the original kept it).
+        dropout: encoder dropout (active in train mode only).
+        max_len: rows of the position table (>= frames).
+    """
+
+    def __init__(
+        self,
+        state_dim: int,
+        *,
+        d_model: int = 64,
+        num_heads: int = 2,
+        num_layers: int = 2,
+        dim_feedforward: int = 2048,
+        dropout: float = 0.1,
+        max_len: int = 10,
+    ):
+        super().__init__()
+        self.state_token = nn.Linear(state_dim, d_model)
+        self.register_buffer("position", sinusoidal_encoding(max_len, d_model), persistent=False)
+        layer = nn.TransformerEncoderLayer(
+            d_model, num_heads, dim_feedforward=dim_feedforward, dropout=dropout, batch_first=True
+        )
+        self.encoder = nn.TransformerEncoder(layer, num_layers, enable_nested_tensor=False)
+
+    def forward(self, frames: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
+        """Frame tokens (B, T, d_model) and state (B, state_dim) -> view feature (B, d_model)."""
+        t = frames.shape[1]
+        tokens = torch.cat([self.state_token(state).unsqueeze(1), frames + self.position[:t]], dim=1)
+        return self.encoder(tokens)[:, 1:].mean(dim=1)
+
+
+class DSMEncoder(nn.Module):
+    """Images and state -> the fusion vector ``[wrist stream 64, base stream 64, state]``.
+
+    Args:
+        state_dim: robot-state width.
+        image_hw: (H, W) [pixels] of the image group.
+        token_dim: frame token and stream width.
+        cnn_channels: the frame CNN's convolution channels.
+        cnn_hidden_dim: the frame CNN's first fully connected width.
+        num_heads, num_layers, dim_feedforward, dropout: the transformers' (:class:`GuidedTransformer`).
+        channels_last: feed the frame CNN channels-last tensors (a CPU speed option; same result up to rounding).
+    """
+
+    def __init__(
+        self,
+        state_dim: int,
+        image_hw: tuple[int, int],
+        *,
+        token_dim: int = 64,
+        cnn_channels: tuple[int, int] = (16, 32),
+        cnn_hidden_dim: int = 128,
+        num_heads: int = 2,
+        num_layers: int = 2,
+        dim_feedforward: int = 2048,
+        dropout: float = 0.1,
+        channels_last: bool = False,
+    ):
+        super().__init__()
+        self.frames = FRAMES
+        self.views = VIEWS
+        self.modalities = MODALITIES
+        self.channels_last = channels_last
+        self.out_dim = 2 * token_dim + state_dim
+        self.frame_cnn = FrameCNN(image_hw, channels=cnn_channels, hidden_dim=cnn_hidden_dim, out_dim=token_dim)
+        kw = dict(
+            d_model=token_dim,
+            num_heads=num_heads,
+            num_layers=num_layers,
+            dim_feedforward=dim_feedforward,
+            dropout=dropout,
+        )
+        self.wrist_transformer = GuidedTransformer(state_dim, **kw)
+        self.base_transformer = GuidedTransformer(state_dim, **kw)
+        self.wrist_proj = nn.Linear(token_dim, token_dim)
+        self.base_proj = nn.Linear(token_dim, token_dim)
+
+    def forward(self, state: torch.Tensor, images: torch.Tensor) -> torch.Tensor:
+        """State (B, state_dim) and images (B, 12, H, W), dqwarp's channel order -> fusion (B, out_dim)."""
+        b, h, w = images.shape[0], images.shape[2], images.shape[3]
+        # (B, 12, H, W) is (B, view, frame, k, H, W) in memory: one CNN pass over all B * 6 frames
+        x = images.reshape(b * self.views * self.frames, self.modalities, h, w)
+        if self.channels_last:
+            x = x.contiguous(memory_format=torch.channels_last)
+        tokens = self.frame_cnn(x).view(b, self.views, self.frames, -1)
+        base = self.base_transformer(tokens[:, 0], state)
+        wrist = self.wrist_transformer(tokens[:, 1], state)
+        return torch.cat([self.wrist_proj(wrist), self.base_proj(base), state], dim=-1)
+
+
+class ResidualHead(nn.Module):
+    """The original's residual MLP: ``[fusion, action] -> hidden -> ... -> action_dim`` (ELU), a correction.
+
+    Args:
+        fusion_dim: fusion width.
+        action_dim: action width (9).
+        hidden_dims: hidden widths.
+    """
+
+    def __init__(self, fusion_dim: int, action_dim: int, hidden_dims: tuple[int, ...] = (128, 64)):
+        super().__init__()
+        self.mlp = MLP(fusion_dim + action_dim, action_dim, list(hidden_dims), "elu")
+
+    def forward(self, fusion: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        """Fusion (B, fusion_dim) and head action (B, action_dim) -> correction (B, action_dim)."""
+        return self.mlp(torch.cat([fusion, action], dim=-1))
+
+
+class _NoResidual(nn.Module):
+    """Stands in for a disabled residual MLP in the export modules (a zero correction)."""
+
+    def forward(self, fusion: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        return torch.zeros_like(action)
+
+
+class DSMStudent(_ImageStudent):
+    """The DSM student as an rsl-rl model (feed-forward: the frame history is in the image group).
+
+    Constructed by rsl-rl's ``Distillation.construct_algorithm`` as ``DSMStudent(obs, obs_groups, "student", 9,
+    **cfg)``; see the module docstring for the network and the groups.
+
+    Args:
+        obs: one observation ``TensorDict`` (sizes are read from it).
+        obs_groups: rsl-rl's mapping of obs sets to groups.
+        obs_set: this model's set (``"student"``).
+        output_dim: action width (9).
+        hidden_dims: the head's hidden widths (3 layers: (128, 64)).
+        activation: the head's activation.
+        obs_normalization: normalise the state with rsl-rl's running ``EmpiricalNormalization`` (the original
+            did not).
+        distribution_cfg: rsl-rl output distribution; None gives :data:`FIXED_STD_DISTRIBUTION`.
+        token_dim, cnn_channels, cnn_hidden_dim, num_heads, num_layers, dim_feedforward, dropout,
+            channels_last: the encoder's (:class:`DSMEncoder`).
+        residual_dims: hidden widths of the residual MLP; empty disables it.
+        freeze_residual: keep the residual MLP at its initialisation (the original's state before its residual
+            phase).
+    """
+
+    is_recurrent: bool = False
+
+    def __init__(
+        self,
+        obs: TensorDict,
+        obs_groups: dict[str, list[str]],
+        obs_set: str,
+        output_dim: int,
+        hidden_dims: tuple[int, ...] | list[int] = (128, 64),
+        activation: str = "elu",
+        obs_normalization: bool = False,
+        distribution_cfg: dict | None = None,
+        *,
+        token_dim: int = 64,
+        cnn_channels: tuple[int, int] | list[int] = (16, 32),
+        cnn_hidden_dim: int = 128,
+        num_heads: int = 2,
+        num_layers: int = 2,
+        dim_feedforward: int = 2048,
+        dropout: float = 0.1,
+        channels_last: bool = False,
+        residual_dims: tuple[int, ...] | list[int] = (128, 64),
+        freeze_residual: bool = False,
+    ):
+        self._token_dim = token_dim
+        if distribution_cfg is None:
+            distribution_cfg = FIXED_STD_DISTRIBUTION
+        super().__init__(
+            obs, obs_groups, obs_set, output_dim, hidden_dims, activation, obs_normalization, distribution_cfg
+        )
+        g = self.student_groups
+        self.encoder = DSMEncoder(
+            g.state_dim,
+            g.image_hw,
+            token_dim=token_dim,
+            cnn_channels=tuple(cnn_channels),
+            cnn_hidden_dim=cnn_hidden_dim,
+            num_heads=num_heads,
+            num_layers=num_layers,
+            dim_feedforward=dim_feedforward,
+            dropout=dropout,
+            channels_last=channels_last,
+        )
+        self.residual = ResidualHead(self.encoder.out_dim, output_dim, tuple(residual_dims)) if residual_dims else None
+        if self.residual is not None and freeze_residual:
+            self.residual.requires_grad_(False)
+
+    def _get_latent_dim(self) -> int:
+        """The head's input: the fusion vector, 2 * token_dim + state_dim."""
+        return 2 * self._token_dim + self.student_groups.state_dim
+
+    def get_latent(self, obs: TensorDict, masks: torch.Tensor | None = None, hidden_state=None) -> torch.Tensor:
+        """Observations -> fusion (B, 2 * token_dim + state_dim)."""
+        return self.encoder(self._state(obs), obs[self.student_groups.image_group])
+
+    def forward(
+        self,
+        obs: TensorDict,
+        masks: torch.Tensor | None = None,
+        hidden_state=None,
+        stochastic_output: bool = False,
+    ) -> torch.Tensor:
+        """Observations -> action (B, 9): the head's action plus the residual correction, then the distribution
+        (a sample when ``stochastic_output``, else the mean). Padded (T, B, ...) batches with ``masks`` are
+        unpadded first, as rsl-rl's feed-forward models do."""
+        if masks is not None:
+            from rsl_rl.utils import unpad_trajectories
+
+            obs = unpad_trajectories(obs, masks)
+        fusion = self.get_latent(obs)
+        action = self.mlp(fusion)
+        if self.residual is not None:
+            action = action + self.residual(fusion, action)
+        if self.distribution is not None and stochastic_output:
+            self.distribution.update(action)
+            return self.distribution.sample()
+        return action if self.distribution is None else self.distribution.deterministic_output(action)
+
+    def as_jit(self) -> nn.Module:
+        """A TorchScript-able copy: ``forward(state (B, S), images (B, 12, H, W)) -> action (B, 9)``."""
+        return _DSMExport(self)
+
+    def as_onnx(self, verbose: bool = False) -> nn.Module:
+        """An ONNX-exportable copy with ``get_dummy_inputs``, ``input_names`` (the groups), ``output_names``."""
+        return _DSMExport(self)
+
+
+class _DSMExport(nn.Module):
+    """Deterministic DSM on explicit tensors, for TorchScript and ONNX (CPU copies of the model's modules)."""
+
+    is_recurrent: bool = False
+    __jit_unused_properties__ = ["input_names", "output_names"]
+
+    def __init__(self, model: DSMStudent):
+        super().__init__()
+        self.obs_normalizer = copy.deepcopy(model.obs_normalizer)
+        self.encoder = copy.deepcopy(model.encoder)
+        self.mlp = copy.deepcopy(model.mlp)
+        self.residual = copy.deepcopy(model.residual) if model.residual is not None else _NoResidual()
+        self.deterministic_output = (
+            model.distribution.as_deterministic_output_module() if model.distribution is not None else nn.Identity()
+        )
+        self.state_dim = model.student_groups.state_dim
+        self.image_hw = model.student_groups.image_hw
+        self._input_names = model.export_input_names
+
+    def forward(self, state: torch.Tensor, images: torch.Tensor) -> torch.Tensor:
+        """State (B, S) and images (B, 12, H, W) -> deterministic action (B, 9)."""
+        fusion = self.encoder(self.obs_normalizer(state), images)
+        action = self.mlp(fusion)
+        action = action + self.residual(fusion, action)
+        return self.deterministic_output(action)
+
+    @torch.jit.export
+    def reset(self) -> None:
+        """No state to reset (feed-forward)."""
+
+    def get_dummy_inputs(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """Batch-1 zero inputs for ONNX export."""
+        return torch.zeros(1, self.state_dim), torch.zeros(1, IMAGE_CHANNELS, *self.image_hw)
+
+    @property
+    def input_names(self) -> list[str]:
+        return self._input_names
+
+    @property
+    def output_names(self) -> list[str]:
+        return ["actions"]
