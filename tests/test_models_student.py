@@ -1,0 +1,327 @@
+"""The vision students (dqwarp.models.dsm, dqwarp.models.cnn_gru): shapes, parameter counts by hand, the image
+channel layout, the GRU's hidden state, export equality and a distillation update through rsl-rl."""
+
+import types
+
+import pytest
+import torch
+from rsl_rl.algorithms import Distillation
+from rsl_rl.runners.on_policy_runner import OnPolicyRunner
+from rsl_rl.utils import split_and_pad_trajectories
+from tensordict import TensorDict
+
+from dqwarp.models.cnn_gru import VBC_CHANNELS, CNNGRUStudent
+from dqwarp.models.dsm import DSMStudent
+
+H, W = 54, 96
+PROPRIO = 67  # dqwarp's "proprio" group (dqwarp.kernels.dqbench.PROPRIO_DIM)
+GROUPS = {"student": ["proprio", "images"], "teacher": ["teacher"]}
+
+
+def _obs(n, proprio=PROPRIO, seed=0, lead=()):
+    g = torch.Generator().manual_seed(seed)
+    shape = (*lead, n)
+    images = (torch.rand(*shape, 12, H, W, generator=g) > 0.7).float()
+    images[..., 1::2, :, :] *= torch.rand(*shape, 6, H, W, generator=g)  # odd channels: mask * depth / 3 m
+    return TensorDict(
+        {
+            "proprio": torch.randn(*shape, proprio, generator=g),
+            "images": images,
+            "teacher": torch.randn(*shape, 10, generator=g),
+        },
+        batch_size=list(shape),
+    )
+
+
+def _dsm(obs, **kw):
+    torch.manual_seed(1)
+    return DSMStudent(obs, GROUPS, "student", 9, **kw)
+
+
+def _gru(obs, **kw):
+    torch.manual_seed(1)
+    return CNNGRUStudent(obs, GROUPS, "student", 9, **kw)
+
+
+def _count(module):
+    return sum(p.numel() for p in module.parameters())
+
+
+def _linear(i, o):
+    return i * o + o
+
+
+def _conv(i, o, k):
+    return i * o * k * k + o
+
+
+# ---------------------------------------------------------------------------------------------- shapes
+
+
+@pytest.mark.parametrize("make", [_dsm, _gru])
+def test_output_shapes_and_fixed_std(make):
+    obs = _obs(3)
+    model = make(obs)
+    model.eval()
+    with torch.no_grad():
+        mean = model(obs)
+        model.reset()
+        sample = model(obs, stochastic_output=True)
+    assert mean.shape == sample.shape == (3, 9)
+    assert torch.isfinite(mean).all()
+    # rsl-rl's runner logs output_std every iteration: a fixed 0.01 that gets no gradient
+    torch.testing.assert_close(model.output_std, torch.full((3, 9), 0.01))
+    assert not any(p.requires_grad for p in model.distribution.parameters())
+    assert 0 < (sample - mean).abs().max() < 0.1
+
+
+def test_groups_are_validated():
+    obs = _obs(2)
+    with pytest.raises(ValueError, match="image group"):
+        DSMStudent(obs, {"student": ["proprio", "teacher"]}, "student", 9)
+    bad = TensorDict({"proprio": obs["proprio"], "images": obs["images"][:, :6]}, batch_size=[2])
+    with pytest.raises(ValueError, match="12 channels"):
+        CNNGRUStudent(bad, GROUPS, "student", 9)
+
+
+# ---------------------------------------------------------------------------------------------- parameter counts
+
+
+def _dsm_hand_count(state):
+    cnn = _conv(2, 16, 5) + _conv(16, 32, 3) + _linear(32 * 23 * 44, 128) + _linear(128, 64)
+    assert cnn == 4_158_992
+    enc_layer = (
+        _linear(64, 3 * 64)  # attention in-projection (q, k, v)
+        + _linear(64, 64)  # attention out-projection
+        + _linear(64, 2048)  # feed-forward, PyTorch's default width
+        + _linear(2048, 64)
+        + 2 * 2 * 64  # two LayerNorms
+    )
+    transformer = _linear(state, 64) + 2 * enc_layer  # state token + 2 encoder layers
+    projections = 2 * _linear(64, 64)
+    fusion = 64 + 64 + state
+    head = _linear(fusion, 128) + _linear(128, 64) + _linear(64, 9)
+    residual = _linear(fusion + 9, 128) + _linear(128, 64) + _linear(64, 9)
+    std = 9
+    return cnn + 2 * transformer + projections + head + residual + std
+
+
+def test_dsm_parameter_count_by_hand():
+    model = _dsm(_obs(2))
+    assert _count(model.encoder.frame_cnn) == 4_158_992
+    assert _count(model) == _dsm_hand_count(PROPRIO) == 5_369_643
+    # the original's 61-D state (52 proprio + 9 last action): the paper's 5.37 M, residual MLP and std included
+    paper = _dsm(_obs(2, proprio=61))
+    assert _count(paper) == _dsm_hand_count(61) == 5_367_339
+    assert round(_count(paper) / 1e6, 2) == 5.37
+    no_residual = _dsm(_obs(2), residual_dims=())
+    assert _count(model) - _count(no_residual) == _linear(195 + 9, 128) + _linear(128, 64) + _linear(64, 9)
+
+
+def _gru_hand_count(state, std=9):
+    cnn = _conv(12, 32, 5) + _conv(32, 64, 3) + _linear(64 * 23 * 44, 128) + _linear(128, 64)
+    assert cnn == 8_326_816
+    gru = 3 * (_linear(state + 64, 128) + _linear(128, 128))  # 3 gates, input and hidden weights with biases
+    head = _linear(128, 64) + _linear(64, 9)
+    return cnn + gru + head + std
+
+
+def test_cnn_gru_parameter_count_by_hand():
+    model = _gru(_obs(2))
+    assert _count(model) == _gru_hand_count(PROPRIO) == 8_435_890
+    paper = _gru(_obs(2, proprio=61))
+    assert _count(paper) - 9 == _gru_hand_count(61, std=0) == 8_433_577  # the paper's 8.43 M has no std
+    assert round((_count(paper) - 9) / 1e6, 2) == 8.43
+
+
+# ---------------------------------------------------------------------------------------------- channel layout
+
+
+def test_dsm_streams_read_their_own_view():
+    obs = _obs(2)
+    model = _dsm(obs)
+    model.eval()
+    wrist_changed = obs.clone()
+    wrist_changed["images"][:, 6:12] = torch.rand(2, 6, H, W)
+    with torch.no_grad():
+        f0 = model.get_latent(obs)
+        f1 = model.get_latent(wrist_changed)
+    # fusion = [wrist stream 0:64, base stream 64:128, state]; the base view is channels 0-5 (dqwarp.render)
+    torch.testing.assert_close(f1[:, 64:], f0[:, 64:])
+    assert (f1[:, :64] - f0[:, :64]).abs().max() > 1e-3
+
+
+def test_dsm_swapping_the_views_changes_the_action():
+    obs = _obs(2)
+    model = _dsm(obs)
+    model.eval()
+    swapped = obs.clone()
+    swapped["images"] = torch.cat([obs["images"][:, 6:12], obs["images"][:, 0:6]], dim=1)
+    frames_reversed = obs.clone()
+    frames_reversed["images"] = obs["images"].view(2, 2, 3, 2, H, W).flip(2).reshape(2, 12, H, W)
+    with torch.no_grad():
+        a = model(obs)
+        assert (model(swapped) - a).abs().max() > 1e-4
+        # the temporal encoding makes the frame order matter
+        assert (model(frames_reversed) - a).abs().max() > 1e-5
+
+
+def test_vbc_channel_gather():
+    # dqwarp: channel (view * 3 + frame) * 2 + k; VBC / DQ: frame * 4 + [base mask, wrist mask, base depth, wrist depth]
+    names = [(view, frame, k) for view in ("base", "wrist") for frame in range(3) for k in ("mask", "depth")]
+    gathered = [names[c] for c in VBC_CHANNELS]
+    expected = [(v, f, k) for f in range(3) for (k, v) in [("mask", "base"), ("mask", "wrist"), ("depth", "base"),
+                                                              ("depth", "wrist")]]  # fmt: skip
+    assert gathered == expected
+    obs = _obs(2)
+    model = _gru(obs)
+    seen = {}
+    model.features.cnn.net[0].register_forward_hook(lambda m, args, out: seen.update(x=args[0]))
+    with torch.no_grad():
+        model(obs)
+    torch.testing.assert_close(seen["x"], obs["images"][:, list(VBC_CHANNELS)])
+
+
+# ---------------------------------------------------------------------------------------------- GRU hidden state
+
+
+def test_gru_hidden_state_carries_history_and_resets_on_done():
+    obs = _obs(3)
+    model = _gru(obs)
+    model.eval()
+    with torch.no_grad():
+        first = model(obs)
+        second = model(obs)
+        h = model.get_hidden_state().clone()
+        assert h.shape == (1, 3, 128)
+        assert (second - first).abs().max() > 1e-5  # same input, different history
+        model.reset(torch.tensor([0, 1, 0]))
+        h_reset = model.get_hidden_state()
+        assert (h_reset[:, 1] == 0).all()
+        torch.testing.assert_close(h_reset[:, [0, 2]], h[:, [0, 2]])
+        after = model(obs)
+    # env 1 starts afresh: its action equals the first step's; the others continue
+    torch.testing.assert_close(after[1], first[1])
+    assert (after[[0, 2]] - first[[0, 2]]).abs().max() > 1e-5
+
+
+def test_gru_padded_batch_equals_stepping():
+    t, n = 4, 2
+    obs = _obs(n, lead=(t,))
+    dones = torch.zeros(t, n)
+    dones[1, 0] = 1  # env 0's episode ends after step 1
+    model = _gru(obs[0])
+    model.eval()
+    with torch.no_grad():
+        stepped = []
+        for i in range(t):
+            stepped.append(model(obs[i]))
+            model.reset(dones[i])
+        stepped = torch.stack(stepped)
+        padded, masks = split_and_pad_trajectories(obs, dones)
+        h0 = torch.zeros(1, masks.shape[1], 128)
+        batched = model(padded, masks=masks, hidden_state=h0)
+    assert batched.shape == (t, n, 9)
+    torch.testing.assert_close(batched, stepped, atol=1e-6, rtol=1e-5)
+
+
+# ---------------------------------------------------------------------------------------------- export
+
+
+def _runner(model):
+    """A stand-in for rsl-rl's runner: its export methods only call ``self.alg.get_policy()``."""
+    return types.SimpleNamespace(alg=types.SimpleNamespace(get_policy=lambda: model))
+
+
+def _onnx_session(path):
+    try:
+        import onnxruntime
+
+        sess = onnxruntime.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+        return lambda feeds: sess.run(None, feeds)
+    except ImportError:
+        from onnx.reference import ReferenceEvaluator
+
+        sess = ReferenceEvaluator(str(path))
+        return lambda feeds: sess.run(None, feeds)
+
+
+def test_dsm_export_matches_module(tmp_path):
+    obs = _obs(4)
+    model = _dsm(obs)
+    model.eval()
+    OnPolicyRunner.export_policy_to_jit(_runner(model), str(tmp_path))
+    jit = torch.jit.load(str(tmp_path / "policy.pt"))
+    with torch.no_grad():
+        ref = model(obs)
+        assert (jit(obs["proprio"], obs["images"]) - ref).abs().max() < 1e-5
+    pytest.importorskip("onnx")
+    OnPolicyRunner.export_policy_to_onnx(_runner(model), str(tmp_path))
+    run = _onnx_session(tmp_path / "policy.onnx")
+    for i in range(2):  # exported at batch 1
+        out = run({"proprio": obs["proprio"][i : i + 1].numpy(), "images": obs["images"][i : i + 1].numpy()})
+        assert abs(out[0] - ref[i : i + 1].numpy()).max() < 1e-5
+
+
+def test_cnn_gru_export_matches_module(tmp_path):
+    steps = [_obs(4, seed=s) for s in range(3)]
+    model = _gru(steps[0])
+    model.eval()
+    OnPolicyRunner.export_policy_to_jit(_runner(model), str(tmp_path))
+    jit = torch.jit.load(str(tmp_path / "policy.pt"))
+    with torch.no_grad():
+        refs = [model(o) for o in steps]
+        for o, ref in zip(steps, refs, strict=True):
+            assert (jit(o["proprio"], o["images"]) - ref).abs().max() < 1e-5
+        jit.reset()
+        assert (jit(steps[0]["proprio"], steps[0]["images"]) - refs[0]).abs().max() < 1e-5
+    pytest.importorskip("onnx")
+    OnPolicyRunner.export_policy_to_onnx(_runner(model), str(tmp_path))
+    run = _onnx_session(tmp_path / "policy.onnx")
+    h = torch.zeros(1, 1, 128).numpy()
+    for o, ref in zip(steps, refs, strict=True):  # env 0's trajectory, exported at batch 1
+        out = run({"proprio": o["proprio"][:1].numpy(), "images": o["images"][:1].numpy(), "h_in": h})
+        assert abs(out[0] - ref[:1].numpy()).max() < 1e-5
+        h = out[1]
+
+
+# ---------------------------------------------------------------------------------------------- distillation
+
+
+@pytest.mark.parametrize("student", ["dqwarp.models.dsm:DSMStudent", "dqwarp.models.cnn_gru:CNNGRUStudent"])
+def test_distillation_update_fits_a_random_teacher(student):
+    n, steps = 4, 2
+    rollout = [_obs(n, seed=s) for s in range(steps)]
+    dones = [torch.tensor([0, 0, 1, 0]), torch.zeros(n)]
+    env = types.SimpleNamespace(num_envs=n, num_actions=9)
+    cfg = {
+        "num_steps_per_env": steps,
+        "obs_groups": {"student": ["proprio", "images"], "teacher": ["teacher"]},
+        "algorithm": {
+            "class_name": "Distillation",
+            "num_learning_epochs": 1,
+            "gradient_length": steps,
+            "learning_rate": 1e-3,
+            "max_grad_norm": 1.0,
+        },
+        "student": {"class_name": student},
+        "teacher": {"class_name": "MLPModel", "hidden_dims": [16]},
+        "multi_gpu": None,
+    }
+    torch.manual_seed(0)
+    alg = Distillation.construct_algorithm(rollout[0], env, cfg, "cpu")
+    teacher_before = [p.clone() for p in alg.teacher.parameters()]
+    student_before = [p.clone() for p in alg.student.parameters()]
+    alg.train_mode()
+    losses = []
+    for _ in range(5):
+        with torch.inference_mode():
+            for obs, done in zip(rollout, dones, strict=True):
+                alg.act(obs)
+                alg.process_env_step(obs, torch.zeros(n), done, {})
+        losses.append(alg.update()["behavior"])
+    assert alg.get_policy().output_std.shape == (n, 9)  # what the runner logs
+    assert all(torch.equal(a, b) for a, b in zip(teacher_before, alg.teacher.parameters(), strict=True))
+    assert any(not torch.equal(a, b) for a, b in zip(student_before, alg.student.parameters(), strict=True))
+    assert all(torch.isfinite(torch.tensor(losses)))
+    assert losses[-1] < 0.5 * losses[0], losses
