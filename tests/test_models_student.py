@@ -1,7 +1,11 @@
 """The vision students (dqwarp.models.dsm, dqwarp.models.cnn_gru): shapes, parameter counts by hand, the image
 channel layout, the GRU's hidden state, export equality and a distillation update through rsl-rl."""
 
+import json
+import subprocess
+import sys
 import types
+from pathlib import Path
 
 import pytest
 import torch
@@ -325,3 +329,20 @@ def test_distillation_update_fits_a_random_teacher(student):
     assert any(not torch.equal(a, b) for a, b in zip(student_before, alg.student.parameters(), strict=True))
     assert all(torch.isfinite(torch.tensor(losses)))
     assert losses[-1] < 0.5 * losses[0], losses
+
+
+# ---------------------------------------------------------------------------------------------- bench tool
+
+
+def test_bench_student_test_mode():
+    tool = Path(__file__).resolve().parents[1] / "tools" / "bench_student.py"
+    out = subprocess.run(
+        [sys.executable, str(tool), "--test", "--models", "cnn_gru"], capture_output=True, text=True, timeout=120
+    )
+    assert out.returncode == 0, out.stderr
+    text, line = out.stdout.rsplit("}", 1)
+    result = json.loads(text + "}")
+    (row,) = result["rows"]
+    assert row["model"] == "cnn_gru" and row["batch"] == 2 and row["parameters"] == 8_435_890
+    assert 0 < row["forward_cpu_ms_per_sample"] < row["train_cpu_ms_per_sample"]
+    assert line.strip().startswith("cnn_gru: train")

@@ -45,6 +45,7 @@ import math
 import torch
 from rsl_rl.models import MLPModel
 from rsl_rl.modules import MLP
+from rsl_rl.utils import unpad_trajectories
 from tensordict import TensorDict
 from torch import nn
 
@@ -427,8 +428,6 @@ class DSMStudent(_ImageStudent):
         (a sample when ``stochastic_output``, else the mean). Padded (T, B, ...) batches with ``masks`` are
         unpadded first, as rsl-rl's feed-forward models do."""
         if masks is not None:
-            from rsl_rl.utils import unpad_trajectories
-
             obs = unpad_trajectories(obs, masks)
         fusion = self.get_latent(obs)
         action = self.mlp(fusion)
