@@ -35,9 +35,9 @@ from rsl_rl.modules import RNN
 from tensordict import TensorDict
 from torch import nn
 
-from dqwarp.models.dsm import FIXED_STD_DISTRIBUTION, IMAGE_CHANNELS, _ImageStudent, conv_out_hw
+from dqwarp.models.dsm import IMAGE_CHANNELS, ConvEncoder, ImageStudentModel
 
-__all__ = ["CNNGRUStudent", "VBCImageCNN", "VBC_CHANNELS", "vbc_channel_index"]
+__all__ = ["CNNGRUStudent", "VBC_CHANNELS", "vbc_channel_index"]
 
 
 def vbc_channel_index() -> list[int]:
@@ -53,51 +53,10 @@ VBC_CHANNELS = tuple(vbc_channel_index())
 """dqwarp channel of each original channel: ``images[:, VBC_CHANNELS]`` is the stack in VBC's order."""
 
 
-class VBCImageCNN(nn.Module):
-    """VBC's image backbone: (B, 12, H, W) -> (B, out_dim), ELU after every layer.
-
-    Args:
-        image_hw: input (H, W) [pixels].
-        in_channels: image channels (12).
-        channels: the two convolutions' output channels.
-        hidden_dim: first fully connected width.
-        out_dim: feature width.
-    """
-
-    def __init__(
-        self,
-        image_hw: tuple[int, int],
-        *,
-        in_channels: int = IMAGE_CHANNELS,
-        channels: tuple[int, int] = (32, 64),
-        hidden_dim: int = 128,
-        out_dim: int = 64,
-    ):
-        super().__init__()
-        h, w = conv_out_hw(image_hw)
-        self.flat_dim = channels[1] * h * w
-        self.net = nn.Sequential(
-            nn.Conv2d(in_channels, channels[0], kernel_size=5),
-            nn.MaxPool2d(2),
-            nn.ELU(),
-            nn.Conv2d(channels[0], channels[1], kernel_size=3),
-            nn.ELU(),
-            nn.Flatten(),
-            nn.Linear(self.flat_dim, hidden_dim),
-            nn.ELU(),
-            nn.Linear(hidden_dim, out_dim),
-            nn.ELU(),
-        )
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        """Images (B, in_channels, H, W) -> features (B, out_dim)."""
-        return self.net(x)
-
-
 class _ImageFeatures(nn.Module):
-    """Channel gather (optional), channels-last (optional) and :class:`VBCImageCNN`: (B, 12, H, W) -> (B, 64)."""
+    """Channel gather (optional), channels-last (optional) and VBC's CNN: (B, 12, H, W) -> (B, 64)."""
 
-    def __init__(self, cnn: VBCImageCNN, vbc_channel_order: bool, channels_last: bool):
+    def __init__(self, cnn: ConvEncoder, vbc_channel_order: bool, channels_last: bool):
         super().__init__()
         self.cnn = cnn
         self.reorder = vbc_channel_order
@@ -111,7 +70,7 @@ class _ImageFeatures(nn.Module):
         return self.cnn(x)
 
 
-class CNNGRUStudent(_ImageStudent):
+class CNNGRUStudent(ImageStudentModel):
     """VBC's CNN + GRU student as a recurrent rsl-rl model; see the module docstring.
 
     Args:
@@ -158,13 +117,18 @@ class CNNGRUStudent(_ImageStudent):
         if rnn_type not in ("gru", "lstm"):
             raise ValueError(f"rnn_type must be 'gru' or 'lstm', got {rnn_type!r}")
         self._rnn_hidden_dim = rnn_hidden_dim
-        if distribution_cfg is None:
-            distribution_cfg = FIXED_STD_DISTRIBUTION
         super().__init__(
             obs, obs_groups, obs_set, output_dim, hidden_dims, activation, obs_normalization, distribution_cfg
         )
         g = self.student_groups
-        cnn = VBCImageCNN(g.image_hw, channels=tuple(cnn_channels), hidden_dim=cnn_hidden_dim, out_dim=feature_dim)
+        cnn = ConvEncoder(
+            g.image_hw,
+            in_channels=IMAGE_CHANNELS,
+            channels=tuple(cnn_channels),
+            hidden_dim=cnn_hidden_dim,
+            out_dim=feature_dim,
+            final_elu=True,
+        )
         self.features = _ImageFeatures(cnn, vbc_channel_order, channels_last)
         self.rnn = RNN(g.state_dim + feature_dim, rnn_hidden_dim, rnn_num_layers, rnn_type)
 

@@ -50,12 +50,13 @@ from tensordict import TensorDict
 from torch import nn
 
 __all__ = [
+    "ConvEncoder",
     "FIXED_STD_DISTRIBUTION",
     "DSMEncoder",
     "DSMStudent",
-    "FrameCNN",
     "GuidedTransformer",
     "IMAGE_CHANNELS",
+    "ImageStudentModel",
     "StudentGroups",
     "resolve_student_groups",
 ]
@@ -125,12 +126,17 @@ def resolve_student_groups(obs: TensorDict, obs_groups: dict[str, list[str]], ob
     return StudentGroups(groups, state, images[0], state_dim, (int(shape[1]), int(shape[2])))
 
 
-class _ImageStudent(MLPModel):
+class ImageStudentModel(MLPModel):
     """An rsl-rl model whose inputs are 1-D state groups and one image group (shared by the students).
 
     The state (concatenated 1-D groups) is what ``obs_normalizer`` normalises (off by default: the original fed raw
-    inputs); the images are used as they are.
+    inputs); the images are used as they are. ``distribution_cfg`` None gives :data:`FIXED_STD_DISTRIBUTION`.
     """
+
+    def __init__(self, obs, obs_groups, obs_set, output_dim, hidden_dims, activation, obs_normalization, dist_cfg):
+        """rsl-rl's ``MLPModel`` arguments (``dist_cfg`` is its ``distribution_cfg``)."""
+        dist_cfg = FIXED_STD_DISTRIBUTION if dist_cfg is None else dist_cfg
+        super().__init__(obs, obs_groups, obs_set, output_dim, hidden_dims, activation, obs_normalization, dist_cfg)
 
     def _get_obs_dim(self, obs: TensorDict, obs_groups: dict[str, list[str]], obs_set: str) -> tuple[list[str], int]:
         """Resolve the groups (sets :attr:`student_groups`); the "obs dim" is the state's width."""
@@ -160,18 +166,20 @@ def conv_out_hw(image_hw: tuple[int, int], kernels: tuple[int, int] = (5, 3), po
     return h - kernels[1] + 1, w - kernels[1] + 1
 
 
-class FrameCNN(nn.Module):
-    """The CNN shared over frames and views: (B, 2, H, W) -> (B, out_dim).
+class ConvEncoder(nn.Module):
+    """The students' image CNN: (B, C, H, W) -> (B, out_dim).
 
     Conv(in -> c0, k5), MaxPool 2, ELU, Conv(c0 -> c1, k3), ELU, flatten, Linear(-> hidden), ELU,
-    Linear(hidden -> out_dim) (no activation after the last layer, as in the original).
+    Linear(hidden -> out_dim), and an ELU after it when ``final_elu``. The DSM's frame CNN (2 -> 16 -> 32, no last
+    ELU) and VBC's CNN (12 -> 32 -> 64, last ELU) are both this shape.
 
     Args:
         image_hw: input (H, W) [pixels].
-        in_channels: channels per frame (mask, depth).
+        in_channels: input channels.
         channels: the two convolutions' output channels.
         hidden_dim: width of the first fully connected layer.
-        out_dim: frame token width.
+        out_dim: output width.
+        final_elu: an ELU after the last layer.
     """
 
     def __init__(
@@ -182,11 +190,12 @@ class FrameCNN(nn.Module):
         channels: tuple[int, int] = (16, 32),
         hidden_dim: int = 128,
         out_dim: int = 64,
+        final_elu: bool = False,
     ):
         super().__init__()
         h, w = conv_out_hw(image_hw)
         self.flat_dim = channels[1] * h * w
-        self.net = nn.Sequential(
+        layers = [
             nn.Conv2d(in_channels, channels[0], kernel_size=5),
             nn.MaxPool2d(2),
             nn.ELU(),
@@ -196,10 +205,11 @@ class FrameCNN(nn.Module):
             nn.Linear(self.flat_dim, hidden_dim),
             nn.ELU(),
             nn.Linear(hidden_dim, out_dim),
-        )
+        ]
+        self.net = nn.Sequential(*layers, *([nn.ELU()] if final_elu else []))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        """Frames (B, in_channels, H, W) -> tokens (B, out_dim)."""
+        """Images (B, in_channels, H, W) -> features (B, out_dim)."""
         return self.net(x)
 
 
@@ -288,7 +298,7 @@ class DSMEncoder(nn.Module):
         self.modalities = MODALITIES
         self.channels_last = channels_last
         self.out_dim = 2 * token_dim + state_dim
-        self.frame_cnn = FrameCNN(image_hw, channels=cnn_channels, hidden_dim=cnn_hidden_dim, out_dim=token_dim)
+        self.frame_cnn = ConvEncoder(image_hw, channels=cnn_channels, hidden_dim=cnn_hidden_dim, out_dim=token_dim)
         kw = dict(
             d_model=token_dim,
             num_heads=num_heads,
@@ -339,7 +349,7 @@ class _NoResidual(nn.Module):
         return torch.zeros_like(action)
 
 
-class DSMStudent(_ImageStudent):
+class DSMStudent(ImageStudentModel):
     """The DSM student as an rsl-rl model (feed-forward: the frame history is in the image group).
 
     Constructed by rsl-rl's ``Distillation.construct_algorithm`` as ``DSMStudent(obs, obs_groups, "student", 9,
@@ -387,8 +397,6 @@ class DSMStudent(_ImageStudent):
         freeze_residual: bool = False,
     ):
         self._token_dim = token_dim
-        if distribution_cfg is None:
-            distribution_cfg = FIXED_STD_DISTRIBUTION
         super().__init__(
             obs, obs_groups, obs_set, output_dim, hidden_dims, activation, obs_normalization, distribution_cfg
         )
