@@ -253,9 +253,10 @@ def _onnx_session(path):
 def test_dsm_export_matches_module(tmp_path):
     obs = _obs(4)
     model = _dsm(obs)
-    model.eval()
+    model.train()  # as the runner leaves it after learn(): the export must still be deterministic (no dropout)
     OnPolicyRunner.export_policy_to_jit(_runner(model), str(tmp_path))
     jit = torch.jit.load(str(tmp_path / "policy.pt"))
+    model.eval()
     with torch.no_grad():
         ref = model(obs)
         assert (jit(obs["proprio"], obs["images"]) - ref).abs().max() < 1e-5

@@ -194,6 +194,7 @@ class _CNNGRUExportBase(nn.Module):
         self.num_layers = self.gru.num_layers
         self.hidden_size = self.gru.hidden_size
         self._input_names = model.export_input_names
+        self.eval()
 
     def step(self, state: torch.Tensor, images: torch.Tensor, h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """One step: (B, S), (B, 12, H, W), hidden (layers, B, hidden) -> action (B, 9), new hidden."""

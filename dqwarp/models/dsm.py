@@ -473,6 +473,7 @@ class _DSMExport(nn.Module):
         self.state_dim = model.student_groups.state_dim
         self.image_hw = model.student_groups.image_hw
         self._input_names = model.export_input_names
+        self.eval()  # rsl-rl's runner scripts the copy without eval(): no dropout in the exported policy
 
     def forward(self, state: torch.Tensor, images: torch.Tensor) -> torch.Tensor:
         """State (B, S) and images (B, 12, H, W) -> deterministic action (B, 9)."""
