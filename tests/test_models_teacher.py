@@ -1,0 +1,278 @@
+"""The GFM teacher as rsl-rl models: sizes, variants, invariances, PPO through rsl-rl's classes, TorchScript export."""
+
+import copy
+
+import pytest
+import torch
+from rsl_rl.algorithms import PPO
+from rsl_rl.env import VecEnv
+from rsl_rl.runners import OnPolicyRunner
+from tensordict import TensorDict
+
+from dqwarp.models.gfm import GRASP_FEATURES
+from dqwarp.models.teacher import (
+    CLASS_NAME,
+    OBJECT_VELOCITY,
+    TEACHER_STATE_DIM,
+    TEACHER_VARIANTS,
+    GFMTeacher,
+    TeacherModelConfig,
+    make_teacher_model_cfg,
+    teacher_obs_groups,
+    teacher_train_cfg,
+)
+
+K, FEAT, ACTIONS = 30, 1024, 9
+
+
+def random_obs(n: int, seed: int = 0) -> TensorDict:
+    """Random observations shaped like the DQ-Bench task's groups (unit quaternion and axes, a valid mask)."""
+    g = torch.Generator().manual_seed(seed)
+    state = torch.randn(n, TEACHER_STATE_DIM, generator=g)
+    state[:, 3:7] = torch.nn.functional.normalize(torch.randn(n, 4, generator=g), dim=-1)
+    grasps = torch.randn(n, K, GRASP_FEATURES, generator=g)
+    ax = torch.nn.functional.normalize(torch.randn(n, K, 3, generator=g), dim=-1)
+    az = torch.nn.functional.normalize(torch.cross(ax, torch.randn(n, K, 3, generator=g), dim=-1), dim=-1)
+    grasps[..., 3:6], grasps[..., 6:9] = ax, az
+    grasps[..., 9] = (torch.rand(n, K, generator=g) > 0.3).float()
+    grasps[:, 0, 9] = 1.0
+    feature = torch.rand(n, FEAT, generator=g)
+    return TensorDict({"teacher": state, "grasps": grasps.view(n, -1), "object_feature": feature}, batch_size=[n])
+
+
+def build(variant: str, role: str, obs: TensorDict | None = None, **overrides) -> GFMTeacher:
+    obs = obs if obs is not None else random_obs(4)
+    cfg = make_teacher_model_cfg(role, variant, **overrides)
+    assert cfg.pop("class_name") == CLASS_NAME
+    return GFMTeacher(obs, teacher_obs_groups(variant), role, ACTIONS if role == "actor" else 1, **cfg)
+
+
+def count(module: torch.nn.Module) -> int:
+    return sum(p.numel() for p in module.parameters())
+
+
+def linear(n_in: int, n_out: int) -> int:
+    return n_in * n_out + n_out
+
+
+ENCODER = linear(1024, 512) + linear(512, 128)
+GFM = linear(128 + 6, 64) + 2 * linear(6, 64) + linear(64, 6)
+
+
+def head(n_in: int, n_out: int) -> int:
+    return linear(n_in, 512) + linear(512, 256) + linear(256, 128) + linear(128, n_out)
+
+
+@pytest.mark.parametrize(
+    ("variant", "mlp_in", "gfm"),
+    [("dq", 86 + 128 + 6, GFM), ("no_gfm", 86 + 128, 0), ("no_vel", 86 - 6 + 128 + 6, GFM)],
+)
+def test_parameter_counts_against_hand_counts(variant, mlp_in, gfm):
+    actor, critic = build(variant, "actor"), build(variant, "critic")
+    assert actor.input.latent_dim == critic.input.latent_dim == mlp_in
+    assert count(actor) == ENCODER + gfm + head(mlp_in, ACTIONS) + ACTIONS  # + the log-std parameter
+    assert count(critic) == ENCODER + gfm + head(mlp_in, 1)
+    assert ENCODER == 590_464 and GFM == 9_926  # the authors' figures (TEACHER_STUDENT.md 2.6)
+    if variant == "dq":
+        assert count(actor) == 878_936 and count(critic) == 877_895
+    # actor and critic have their own encoder and GFM
+    assert not set(map(id, actor.parameters())) & set(map(id, critic.parameters()))
+
+
+def test_actions_and_values_shapes():
+    obs = random_obs(6)
+    actor, critic = build("dq", "actor", obs), build("dq", "critic", obs)
+    assert actor(obs).shape == (6, ACTIONS) and critic(obs).shape == (6, 1)
+    sample = actor(obs, stochastic_output=True)
+    assert sample.shape == (6, ACTIONS) and not torch.equal(sample, actor(obs))
+    torch.testing.assert_close(actor.output_std, torch.ones(6, ACTIONS))  # log-std 0 at start, as the authors'
+    assert actor.get_output_log_prob(sample).shape == (6,)
+
+
+def test_configuration_is_checked():
+    obs = random_obs(2)
+    with pytest.raises(ValueError, match="exactly"):  # w/o GFM must not silently read a grasps group
+        GFMTeacher(obs, teacher_obs_groups("dq"), "actor", ACTIONS, **_kw("actor", "no_gfm"))
+    with pytest.raises(ValueError, match="exactly"):
+        GFMTeacher(obs, {"actor": ["teacher", "grasps"]}, "actor", ACTIONS, **_kw("actor", "dq"))
+    with pytest.raises(TypeError):
+        make_teacher_model_cfg("actor", use_velocity=False)
+    with pytest.raises(ValueError, match="variant"):
+        make_teacher_model_cfg("actor", "vbc")
+    bad = obs.clone()
+    bad["grasps"] = bad["grasps"][:, :-1]
+    with pytest.raises(ValueError, match="multiple"):
+        build("dq", "actor", bad)
+    with pytest.raises(TypeError):
+        TeacherModelConfig(use_gfm=False, hidden=1)
+
+
+def _update_norm(model: GFMTeacher, n: int = 64, seed: int = 1) -> None:
+    model.train()
+    model.update_normalization(random_obs(n, seed))
+    model.eval()
+
+
+def test_no_vel_ignores_the_object_velocity_and_dq_does_not():
+    obs = random_obs(5)
+    moved = obs.clone()
+    moved["teacher"][:, OBJECT_VELOCITY] += 3.0
+    for variant, same in (("no_vel", True), ("dq", False)):
+        actor = build(variant, "actor", obs)
+        _update_norm(actor)
+        assert torch.allclose(actor(moved), actor(obs)) is same
+    assert build("no_vel", "actor").input.state_columns.tolist() == [c for c in range(86) if not 7 <= c < 13]
+
+
+def test_no_gfm_ignores_grasps_and_dq_does_not():
+    obs = random_obs(5)
+    dq = build("dq", "actor", obs)
+    no_gfm = GFMTeacher(obs.exclude("grasps"), teacher_obs_groups("no_gfm"), "actor", ACTIONS, **_kw("actor", "no_gfm"))
+    moved = obs.clone()
+    moved["grasps"] = random_obs(5, seed=9)["grasps"]
+    assert not torch.allclose(dq(moved), dq(obs))
+    torch.testing.assert_close(no_gfm(moved), no_gfm(obs))
+
+
+def _kw(role: str, variant: str) -> dict:
+    cfg = make_teacher_model_cfg(role, variant)
+    cfg.pop("class_name")
+    return cfg
+
+
+def test_teacher_is_invariant_to_the_order_of_the_candidates():
+    obs = random_obs(7)
+    actor = build("dq", "actor", obs)
+    _update_norm(actor)
+    perm = torch.randperm(K, generator=torch.Generator().manual_seed(3))
+    permuted = obs.clone()
+    permuted["grasps"] = obs["grasps"].view(7, K, GRASP_FEATURES)[:, perm].reshape(7, -1)
+    torch.testing.assert_close(actor(permuted), actor(obs), rtol=1e-5, atol=1e-6)
+    torch.testing.assert_close(actor.attention_weights(permuted), actor.attention_weights(obs)[:, perm])
+
+
+def test_invalid_candidates_take_no_weight_in_the_teacher():
+    obs = random_obs(7)
+    actor = build("dq", "actor", obs)
+    _update_norm(actor)
+    g = obs["grasps"].view(7, K, GRASP_FEATURES)
+    valid = g[..., 9] > 0.5
+    w = actor.attention_weights(obs)
+    assert (w[~valid] == 0).all() and torch.allclose(w.sum(-1), torch.ones(7))
+    changed = obs.clone()
+    junk = random_obs(7, seed=5)["grasps"].view(7, K, GRASP_FEATURES).clone()
+    junk[..., 9] = 0.0
+    changed["grasps"] = torch.where(valid[..., None], g, junk).reshape(7, -1)
+    torch.testing.assert_close(actor(changed), actor(obs))
+
+
+def test_normalisers_update_and_shift_the_output():
+    obs = random_obs(8)
+    actor = build("dq", "actor", obs)
+    before = actor(obs).detach()
+    _update_norm(actor, n=32)
+    inp = actor.input
+    assert int(inp.state_normalizer.count) == 32 and int(inp.feature_normalizer.count) == 32
+    assert int(inp.pose_normalizer.count) == 32
+    valid = random_obs(32, 1)["grasps"].view(32, K, GRASP_FEATURES)[..., 9] > 0.5
+    assert int(inp.grasp_normalizer.count) == int(valid.sum())  # only valid candidates
+    assert not torch.allclose(actor(obs), before)
+    plain = build("dq", "actor", obs, obs_normalization=False)
+    plain.update_normalization(obs)  # no-op
+    assert not any("normalizer._mean" in k for k in plain.state_dict())
+
+
+class DummyEnv(VecEnv):
+    """A VecEnv with the task's teacher groups, random observations and rewards, and episode ends."""
+
+    def __init__(self, num_envs: int = 8, groups: tuple[str, ...] = ("teacher", "grasps", "object_feature")):
+        self.num_envs, self.num_actions, self.max_episode_length = num_envs, ACTIONS, 10
+        self.episode_length_buf = torch.zeros(num_envs, dtype=torch.long)
+        self.device, self.cfg = "cpu", {}
+        self.groups, self.t = groups, 0
+
+    def _obs(self) -> TensorDict:
+        obs = random_obs(self.num_envs, seed=100 + self.t)
+        return obs.select(*self.groups)
+
+    def get_observations(self) -> TensorDict:
+        return self._obs()
+
+    def step(self, actions):
+        assert actions.shape == (self.num_envs, ACTIONS)
+        self.t += 1
+        self.episode_length_buf += 1
+        dones = self.episode_length_buf >= self.max_episode_length
+        self.episode_length_buf[dones] = 0
+        rewards = torch.randn(self.num_envs, generator=torch.Generator().manual_seed(self.t))
+        return self._obs(), rewards, dones, {"time_outs": dones.clone(), "log": {}}
+
+
+@pytest.mark.parametrize("variant", list(TEACHER_VARIANTS))
+def test_ppo_construction_and_one_update(variant):
+    torch.manual_seed(0)
+    groups = tuple(teacher_obs_groups(variant)["actor"])
+    env = DummyEnv(groups=groups)
+    cfg = teacher_train_cfg(variant, num_mini_batches=2, num_learning_epochs=1)
+    cfg["num_steps_per_env"] = 4
+    cfg["multi_gpu"] = None
+    alg = PPO.construct_algorithm(env.get_observations(), env, cfg, "cpu")
+    assert isinstance(alg.actor, GFMTeacher) and isinstance(alg.critic, GFMTeacher)
+    before = copy.deepcopy(alg.actor.state_dict())
+    obs = env.get_observations()
+    with torch.inference_mode():
+        for _ in range(cfg["num_steps_per_env"]):
+            actions = alg.act(obs)
+            obs, rewards, dones, extras = env.step(actions)
+            alg.process_env_step(obs, rewards, dones, extras)
+        alg.compute_returns(obs)
+    losses = alg.update()
+    assert all(torch.isfinite(torch.tensor(v)) for v in losses.values()), losses
+    after = alg.actor.state_dict()
+    assert not torch.equal(before["mlp.0.weight"], after["mlp.0.weight"])
+    assert not torch.equal(before["input.feature_encoder.0.weight"], after["input.feature_encoder.0.weight"])
+    if variant != "no_gfm":
+        assert not torch.equal(before["input.gfm.query.weight"], after["input.gfm.query.weight"])
+        assert not torch.equal(before["input.gfm.key.weight"], after["input.gfm.key.weight"])
+    assert int(alg.actor.input.state_normalizer.count) == 4 * env.num_envs  # PPO updated the normalisers
+
+
+def test_runner_learns_saves_loads_and_exports(tmp_path):
+    torch.manual_seed(0)
+    env = DummyEnv()
+    cfg = teacher_train_cfg("dq", num_mini_batches=2, num_learning_epochs=1)
+    cfg["num_steps_per_env"] = 3
+    runner = OnPolicyRunner(env, cfg, log_dir=str(tmp_path / "run"), device="cpu")
+    runner.learn(2)
+    ckpt = tmp_path / "run" / "model_1.pt"
+    assert ckpt.is_file()
+    other = OnPolicyRunner(DummyEnv(), teacher_train_cfg("dq", num_mini_batches=2, num_learning_epochs=1), None, "cpu")
+    other.load(str(ckpt))
+    obs = random_obs(5, seed=42)
+    policy = runner.get_inference_policy()
+    torch.testing.assert_close(other.get_inference_policy()(obs), policy(obs))
+    runner.export_policy_to_jit(str(tmp_path / "export"), "policy.pt")
+    loaded = torch.jit.load(str(tmp_path / "export" / "policy.pt"))
+    diff = (loaded(obs["teacher"], obs["grasps"], obs["object_feature"]) - policy(obs)).abs().max()
+    assert diff < 1e-5
+
+
+@pytest.mark.parametrize("variant", list(TEACHER_VARIANTS))
+@pytest.mark.parametrize("role", ["actor", "critic"])
+def test_torchscript_export_gives_the_same_outputs(variant, role, tmp_path):
+    obs = random_obs(16, seed=3)
+    model = build(variant, role, obs)
+    _update_norm(model, n=128, seed=4)  # non-trivial normaliser statistics
+    with torch.no_grad():  # and weights away from their initialisation
+        for p in model.parameters():
+            p.add_(0.05 * torch.randn_like(p))
+    scripted = torch.jit.script(model.as_jit())
+    scripted.save(str(tmp_path / "m.pt"))
+    loaded = torch.jit.load(str(tmp_path / "m.pt"))
+    grasps = obs["grasps"] if variant != "no_gfm" else torch.zeros(16, 0)
+    with torch.no_grad():
+        ref = model(obs)
+        for exported in (scripted, loaded):
+            out = exported(obs["teacher"], grasps, obs["object_feature"])
+            assert out.shape == ref.shape and (out - ref).abs().max() < 1e-5
+    loaded.reset()
