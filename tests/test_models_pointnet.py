@@ -146,3 +146,8 @@ def test_features_are_stable_under_point_resampling(stored, count):
     others = np.where(np.eye(len(ids), dtype=bool), -np.inf, cos).max(axis=1)
     worst = [(ids[i], own[i], others[i]) for i in np.flatnonzero(own <= others)]
     assert not worst, worst
+    # in distance: resampling moves a feature by well under the gap to the nearest other object (the closest pair,
+    # baseball and orange, are both 7.3 cm spheres)
+    gap = np.linalg.norm(features[:, None] - features[None], axis=-1) + np.diag(np.full(len(ids), np.inf))
+    moved = np.linalg.norm(resampled - features, axis=1)
+    assert (moved < 0.5 * gap.min(axis=1)).all(), (moved / gap.min(axis=1)).max()

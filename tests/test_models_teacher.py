@@ -2,8 +2,10 @@
 
 import copy
 
+import onnx
 import pytest
 import torch
+from onnx.reference import ReferenceEvaluator
 from rsl_rl.algorithms import PPO
 from rsl_rl.env import VecEnv
 from rsl_rl.runners import OnPolicyRunner
@@ -255,6 +257,13 @@ def test_runner_learns_saves_loads_and_exports(tmp_path):
     loaded = torch.jit.load(str(tmp_path / "export" / "policy.pt"))
     diff = (loaded(obs["teacher"], obs["grasps"], obs["object_feature"]) - policy(obs)).abs().max()
     assert diff < 1e-5
+    # ONNX (batch 1, as rsl-rl's own export), evaluated by onnx's reference interpreter
+    runner.export_policy_to_onnx(str(tmp_path / "export"), "policy.onnx")
+    model = onnx.load(str(tmp_path / "export" / "policy.onnx"))
+    assert [i.name for i in model.graph.input] == ["teacher", "grasps", "object_feature"]
+    feeds = {name: obs[name][:1].numpy() for name in ("teacher", "grasps", "object_feature")}
+    (actions,) = ReferenceEvaluator(model).run(None, feeds)
+    assert abs(actions - policy(obs)[:1].detach().numpy()).max() < 1e-5
 
 
 @pytest.mark.parametrize("variant", list(TEACHER_VARIANTS))
