@@ -8,7 +8,7 @@ import torch
 from onnx.reference import ReferenceEvaluator
 from rsl_rl.algorithms import PPO
 from rsl_rl.env import VecEnv
-from rsl_rl.runners import OnPolicyRunner
+from rsl_rl.runners import DistillationRunner, OnPolicyRunner
 from tensordict import TensorDict
 
 from dqwarp.models.gfm import GRASP_FEATURES
@@ -39,7 +39,8 @@ def random_obs(n: int, seed: int = 0) -> TensorDict:
     grasps[..., 9] = (torch.rand(n, K, generator=g) > 0.3).float()
     grasps[:, 0, 9] = 1.0
     feature = torch.rand(n, FEAT, generator=g)
-    return TensorDict({"teacher": state, "grasps": grasps.view(n, -1), "object_feature": feature}, batch_size=[n])
+    groups = {"teacher": state, "grasps": grasps.view(n, -1), "object_feature": feature, "proprio": state[:, 19:]}
+    return TensorDict(groups, batch_size=[n])
 
 
 def build(variant: str, role: str, obs: TensorDict | None = None, **overrides) -> GFMTeacher:
@@ -285,3 +286,30 @@ def test_torchscript_export_gives_the_same_outputs(variant, role, tmp_path):
             out = exported(obs["teacher"], grasps, obs["object_feature"])
             assert out.shape == ref.shape and (out - ref).abs().max() < 1e-5
     loaded.reset()
+
+
+def test_a_ppo_checkpoint_loads_as_the_distillation_teacher(tmp_path):
+    torch.manual_seed(0)
+    cfg = teacher_train_cfg("dq", num_mini_batches=2, num_learning_epochs=1)
+    cfg["num_steps_per_env"] = 2
+    ppo = OnPolicyRunner(DummyEnv(), cfg, log_dir=str(tmp_path / "ppo"), device="cpu")
+    ppo.learn(1)
+    groups = ("teacher", "grasps", "object_feature", "proprio")
+    dcfg = {
+        "num_steps_per_env": 2,
+        "save_interval": 10,
+        "obs_groups": {"student": ["proprio"], "teacher": teacher_obs_groups("dq")["actor"]},
+        "student": {
+            "class_name": "MLPModel",
+            "hidden_dims": [32],
+            "distribution_cfg": {"class_name": "GaussianDistribution", "init_std": 0.01, "learn_std": False},
+        },
+        "teacher": make_teacher_model_cfg("actor", "dq"),  # exactly the PPO actor's config
+        "algorithm": {"class_name": "Distillation", "num_learning_epochs": 1, "gradient_length": 2},
+    }
+    runner = DistillationRunner(DummyEnv(groups=groups), dcfg, log_dir=None, device="cpu")
+    runner.load(str(tmp_path / "ppo" / "model_0.pt"))
+    assert runner.alg.teacher_loaded
+    obs = random_obs(5, seed=8)
+    torch.testing.assert_close(runner.alg.teacher(obs), ppo.get_inference_policy()(obs))
+    runner.learn(1)  # the teacher labels a rollout and the student takes its steps
