@@ -313,3 +313,28 @@ def test_a_ppo_checkpoint_loads_as_the_distillation_teacher(tmp_path):
     obs = random_obs(5, seed=8)
     torch.testing.assert_close(runner.alg.teacher(obs), ppo.get_inference_policy()(obs))
     runner.learn(1)  # the teacher labels a rollout and the student takes its steps
+
+
+@pytest.mark.slow
+def test_teacher_runs_on_the_bench_task():
+    """The real task's groups: every variant builds and acts; the GFM's weights are a distribution over valid
+    candidates (about 15 s: the task's world and its frozen LLP)."""
+    from dqwarp.models.pointnet import load_object_features
+    from dqwarp.tasks.dqbench import BenchTask, make_bench_cfg
+
+    task = BenchTask(make_bench_cfg(num_envs=2, levels=(1,), seed=3))
+    obs = task.get_observations()
+    _, features = load_object_features(task.object_ids)
+    obs["object_feature"].copy_(torch.from_numpy(features))  # what the task must fill (docs/teacher_models.md)
+    for variant in TEACHER_VARIANTS:
+        actor = GFMTeacher(obs, teacher_obs_groups(variant), "actor", task.num_actions, **_kw("actor", variant))
+        actions = actor(obs, stochastic_output=True)
+        assert actions.shape == (2, task.num_actions) and torch.isfinite(actions).all()
+    actor = GFMTeacher(obs, teacher_obs_groups("dq"), "actor", task.num_actions, **_kw("actor", "dq"))
+    weights = actor.attention_weights(obs)
+    valid = obs["grasps"].view(2, K, GRASP_FEATURES)[..., 9] > 0.5
+    torch.testing.assert_close(weights.sum(-1), torch.ones(2))
+    assert (weights[~valid] == 0).all()
+    with torch.no_grad():
+        obs, rewards, dones, _ = task.step(actor(obs))
+    assert torch.isfinite(obs["teacher"]).all()
