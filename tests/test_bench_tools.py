@@ -1,6 +1,6 @@
-"""Smoke tests of tools/bench_throughput.py, tools/profile_steps.py, tools/probe_expert.py and tools/llp_speed.py:
-run each at a tiny size as a subprocess (with a time limit) and check that the JSON has the documented keys and
-positive numbers. No figure is checked against a speed: the machine may be busy."""
+"""Smoke tests of tools/profile_steps.py, tools/probe_expert.py and tools/llp_speed.py (tools/bench_throughput.py:
+tests/test_bench_throughput.py): run each at a tiny size as a subprocess (with a time limit) and check that the JSON
+has the documented keys and positive numbers. No figure is checked against a speed: the machine may be busy."""
 
 from __future__ import annotations
 
@@ -56,42 +56,6 @@ def _keys(obj, skip=()) -> set[str]:
 
 def _positive(x) -> bool:
     return isinstance(x, (int, float)) and math.isfinite(x) and x > 0
-
-
-def test_bench_throughput_json(tmp_path):
-    out = tmp_path / "bench.json"
-    proc = _run(
-        "bench_throughput.py",
-        *("--worlds", "4", "--repeats", "1", "--steps", "2", "--warmup", "1", "--hl-steps", "1", "--hl-warmup", "0"),
-        *("--workers", "2", "--torch-threads", "1", "--json", str(out)),
-    )
-    rep = json.loads(out.read_text())
-    assert json.loads(proc.stdout[: proc.stdout.rindex("}") + 1]) == rep  # stdout: the JSON, then the summary
-    assert proc.stdout.rstrip().splitlines()[-1].startswith("bench_throughput [")
-    for key in (*REPORT_HEADER, "total_s", "results"):
-        assert key in rep
-    assert rep["machine"]["cpu_count"] >= 1 and len(rep["load_avg_before"]) == 3
-    assert rep["settings"]["worlds"] == [4] and rep["settings"]["workers"] == 2
-    (row,) = rep["results"]
-    assert row["worlds"] == 4
-    for part in ("low_level", "physics_only", "physics_in_loop", "sharded", "high_level", "mujoco_c"):
-        assert row[part] is not None, part
-    for part, key in (
-        ("low_level", "env_steps_per_s"), ("low_level", "cpu_env_steps_per_s"), ("low_level", "ms_per_step"),
-        ("low_level", "policy_ms_per_step"), ("physics_only", "env_steps_per_s"), ("physics_in_loop", "ms_per_step"),
-        ("sharded", "env_steps_per_s"), ("high_level", "hl_steps_per_s"), ("high_level", "ll_env_steps_per_s"),
-        ("mujoco_c", "env_steps_per_s"), ("mujoco_c", "physics_steps_per_s"),
-    ):
-        assert _positive(row[part][key]), (part, key, row[part][key])
-    assert row["sharded"]["shards"] == [2, 2]
-    assert row["high_level"]["ll_steps_per_hl_step"] in (7.0, 8.0)
-    assert row["physics_only"]["standing"]["nonfinite_worlds"] == 0 and row["mujoco_c"]["finite"]
-    for key in ("physics_only_over_mujoco_c", "with_policy_over_mujoco_c", "sharded_with_policy_over_mujoco_c",
-                "sharded_over_single", "hl_ll_env_steps_over_low_level"):
-        assert _positive(row["ratios"][key]), key
-    doc = _docstring("bench_throughput.py")
-    undocumented = {k for k in _keys(rep) if f"``{k}``" not in doc}
-    assert not undocumented, f"JSON keys missing from the module docstring: {sorted(undocumented)}"
 
 
 def test_profile_steps_json(tmp_path):
