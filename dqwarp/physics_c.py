@@ -30,7 +30,7 @@ import warp as wp
 
 from dqwarp.kernels import world as kw
 
-__all__ = ["MujocoCPhysics", "PER_WORLD_FIELD_PREFIXES", "capture_compiled_specs"]
+__all__ = ["CONTACT_ROLES", "MujocoCPhysics", "PER_WORLD_FIELD_PREFIXES", "capture_compiled_specs"]
 
 PER_WORLD_FIELD_PREFIXES = ("body_", "geom_", "dof_", "jnt_", "actuator_", "eq_", "pair_", "tendon_", "site_")
 """MjModel fields copied per world from mujoco_warp's per-world arrays (plus ``qpos0`` and ``qpos_spring``)."""
@@ -44,7 +44,7 @@ def capture_compiled_specs():
     """Keep every ``(MjSpec, MjModel)`` that ``mujoco.MjSpec.compile`` makes inside the block (a list).
 
     Newton's ``SolverMuJoCo`` compiles its model from an ``MjSpec`` it does not keep; the MuJoCo C backend needs it
-    to compile the mesh data of every world's object (:func:`_complete_meshes`)."""
+    to compile the mesh data of every world's object (:func:`_compile_c_model`)."""
     import mujoco
 
     compiled: list = []
@@ -62,26 +62,56 @@ def capture_compiled_specs():
         mujoco.MjSpec.compile = original
 
 
-def _complete_meshes(spec, model):
-    """Recompile ``model`` (compiled from ``spec``) with the hull graphs and polygons of all of its meshes.
+CONTACT_ROLES = ("fixed_jaw", "moving_jaw", "platform", "ground")
+"""Columns of :meth:`MujocoCPhysics.object_contacts`: what the object touches."""
+
+_FIXED_JAW_BODY, _MOVING_JAW_BODY = "link06", "gripperMover"
+
+
+def _compile_c_model(spec, model):
+    """Recompile ``model`` (compiled from ``spec``) for MuJoCo C: every mesh's collision data, the object's contacts.
 
     MuJoCo compiles collision data (convex hull graph, polygons for multi-point contacts) only for meshes that a geom
-    uses, and Newton's model uses world 0's object only. One geom per unused mesh is added to the last body, so the
-    new geoms come after all others and every index of ``model`` stays valid; they are kept out of collision.
+    uses, and Newton's model uses world 0's object only: one geom per unused mesh is added to the last body, so the
+    new geoms come after all others and every index of ``model`` stays valid; they are kept out of collision. When
+    the last body is the object (a world with objects), contact sensors ("found": the number of contacts) between
+    the object and each of :data:`CONTACT_ROLES` are added: the fixed jaw's box geoms (not the wrist's capsule), the
+    moving jaw's body, the platform's body, the world body (terrain or plane).
 
     Returns:
-        The recompiled model (``model`` itself when every mesh is used).
+        The model and the sensor columns (len(CONTACT_ROLES), k) int32 of each role, -1 padded (k = 0 without
+        an object).
     """
     import mujoco
 
-    unused = [i for i in range(model.nmesh) if model.mesh_graphadr[i] < 0 or model.mesh_polynum[i] == 0]
-    if not unused:
-        return model
+    def name(kind, i):
+        return mujoco.mj_id2name(model, kind, i) or ""
+
     spec = spec.copy()
-    last = spec.body(mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY, model.nbody - 1))
+    last_name = name(mujoco.mjtObj.mjOBJ_BODY, model.nbody - 1)
+    last = spec.body(last_name)
+    unused = [i for i in range(model.nmesh) if model.mesh_graphadr[i] < 0 or model.mesh_polynum[i] == 0]
     for i in unused:
-        last.add_geom(type=mujoco.mjtGeom.mjGEOM_MESH, meshname=mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_MESH, i),
+        last.add_geom(type=mujoco.mjtGeom.mjGEOM_MESH, meshname=name(mujoco.mjtObj.mjOBJ_MESH, i),
                       contype=1, conaffinity=1, mass=0.0, group=5)
+    roles: list[list[int]] = [[] for _ in CONTACT_ROLES]
+    if last_name.startswith("object"):
+        bodies = [name(mujoco.mjtObj.mjOBJ_BODY, b) for b in range(model.nbody)]
+        fixed = [bodies.index(bn) for bn in bodies if bn.endswith(_FIXED_JAW_BODY)]
+        jaws = [g for g in range(model.ngeom)
+                if model.geom_bodyid[g] in fixed and model.geom_type[g] == mujoco.mjtGeom.mjGEOM_BOX]
+        targets = [(0, mujoco.mjtObj.mjOBJ_GEOM, name(mujoco.mjtObj.mjOBJ_GEOM, g)) for g in jaws]
+        targets += [(1, mujoco.mjtObj.mjOBJ_BODY, bn) for bn in bodies if bn.endswith(_MOVING_JAW_BODY)]
+        targets += [(2, mujoco.mjtObj.mjOBJ_BODY, "platform"), (3, mujoco.mjtObj.mjOBJ_BODY, "world")]
+        for role, kind, target in targets:
+            sensor = spec.add_sensor(type=mujoco.mjtSensor.mjSENS_CONTACT, objtype=kind, objname=target,
+                                     reftype=mujoco.mjtObj.mjOBJ_BODY, refname=last_name)
+            sensor.intprm[0] = 1 << int(mujoco.mjtConDataField.mjCONDATA_FOUND)
+            sensor.intprm[1] = 0  # no reduction
+            sensor.intprm[2] = 1  # one contact's data: "found" still counts them all
+            roles[role].append(len(spec.sensors) - 1)
+        if not all(roles):
+            raise RuntimeError(f"the MuJoCo model lacks a body for the contact roles {CONTACT_ROLES}: {roles}")
     full = spec.compile()
     ng = model.ngeom
     same = (full.nq, full.nv, full.nu, full.nbody, full.nmesh) == (model.nq, model.nv, model.nu, model.nbody, model.nmesh)
@@ -90,7 +120,11 @@ def _complete_meshes(spec, model):
     full.geom_contype[ng:] = 0
     full.geom_conaffinity[ng:] = 0
     full.geom_rbound[ng:] = 0.0
-    return full
+    width = max((len(r) for r in roles), default=0)
+    columns = np.full((len(CONTACT_ROLES), width), -1, np.int32)
+    for role, sensors in enumerate(roles):
+        columns[role, : len(sensors)] = [full.sensor_adr[i] for i in sensors]
+    return full, columns
 
 
 class MujocoCPhysics:
@@ -116,9 +150,7 @@ class MujocoCPhysics:
         self.solver = solver
         mjw_model, mjw_data = solver.mjw_model, solver.mjw_data
         self.num_worlds = n = mjw_data.qpos.shape[0]
-        base = _complete_meshes(spec, solver.mj_model)
-        if base is solver.mj_model:
-            base = copy.copy(base)
+        base, self._contact_columns = _compile_c_model(spec, solver.mj_model)
         base.opt.timestep = dt
         # the solver settings mujoco_warp runs with (Newton sets some on the Warp model only, e.g. the tolerance)
         for name in _SOLVER_OPTIONS:
@@ -154,6 +186,8 @@ class MujocoCPhysics:
             return int((view.ctypes.data - state.ctypes.data) // state.itemsize)
 
         self._offsets = {k: column(k) for k in ("qpos", "qvel", "ctrl", "qfrc_applied", "xfrc_applied")}
+        self._sensordata = wp.array(self.batch.bind("sensordata"), dtype=wp.float64, device="cpu", copy=False)
+        self._contact_columns_wp = wp.array(self._contact_columns, dtype=wp.int32, device="cpu")
         self._warning = wp.array(self.batch.warning, dtype=wp.int32, device="cpu", copy=False)
         self.diverged = wp.zeros(n, dtype=wp.bool, device="cpu")
         """Worlds that MuJoCo C reset in place after a divergence (N,); cleared by the world's reset."""
@@ -212,6 +246,20 @@ class MujocoCPhysics:
         worlds = range(self.num_worlds) if mask is None else np.flatnonzero(mask.numpy())
         for w in worlds:
             self.models[w].hfield_data[:] = self._terrain_np[w]
+
+    @property
+    def has_object_contacts(self) -> bool:
+        """Whether the model carries the object's contact sensors (a world with objects)."""
+        return self._contact_columns.shape[1] > 0
+
+    def object_contacts(self, flags: wp.array) -> None:
+        """Write what each world's object touched in the last physics step into ``flags`` (N, 4) int32, columns
+        :data:`CONTACT_ROLES`, 1 or 0 (MuJoCo C's contacts of the collision pass that began the step: those within
+        the geoms' margin). Launches one kernel."""
+        if not self.has_object_contacts:
+            raise ValueError("this world has no object: its model carries no contact sensors")
+        wp.launch(kw.contact_flags_from_sensors_kernel, dim=self.num_worlds,
+                  inputs=[self._sensordata, self._contact_columns_wp], outputs=[flags], device="cpu")
 
     # ------------------------------------------------------------------ stepping
     def capture(self, simulate) -> None:

@@ -248,3 +248,26 @@ def pull_state_from_batch_kernel(
             qvel[w, i] = nan
         else:
             qvel[w, i] = float(batch_state[w, qvel_off + i])
+
+
+@wp.kernel
+def contact_flags_from_sensors_kernel(
+    sensordata: wp.array2d[wp.float64],
+    columns: wp.array2d[wp.int32],
+    # output
+    flags: wp.array2d[wp.int32],
+):
+    """Per world and role, 1 when any of the role's MuJoCo contact sensors (``columns[role]``: columns of
+    ``sensordata``, -1 padded) found a contact, else 0. ``sensordata`` (num_worlds, nsensordata) is the MuJoCo C
+    batch's; ``flags`` (num_worlds, roles)."""
+    w = wp.tid()
+    for r in range(columns.shape[0]):
+        found = wp.float64(0.0)
+        for k in range(columns.shape[1]):
+            c = columns[r, k]
+            if c >= 0:
+                found += sensordata[w, c]
+        if found > wp.float64(0.0):
+            flags[w, r] = 1
+        else:
+            flags[w, r] = 0

@@ -133,3 +133,24 @@ def test_diverging_world_is_flagged_nonfinite():
 def test_bad_physics_is_refused(overrides, message):
     with pytest.raises(ValueError, match=message):
         World(make_world_cfg(with_objects=False, **overrides))
+
+
+def test_object_contacts_on_the_platform(pair):
+    _, c_world = pair
+    flags = wp.zeros((c_world.num_worlds, 4), dtype=wp.int32)
+    for _ in range(5):
+        c_world.step()
+    c_world.physics.object_contacts(flags)
+    # every object rests on its platform, far from the robot's jaws and above the ground
+    np.testing.assert_array_equal(flags.numpy(), np.tile([0, 0, 1, 0], (c_world.num_worlds, 1)))
+
+
+def test_object_contacts_find_the_ground():
+    w = World(_cfg("mujoco_c", num_worlds=2, terrain=make_terrain_cfg(mode="flat"), capture=False))
+    w.spawn_object.assign(np.array([[1.0, 1.0, 0.2], [1.0, 1.0, 0.2]], np.float32))  # beside the platform
+    w.reset(w._all_mask)
+    for _ in range(40):
+        w.step()
+    flags = wp.zeros((2, 4), dtype=wp.int32)
+    w.physics.object_contacts(flags)
+    np.testing.assert_array_equal(flags.numpy(), [[0, 0, 0, 1], [0, 0, 0, 1]])
