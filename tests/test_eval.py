@@ -140,14 +140,14 @@ def test_paired_difference_error_and_the_compare_tool(tmp_path):
     with pytest.raises(ValueError, match="same episodes"):
         rms_difference_standard_error(a, n, b[:-1], n[:-1])
 
-    def report(path, sums, seed=0):
+    def report(path, sums, seed=0, overrides=None):
         rep = {
             "checkpoint": str(path),
             "seed": seed,
             "episodes": k,
             "terrain": "rough",
             "episode_s": 10.0,
-            "overrides": {},
+            "overrides": overrides or {},
             "task": {"num_envs": 64},
             "vx_rms_error": float(rms(sums, n)),
             "vx_rms_error_se": rms_standard_error(sums, n),
@@ -174,6 +174,13 @@ def test_paired_difference_error_and_the_compare_tool(tmp_path):
     other = report(tmp_path / "c.json", b, seed=1)
     r = subprocess.run([*tool, str(pa), str(other)], capture_output=True, text=True, timeout=120)
     assert r.returncode != 0 and "differ in ['seed']" in r.stderr
+    # the same episodes on the other physics backend are comparable; another task override is not
+    c_backend = report(tmp_path / "d.json", b, overrides={"physics": "mujoco_c"})
+    r = subprocess.run([*tool, str(pa), str(c_backend)], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr[-2000:]
+    pushed = report(tmp_path / "e.json", b, overrides={"physics": "mujoco_c", "spawn_xy": 1.0})
+    r = subprocess.run([*tool, str(pa), str(pushed)], capture_output=True, text=True, timeout=120)
+    assert r.returncode != 0 and "differ in ['overrides']" in r.stderr
 
 
 def test_missing_checkpoint_is_named(tmp_path):

@@ -52,6 +52,13 @@ SAME_TASK = (
 )
 """Task fields (the report's ``"task"``) that shape the episodes' commands, randomisation and spawns; the
 dynamics a checkpoint was trained with (gains, action scale, gait prior) may differ."""
+BACKEND_OVERRIDES = ("physics", "physics_threads")
+"""Overrides that choose how the same episodes are simulated, not which: two reports may differ in them (a
+comparison of the physics backends on the same episodes)."""
+
+
+def _episode_overrides(rep: dict) -> dict:
+    return {k: v for k, v in (rep.get("overrides") or {}).items() if k not in BACKEND_OVERRIDES}
 
 
 def _load(path: Path) -> dict:
@@ -70,7 +77,8 @@ def compare(a: dict, b: dict) -> list[dict]:
     Raises:
         SystemExit: If the reports are not of the same episodes (:data:`SAME`, :data:`SAME_TASK`).
     """
-    bad = [k for k in SAME if a.get(k) != b.get(k)]
+    bad = [k for k in SAME if k != "overrides" and a.get(k) != b.get(k)]
+    bad += ["overrides"] if _episode_overrides(a) != _episode_overrides(b) else []
     bad += [k for k in SAME_TASK if a.get("task", {}).get(k) != b.get("task", {}).get(k)]
     if bad:
         raise SystemExit(f"the reports are not of the same episodes: they differ in {bad}")
