@@ -187,12 +187,74 @@ def test_parametric_shapes_span_dims(facts):
         np.testing.assert_allclose((hi + lo) / 2, 0.0, atol=1e-3, err_msg=f["ycb_id"])
 
 
-def test_parametric_rebuild_is_byte_identical(specs, facts, tmp_path):
+def _quat_matrix(q) -> np.ndarray:
+    w, x, y, z = q
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+def _mesh_measures(points: np.ndarray, indices: np.ndarray) -> tuple[float, float]:
+    tri = points[indices.reshape(-1, 3)]
+    cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    return 0.5 * np.linalg.norm(cross, axis=1).sum(), np.einsum("ij,ij->", tri[:, 0], cross) / 6.0
+
+
+def _assert_same_asset(built: Path, committed: Path) -> None:
+    """The rebuilt object USD is the committed one: every attribute equal (floats to 1e-6), the meshes equal as
+    surfaces (same points, face count, area and volume) and the inertia tensor equal. Only the triangulation of
+    coplanar faces and the principal axes of equal moments (a cylinder's) may differ: both follow the last bits of
+    the BLAS kernel that numpy's linear algebra picks on the CPU."""
+    from pxr import Usd
+
+    a, b = Usd.Stage.Open(str(built)), Usd.Stage.Open(str(committed))
+    prims_a, prims_b = list(a.Traverse()), list(b.Traverse())
+    assert [p.GetPath() for p in prims_a] == [p.GetPath() for p in prims_b]
+    for pa, pb in zip(prims_a, prims_b, strict=True):
+        assert pa.GetTypeName() == pb.GetTypeName() and pa.GetAppliedSchemas() == pb.GetAppliedSchemas()
+        names = sorted(x.GetName() for x in pa.GetAttributes())
+        assert names == sorted(x.GetName() for x in pb.GetAttributes()), pa.GetPath()
+        for name in names:
+            va, vb = pa.GetAttribute(name).Get(), pb.GetAttribute(name).Get()
+            if name in ("faceVertexIndices", "physics:principalAxes"):
+                continue
+            if isinstance(va, (str, bool)) or va is None or not np.asarray(va).dtype.kind in "fiu":
+                assert va == vb, (pa.GetPath(), name)
+            else:
+                np.testing.assert_allclose(np.asarray(va, float), np.asarray(vb, float), rtol=1e-6, atol=1e-9,
+                                           err_msg=f"{pa.GetPath()}.{name}")
+        if pa.GetTypeName() == "Mesh":
+            pts = np.asarray(pa.GetAttribute("points").Get(), float)
+            ia = np.asarray(pa.GetAttribute("faceVertexIndices").Get())
+            ib = np.asarray(pb.GetAttribute("faceVertexIndices").Get())
+            assert ia.shape == ib.shape, pa.GetPath()
+            np.testing.assert_allclose(_mesh_measures(pts, ia), _mesh_measures(pts, ib), rtol=1e-6, atol=1e-12)
+        if pa.HasAttribute("physics:principalAxes"):
+            def tensor(p):
+                q = p.GetAttribute("physics:principalAxes").Get()
+                r = _quat_matrix([q.GetReal(), *q.GetImaginary()])
+                return r @ np.diag(np.asarray(p.GetAttribute("physics:diagonalInertia").Get(), float)) @ r.T
+
+            ta, tb = tensor(pa), tensor(pb)  # float32 quaternions: off-diagonals to 1e-6 of the largest moment
+            np.testing.assert_allclose(ta, tb, rtol=1e-5, atol=1e-6 * np.abs(tb).max(), err_msg=str(pa.GetPath()))
+
+
+def test_parametric_rebuild_reproduces_the_asset(specs, facts, tmp_path):
     tool = _build_tool()
+    manifest = json.loads((objects.ASSETS_DIR / "objects" / "manifest.json").read_text())
     for s in specs:
         if s.source != "parametric":
             continue
         entry = tool.build_object(facts[s.ycb_id], tmp_path)
-        assert (tmp_path / f"{s.ycb_id}.usda").read_bytes() == s.usd_path.read_bytes()
-        manifest = json.loads((objects.ASSETS_DIR / "objects" / "manifest.json").read_text())
-        assert entry == next(e for e in manifest["objects"] if e["ycb_id"] == s.ycb_id)
+        _assert_same_asset(tmp_path / f"{s.ycb_id}.usda", s.usd_path)
+        committed = next(e for e in manifest["objects"] if e["ycb_id"] == s.ycb_id)
+        assert entry.keys() == committed.keys()
+        for key, value in entry.items():
+            if isinstance(value, (float, list)):
+                np.testing.assert_allclose(value, committed[key], rtol=1e-6, atol=1e-9, err_msg=key)
+            else:
+                assert value == committed[key], key
