@@ -52,6 +52,7 @@ from pathlib import Path
 __all__ = [
     "BENCH_LLP_CHECKPOINT",
     "DEFAULT_LLP_CHECKPOINT",
+    "REPORTING_SEEDS",
     "evaluate_bench",
     "evaluate_llp",
     "main",
@@ -414,13 +415,18 @@ def evaluate_llp(
     }
 
 
+REPORTING_SEEDS = (100,)
+"""Default seeds of benchmark tables (``--seeds``): 100 and up are reporting seeds, which no setting of the task or
+the expert was ever tuned on (tuning uses seeds 0-99; docs/dqbench.md, "Tuning and reporting seeds")."""
+
+
 def evaluate_bench(
     policy: str,
     *,
     levels: tuple[int, ...] = (1, 2, 3, 4),
     objects: str = "seen",
-    episodes: int = 32,
-    seeds: tuple[int, ...] = (0,),
+    episodes_per_object: int = 1,
+    seeds: tuple[int, ...] = REPORTING_SEEDS,
     num_envs: int = 32,
     llp_checkpoint: Path | None = None,
     platform_distance: float = 2.0,
@@ -431,19 +437,22 @@ def evaluate_bench(
     bench_overrides: dict | None = None,
     progress: bool = True,
 ):
-    """Run DQ-Bench episodes and return their records (:class:`dqwarp.metrics.EpisodeRecord`).
+    """Run the fixed DQ-Bench schedule and return its records (:class:`dqwarp.metrics.EpisodeRecord`).
 
-    For every seed and split one :class:`~dqwarp.tasks.dqbench.BenchTask` holds ``num_envs`` worlds, the levels
-    cycled over them and the split's objects assigned from the seed; worlds run episodes until every level has
-    ``episodes`` finished ones (the first ``episodes`` per level, in order of finishing, are kept).
+    For every seed and split the schedule (:func:`dqwarp.schedule.make_schedule`) holds every (level, object) pair
+    of the split ``episodes_per_object`` times, each from its own key-drawn initial state; the episodes are dealt
+    to tasks of ``num_envs`` worlds, one object per world (:func:`dqwarp.schedule.plan_rounds`), and every one is
+    run to its end and recorded, in schedule order. The records do not depend on ``num_envs`` beyond what the
+    physics and the batched policies make of the world count (tests/test_bench_schedule.py).
 
     Args:
         policy: ``"scripted"`` (the privileged expert). Learned high-level policies come with the teacher issue.
         levels: Platform levels (0-4).
-        objects: ``"seen"``, ``"unseen"`` or ``"all"`` (both splits, evaluated separately).
-        episodes: Episodes per (level, split, seed).
-        seeds: Seeds; metrics are averaged over them.
-        num_envs: Parallel worlds per task (at least the number of levels).
+        objects: ``"seen"``, ``"unseen"`` or ``"all"`` (both splits, evaluated separately), or a tuple of YCB ids
+            of one split.
+        episodes_per_object: Episodes per (level, object) pair, per split and seed.
+        seeds: Seeds; metrics are averaged over them. Tables use reporting seeds (>= 100, :data:`REPORTING_SEEDS`).
+        num_envs: Parallel worlds per task.
         platform_distance: Platform start ahead of the robot [m] (the benchmark's 2 m; a closer start isolates
             grasping from walking, a diagnostic, not the benchmark).
         terrain: ``"rough"`` (the benchmark's, 0-0.1 m) or ``"flat"`` (diagnostic).
@@ -459,8 +468,9 @@ def evaluate_bench(
     from tqdm import tqdm
 
     from dqwarp.metrics import EpisodeRecord
-    from dqwarp.objects import get_object
+    from dqwarp.objects import get_object, select_objects
     from dqwarp.policies.scripted import ExpertConfig, ScriptedExpert
+    from dqwarp.schedule import make_schedule, objects_config_for, plan_rounds
     from dqwarp.tasks.dqbench import EPISODE_FIELDS, BenchConfig, BenchTask, make_bench_cfg
     from dqwarp.terrain import make_terrain_cfg
 
@@ -469,70 +479,87 @@ def evaluate_bench(
             f"--policy {policy!r}: only 'scripted' exists; learned high-level policies (a checkpoint PATH) come "
             "with the teacher issue"
         )
-    if episodes < 1 or num_envs < len(levels):
-        raise SystemExit("--episodes must be >= 1 and --num-envs at least the number of levels")
+    if episodes_per_object < 1 or num_envs < 1:
+        raise SystemExit("--episodes-per-object and --num-envs must be >= 1")
     if platform_distance < 0.5:
         raise SystemExit(f"--platform-distance must be >= 0.5 m (the robot's half length), got {platform_distance}")
     clash = sorted(set(bench_overrides or {}) & set(EVALUATOR_BENCH_FIELDS))
     if clash:
         raise SystemExit(f"--task {clash}: set by the evaluator's own options")
     low = dataclasses.replace(BenchConfig().low, terrain=make_terrain_cfg(mode=terrain), **(low_overrides or {}))
-    splits = ("seen", "unseen") if objects == "all" else (objects,)
+    if isinstance(objects, str):
+        splits = {
+            sp: [o.ycb_id for o in select_objects(sp)]
+            for sp in (("seen", "unseen") if objects == "all" else (objects,))
+        }
+    else:
+        split_of = {o: get_object(o).split for o in objects}
+        if len(set(split_of.values())) != 1:
+            raise SystemExit(f"objects {tuple(objects)} mix splits; pass the ids of one split")
+        splits = {next(iter(split_of.values())): list(objects)}
     col = {name: i for i, name in enumerate(EPISODE_FIELDS)}
     records = []
-    total = len(seeds) * len(splits) * len(levels) * episodes
+    total = len(seeds) * sum(len(ids) for ids in splits.values()) * len(levels) * episodes_per_object
     bar = tqdm(total=total, desc="dq-bench", unit="ep", disable=not progress)
     for seed in seeds:
-        for split in splits:
-            cfg = make_bench_cfg(
-                num_envs=num_envs,
-                seed=seed,
-                levels=tuple(levels),
-                objects=split,
-                llp_checkpoint=str(llp_checkpoint) if llp_checkpoint else None,
-                platform_distance=platform_distance,
-                low=low,
-                harness=harness,
-                **(bench_overrides or {}),
+        for split, ids in splits.items():
+            schedule = make_schedule(
+                seed=seed, split=split, levels=tuple(levels), objects=ids, episodes_per_object=episodes_per_object
             )
-            task = BenchTask(cfg)
-            expert = ScriptedExpert(task.num_envs, task.num_grasps, ExpertConfig(**(expert_overrides or {})))
-            cats = [get_object(o).category for o in task.object_ids]
-            got = {lv: 0 for lv in levels}
-            obs = task.get_observations()
-            while min(got.values()) < episodes:
-                with torch.inference_mode():
-                    actions = expert(obs)
-                obs, _, dones, _ = task.step(actions)
-                expert.reset(dones)
-                for i in torch.nonzero(dones).flatten().tolist():
-                    lv = int(task.levels[i])
-                    if got[lv] >= episodes:
-                        continue
-                    got[lv] += 1
-                    bar.update(1)
-                    r = task.last_episode[i].tolist()
-                    records.append(
-                        EpisodeRecord(
-                            level=lv,
+            done_rec: dict[int, EpisodeRecord] = {}
+            for queues in plan_rounds(schedule, num_envs):
+                cfg = make_bench_cfg(
+                    num_envs=num_envs,
+                    seed=seed,
+                    levels=tuple(levels),
+                    objects=objects_config_for(queues.objects, seed),
+                    llp_checkpoint=str(llp_checkpoint) if llp_checkpoint else None,
+                    platform_distance=platform_distance,
+                    low=low,
+                    harness=harness,
+                    **(bench_overrides or {}),
+                )
+                task = BenchTask(cfg, schedule=queues)
+                expert = ScriptedExpert(task.num_envs, task.num_grasps, ExpertConfig(**(expert_overrides or {})))
+                left = int(queues.lengths.sum())
+                obs = task.get_observations()
+                while left > 0:
+                    with torch.inference_mode():
+                        actions = expert(obs)
+                    obs, _, dones, _ = task.step(actions)
+                    expert.reset(dones)
+                    for i in torch.nonzero(dones).flatten().tolist():
+                        slot = int(task.last_episode_slot[i])
+                        if slot < 0:  # a world waiting for its next episode, or idle
+                            continue
+                        j = queues.episodes[i][slot]
+                        e = schedule[j]
+                        r = task.last_episode[i].tolist()
+                        done_rec[j] = EpisodeRecord(
+                            level=e.level,
                             split=split,
-                            object_id=task.object_ids[i],
-                            category=cats[i],
+                            object_id=e.object_id,
+                            category=get_object(e.object_id).category,
                             seed=seed,
-                            success=bool(r[col["success"]]),
-                            one_shot=bool(r[col["one_shot"]]),
-                            steps_to_success=int(r[col["steps_to_success"]]),
-                            attempts=int(r[col["attempts"]]),
-                            dropped=bool(r[col["dropped"]]),
-                            fell_off=bool(r[col["fell_off"]]),
-                            robot_fell=bool(r[col["robot_fell"]]),
-                            time_out=bool(r[col["time_out"]]),
-                            steps=int(r[col["steps"]]),
+                            world=i,
+                            episode_index=e.episode_index,
+                            **{name: _typed(name, r[col[name]]) for name in EPISODE_FIELDS},
                         )
-                    )
-            del task
+                        left -= 1
+                        bar.update(1)
+                del task
+            if len(done_rec) != len(schedule):
+                raise RuntimeError(f"{len(schedule) - len(done_rec)} scheduled episodes were not run")
+            records += [done_rec[j] for j in range(len(schedule))]
     bar.close()
     return records
+
+
+def _typed(name: str, value: int):
+    """A :data:`~dqwarp.tasks.dqbench.EPISODE_FIELDS` column as the record's type (flags bool, counts int)."""
+    from dqwarp.tasks.dqbench import EPISODE_COUNTS
+
+    return int(value) if name in EPISODE_COUNTS else bool(value)
 
 
 def _rotate_inv(q, v):
@@ -555,14 +582,31 @@ def main(argv: list[str] | None = None) -> int:
         help=f"LLP checkpoint (llp: default {DEFAULT_LLP_CHECKPOINT}; bench: the pinned {BENCH_LLP_CHECKPOINT})",
     )
     ap.add_argument(
-        "--episodes", type=int, default=None, help="llp: episodes of 10 s (256); bench: per level, split and seed (32)"
+        "--episodes", type=int, default=None, help="llp: episodes of 10 s (256); bench: use --episodes-per-object"
+    )
+    ap.add_argument(
+        "--episodes-per-object",
+        type=int,
+        default=1,
+        help="bench: episodes per (level, object) pair, per split and seed (the schedule's unit)",
     )
     ap.add_argument("--num-envs", type=int, default=None, help="parallel worlds (llp 64, bench 32)")
     ap.add_argument("--seed", type=int, default=0, help="llp: seed of terrain, commands and resets")
     ap.add_argument("--policy", default="scripted", help="bench: 'scripted' (the privileged expert)")
     ap.add_argument("--levels", type=int, nargs="+", default=[1, 2, 3, 4], help="bench: platform levels (0-4)")
-    ap.add_argument("--objects", choices=("seen", "unseen", "all"), default="seen", help="bench: object split")
-    ap.add_argument("--seeds", type=int, nargs="+", default=[0], help="bench: seeds (mean and std over them)")
+    ap.add_argument(
+        "--objects",
+        nargs="+",
+        default=["seen"],
+        help="bench: object split (seen, unseen, all) or YCB ids of one split (a diagnostic subset)",
+    )
+    ap.add_argument(
+        "--seeds",
+        type=int,
+        nargs="+",
+        default=list(REPORTING_SEEDS),
+        help="bench: seeds (mean and std over them); tables use reporting seeds >= 100, tuning seeds 0-99",
+    )
     ap.add_argument("--out", type=Path, default=None, help="bench: output folder for results.{json,md,csv} and plots")
     ap.add_argument("--terrain", choices=("flat", "rough"), default="rough", help="terrain")
     ap.add_argument(
@@ -633,11 +677,25 @@ def _main_bench(args) -> int:
 
     from dqwarp.metrics import summarize, write_reports
 
+    if len(args.objects) == 1 and args.objects[0] in ("seen", "unseen", "all"):
+        objects = args.objects[0]
+    else:
+        from dqwarp.objects import get_object
+
+        try:
+            objects = tuple(get_object(o).ycb_id for o in args.objects)
+        except KeyError as e:
+            raise SystemExit(f"--objects: {e.args[0]}") from None
     bad = [lv for lv in args.levels if lv not in (0, 1, 2, 3, 4)]
     if bad:
         raise SystemExit(f"--levels: unknown level(s) {bad}; valid are 0 (static), 1, 2, 3, 4")
     if args.out is None:
         raise SystemExit("--out DIR is required for the benchmark")
+    if args.episodes is not None:
+        raise SystemExit(
+            "--episodes is the LLP evaluation's; the benchmark runs --episodes-per-object episodes of every "
+            "(level, object) pair"
+        )
     from dqwarp.policies.scripted import ExpertConfig
     from dqwarp.tasks.dqbench import BenchConfig
     from dqwarp.tasks.locomotion import LocomotionConfig
@@ -658,8 +716,8 @@ def _main_bench(args) -> int:
     records = evaluate_bench(
         args.policy,
         levels=tuple(args.levels),
-        objects=args.objects,
-        episodes=32 if args.episodes is None else args.episodes,
+        objects=objects,
+        episodes_per_object=args.episodes_per_object,
         seeds=tuple(args.seeds),
         num_envs=args.num_envs or 32,
         llp_checkpoint=args.checkpoint,
@@ -681,13 +739,16 @@ def _main_bench(args) -> int:
         "platform_distance_m": args.platform_distance,
         "terrain": args.terrain,
         "harness": args.harness,
+        "episodes_per_object": args.episodes_per_object,
+        "num_envs": args.num_envs or 32,
+        "tuning_seeds_used": sorted(sd for sd in args.seeds if sd < min(REPORTING_SEEDS)),
         "low_overrides": low_overrides,
         "expert_overrides": expert_overrides,
         "bench_overrides": bench_overrides,
         "wall_s": round(time.time() - t0, 1),
         "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
     }
-    paths = write_reports(summary, args.out, title=f"DQ-Bench, policy {args.policy}", meta=meta)
+    paths = write_reports(summary, args.out, title=f"DQ-Bench, policy {args.policy}", meta=meta, records=records)
     print(json.dumps({k: str(v) for k, v in paths.items()}))
     return 0
 

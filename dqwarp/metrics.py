@@ -33,7 +33,9 @@ __all__ = [
     "RECORD_SPLITS",
     "REQUIRED_META",
     "EpisodeRecord",
+    "RECORD_FIELDS",
     "episode_metrics",
+    "load_records",
     "markdown_report",
     "records_from_arrays",
     "summarize",
@@ -48,7 +50,15 @@ REQUIRED_META = ("command", "commit", "policy", "date")
 """Keys ``write_reports`` needs in ``meta``."""
 
 _BOOL_FIELDS = ("success", "one_shot", "dropped", "fell_off", "robot_fell", "time_out")
-_INT_FIELDS = ("steps_to_success", "attempts", "steps")
+_INT_FIELDS = (
+    "steps_to_success",
+    "attempts",
+    "steps",
+    "world",
+    "episode_index",
+    "first_lift_step",
+    "steps_to_hold_end",
+)
 _SPLIT_ORDER = ("seen", "unseen", "all")
 _SPLIT_TITLES = {"seen": "Seen objects", "unseen": "Unseen objects", "all": "All objects (seen + unseen)"}
 
@@ -69,13 +79,18 @@ class EpisodeRecord:
         seed: evaluation seed the episode ran under.
         success: the episode ended in a successful grasp.
         one_shot: the success came from the first grasp attempt, without re-approach.
-        steps_to_success: high-level steps from the episode start to the step success was declared; -1 if none.
+        steps_to_success: high-level steps from the episode start to the first step of the successful hold (the
+            paper's TSC); -1 if none.
         attempts: grasp attempts in the episode.
         dropped: the object was dropped after being grasped.
         fell_off: the object fell off the platform.
         robot_fell: the robot fell.
         time_out: the episode reached its step limit.
         steps: episode length [high-level steps].
+        world: the world that ran the episode (-1: not recorded); a table does not depend on it.
+        episode_index: index of the episode among its (level, object) pair's in the schedule (-1: not recorded).
+        first_lift_step: first step the object was above its rest height by the lift margin (-1: never).
+        steps_to_hold_end: step at which the success was declared, the end of the hold (-1 without success).
     """
 
     level: int
@@ -92,6 +107,10 @@ class EpisodeRecord:
     robot_fell: bool
     time_out: bool
     steps: int
+    world: int = -1
+    episode_index: int = -1
+    first_lift_step: int = -1
+    steps_to_hold_end: int = -1
 
     def __post_init__(self) -> None:
         # Checks only, no mutation: a record that exists is a valid record.
@@ -101,6 +120,54 @@ class EpisodeRecord:
 
     def _label(self) -> str:
         return f"level {self.level!r}, {self.split!r}, {self.object_id!r}, seed {self.seed!r}"
+
+
+RECORD_FIELDS = (
+    "seed",
+    "split",
+    "level",
+    "object",
+    "category",
+    "world",
+    "episode_index",
+    "success",
+    "one_shot",
+    "attempts",
+    "steps_to_success",
+    "steps_to_hold_end",
+    "first_lift_step",
+    "steps",
+    "dropped",
+    "fell_off",
+    "robot_fell",
+    "time_out",
+)
+"""Columns of a per-episode record in ``results.json`` (``episodes``) and ``episodes.csv``; ``object`` is
+:attr:`EpisodeRecord.object_id`."""
+
+
+def _record_row(rec: EpisodeRecord) -> dict:
+    return {name: getattr(rec, "object_id" if name == "object" else name) for name in RECORD_FIELDS}
+
+
+def load_records(results: str | Path | Mapping) -> list[EpisodeRecord]:
+    """The episode records of a ``results.json`` (a path or its parsed content), validated again.
+
+    Raises:
+        ValueError: If the file holds no ``episodes`` list or a record is invalid (naming its index).
+    """
+    data = results if isinstance(results, Mapping) else json.loads(Path(results).read_text())
+    rows = data.get("episodes")
+    if not isinstance(rows, list) or not rows:
+        raise ValueError("load_records: the results hold no per-episode records (an 'episodes' list)")
+    out = []
+    for i, row in enumerate(rows):
+        try:
+            kw = {("object_id" if k == "object" else k): v for k, v in row.items()}
+            out.append(EpisodeRecord(**kw))
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"load_records: episode {i}: {exc}") from None
+    return out
 
 
 def _is_int(value) -> bool:
@@ -142,6 +209,11 @@ def _record_problems(rec: EpisodeRecord) -> list[str]:
         problems.append(f"steps_to_success={rec.steps_to_success} > steps={rec.steps}")
     if rec.success and rec.fell_off:
         problems.append("success and fell_off together")
+    if rec.steps_to_hold_end != -1 and (not rec.success or rec.steps_to_hold_end < rec.steps_to_success):
+        problems.append(
+            f"steps_to_hold_end={rec.steps_to_hold_end} needs a success and steps_to_success <= it "
+            f"(steps_to_success={rec.steps_to_success})"
+        )
     return problems
 
 
@@ -293,7 +365,11 @@ def _summarize_cell(records: Sequence[EpisodeRecord]) -> dict:
             values.append(episode_metrics(in_cat)["gsr"] if in_cat else math.nan)
         per_category[cat] = _mean_std(values)
     n = len(records)
+    k = sum(1 for r in records if r.success)
     return {
+        "gsr_pooled": k / n,
+        "gsr_se": math.sqrt(k / n * (1.0 - k / n) / n),
+        "objects": len({r.object_id for r in records}),
         "gsr": _mean_std(m["gsr"] for m in per_seed),
         "ossr": _mean_std(m["ossr"] for m in per_seed),
         "tsc": _mean_std(m["tsc"] for m in per_seed),
@@ -312,11 +388,14 @@ def summarize(records: Iterable[EpisodeRecord]) -> dict:
     (TSC of a cell without any success) are ``None``, so the summary is plain JSON data.
 
     Returns:
-        ``{"levels": {"<level>": {"<split>": cell}}, "seeds": [sorted seeds], "episodes": total}``, levels in numeric
-        order, splits in the order seen, unseen, all (``"all"`` pools both splits and is present only when a level has
-        both). A cell is ``{"gsr": {"mean", "std"}, "ossr": {...}, "tsc": {...}, "episodes": int, "successes": int,
+        ``{"levels": {"<level>": {"<split>": cell}}, "seeds": [sorted seeds], "episode_count": total}``, levels in
+        numeric order, splits in the order seen, unseen, all (``"all"`` pools both splits and is present only when
+        a level has both). A cell is ``{"gsr_pooled": float, "gsr_se": float, "objects": int, "gsr": {"mean",
+        "std"}, "ossr": {...}, "tsc": {...}, "episodes": int, "successes": int,
         "per_category": {category: {"mean", "std"}}, "outcomes": {"dropped", "fell_off", "robot_fell", "time_out"}}``
-        with GSR/OSSR as fractions, TSC in high-level steps, outcomes as rates over the cell's episodes (all seeds).
+        with GSR/OSSR as fractions, TSC in high-level steps, outcomes as rates over the cell's episodes (all seeds);
+        ``gsr_pooled`` is successes / episodes over all seeds, ``gsr_se`` its binomial standard error
+        ``sqrt(p (1 - p) / n)``, ``objects`` the number of distinct objects in the cell.
 
     Raises:
         ValueError: if there are no records or one is not an :class:`EpisodeRecord`.
@@ -338,7 +417,7 @@ def summarize(records: Iterable[EpisodeRecord]) -> dict:
         if len(cells) == len(RECORD_SPLITS):
             cells["all"] = _summarize_cell(at_level)
         levels[str(level)] = cells
-    return {"levels": levels, "seeds": sorted({int(r.seed) for r in records}), "episodes": len(records)}
+    return {"levels": levels, "seeds": sorted({int(r.seed) for r in records}), "episode_count": len(records)}
 
 
 # --------------------------------------------------------------------------------------------------------- reports
@@ -391,7 +470,7 @@ def markdown_report(summaries: Mapping[str, dict], *, title: str, meta: Mapping 
         out.append("")
     for policy, s in summaries.items():
         seeds = ", ".join(str(x) for x in s["seeds"])
-        out.append(f"{policy}: {s['episodes']} episodes over {len(s['seeds'])} seeds ({seeds}).")
+        out.append(f"{policy}: {s['episode_count']} episodes over {len(s['seeds'])} seeds ({seeds}).")
     out += [
         "",
         "Values are mean ± std over seeds (population std, ddof=0); each seed's value is computed from that seed's",
@@ -414,7 +493,13 @@ def markdown_report(summaries: Mapping[str, dict], *, title: str, meta: Mapping 
                 ]
             rows.append(row)
         out += _md_table(header, rows) + [""]
-    out += ["## Episodes", "", "Episodes (successes), summed over seeds.", ""]
+    out += [
+        "## Episodes",
+        "",
+        "Episodes (successes) summed over seeds, objects in the cell, and the pooled GSR (%) with its binomial "
+        "standard error.",
+        "",
+    ]
     header = ["Method", "Split"] + [f"Level {lv}" for lv in levels]
     rows = []
     for policy, s in summaries.items():
@@ -422,7 +507,12 @@ def markdown_report(summaries: Mapping[str, dict], *, title: str, meta: Mapping 
             row = [policy, split]
             for lv in levels:
                 cell = s["levels"].get(lv, {}).get(split)
-                row.append(f"{cell['episodes']} ({cell['successes']})" if cell else "-")
+                row.append(
+                    f"{cell['episodes']} ({cell['successes']}), {cell['objects']} obj, "
+                    f"{100 * cell['gsr_pooled']:.1f} ± {100 * cell['gsr_se']:.1f}"
+                    if cell
+                    else "-"
+                )
             rows.append(row)
     out += _md_table(header, rows) + [""]
     out += ["## GSR per category (%)", ""]
@@ -562,11 +652,15 @@ def _plot(summary: dict, out_dir: Path, title: str) -> list[Path]:
     return paths
 
 
-def write_reports(summary: dict, out_dir: str | Path, *, title: str, meta: Mapping) -> dict[str, Path]:
+def write_reports(
+    summary: dict, out_dir: str | Path, *, title: str, meta: Mapping, records: Sequence[EpisodeRecord] | None = None
+) -> dict[str, Path]:
     """Write ``results.json``, ``results.md``, ``results.csv`` and the plots of one policy's summary.
 
-    * ``results.json``: ``{"title", "meta", "levels", "seeds", "episodes"}`` (the summary plus title and meta), valid
-      JSON (undefined values are ``null``).
+    * ``results.json``: ``{"title", "meta", "levels", "seeds", "episode_count", "episodes"}`` (the summary plus
+      title and meta, and ``episodes``: the records the table was computed from, one dict per episode with the
+      fields of :data:`RECORD_FIELDS`, or ``[]`` without ``records``), valid JSON (undefined values are ``null``).
+    * ``episodes.csv`` (with ``records``): the same records, one row each, columns :data:`RECORD_FIELDS`.
     * ``results.md``: :func:`markdown_report` with ``meta["policy"]`` as the table row.
     * ``results.csv``: long format, columns ``level, split, metric, mean, std, episodes``; per (level, split) the rows
       ``gsr``, ``ossr``, ``tsc``, ``gsr:<category>`` per category and ``outcome:<name>`` per outcome (std empty);
@@ -580,9 +674,10 @@ def write_reports(summary: dict, out_dir: str | Path, *, title: str, meta: Mappi
         title: report title (Markdown heading, plot titles).
         meta: must contain ``command``, ``commit``, ``policy``, ``date``; further keys are kept in the JSON and the
             Markdown.
+        records: the episodes ``summary`` was computed from (``summarize(records)``), written beside it.
 
     Returns:
-        ``{"json", "md", "csv", "gsr_ossr", "tsc", "category_gsr"}`` -> paths written.
+        ``{"json", "md", "csv", "gsr_ossr", "tsc", "category_gsr"}`` (and ``"episodes_csv"``) -> paths written.
 
     Raises:
         ValueError: if ``meta`` lacks a required key or ``summary`` lacks the summary's keys.
@@ -590,14 +685,23 @@ def write_reports(summary: dict, out_dir: str | Path, *, title: str, meta: Mappi
     missing = [key for key in REQUIRED_META if key not in meta]
     if missing:
         raise ValueError(f"write_reports: meta lacks {missing} (needs {list(REQUIRED_META)})")
-    missing = [key for key in ("levels", "seeds", "episodes") if key not in summary]
+    missing = [key for key in ("levels", "seeds", "episode_count") if key not in summary]
     if missing:
         raise ValueError(f"write_reports: summary lacks {missing}; pass the output of summarize()")
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     meta = dict(meta)
     paths = {"json": out_dir / "results.json", "md": out_dir / "results.md", "csv": out_dir / "results.csv"}
-    payload = {"title": title, "meta": meta, **{k: summary[k] for k in ("levels", "seeds", "episodes")}}
+    rows = [_record_row(r) for r in records or ()]
+    payload = {"title": title, "meta": meta, **{k: summary[k] for k in ("levels", "seeds", "episode_count")}}
+    payload["episodes"] = rows
+    if records is not None:
+        paths["episodes_csv"] = out_dir / "episodes.csv"
+        buf = io.StringIO()
+        writer = csv.DictWriter(buf, fieldnames=RECORD_FIELDS, lineterminator="\n")
+        writer.writeheader()
+        writer.writerows(rows)
+        paths["episodes_csv"].write_text(buf.getvalue())
     paths["json"].write_text(json.dumps(payload, indent=1, allow_nan=False, default=str) + "\n")
     paths["md"].write_text(markdown_report({str(meta["policy"]): summary}, title=title, meta=meta))
     paths["csv"].write_text(_csv_text(summary))

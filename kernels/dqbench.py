@@ -111,6 +111,109 @@ def reset_bench_episode_kernel(
     counts[env_id, C_SUCCESS_STEP] = -1
 
 
+RNG_PLATFORM = 0
+RNG_LOW = 1
+RNG_TERRAIN = 2
+RNG_PHYSICS = 3
+"""Offsets of an episode's random streams: ``wp.rand_init(key, offset)`` seeds the platform's, the low-level
+task's (spawn noise, motor strength), the terrain's and the robot's randomised physics (added mass, COM offset,
+friction)."""
+
+
+@wp.kernel
+def begin_scheduled_episode_kernel(
+    mask: wp.array[wp.bool],
+    keys: wp.array2d[wp.int32],
+    ep_levels: wp.array2d[wp.int32],
+    lengths: wp.array[wp.int32],
+    begin: bool,
+    added_mass_range: wp.vec2,
+    com_offset: float,
+    friction_range: wp.vec2,
+    trunk_body: int,
+    bodies_per_world: int,
+    base_mass: wp.array[float],
+    base_com: wp.array[wp.vec3],
+    dr_shapes: wp.array2d[wp.int32],
+    # output
+    cursor: wp.array[wp.int32],
+    slot: wp.array[wp.int32],
+    platform_levels: wp.array[wp.int32],
+    platform_rng: wp.array[wp.uint32],
+    low_rng: wp.array[wp.uint32],
+    terrain_rng: wp.array[wp.uint32],
+    body_mass: wp.array[float],
+    body_inv_mass: wp.array[float],
+    body_com: wp.array[wp.vec3],
+    shape_mu: wp.array[float],
+    priv_params: wp.array2d[float],
+):
+    """Start the next scheduled episode of each masked world whose queue is not done.
+
+    The episode's key (``keys[w, cursor[w]]``) seeds every random stream the reset draws from (``RNG_*``) and
+    draws the robot's randomised physics: trunk mass + U(``added_mass_range``) [kg], COM + U(+-``com_offset``)
+    [m] (z scaled by 0.3, as :meth:`~dqwarp.tasks.locomotion.LocomotionTask._randomize_physics`), and the friction
+    U(``friction_range``) of the robot's shapes and the terrain (``dr_shapes`` (N, S) shape indices, -1 padding);
+    ``priv_params`` (N, 5) gets (added mass, COM offset (3), friction), the LLP's privileged view of them.
+
+    With ``begin`` False (the next high-level step would not start the 7/8 low-level-step cycle at its start) the
+    world is seeded the same way but waits: ``slot`` -1, the cursor stays, and the task ends that one-step
+    episode (:func:`end_waiting_kernel`), so that every scheduled episode sees the same cycle whatever world runs
+    it. ``slot`` (N,) is the queue index of the world's running episode, -1 while waiting or idle (queue done).
+    """
+    w = wp.tid()
+    if not mask[w]:
+        return
+    c = cursor[w]
+    if c >= lengths[w]:
+        slot[w] = -1
+        return
+    key = keys[w, c]
+    platform_levels[w] = ep_levels[w, c]
+    platform_rng[w] = wp.rand_init(key, RNG_PLATFORM)
+    low_rng[w] = wp.rand_init(key, RNG_LOW)
+    terrain_rng[w] = wp.rand_init(key, RNG_TERRAIN)
+    state = wp.rand_init(key, RNG_PHYSICS)
+    added = wp.randf(state, added_mass_range[0], added_mass_range[1])
+    dx = wp.randf(state, -com_offset, com_offset)
+    dy = wp.randf(state, -com_offset, com_offset)
+    dz = 0.3 * wp.randf(state, -com_offset, com_offset)
+    mu = wp.randf(state, friction_range[0], friction_range[1])
+    b = w * bodies_per_world + trunk_body
+    m = base_mass[w] + added
+    body_mass[b] = m
+    body_inv_mass[b] = 1.0 / m
+    body_com[b] = base_com[w] + wp.vec3(dx, dy, dz)
+    for i in range(dr_shapes.shape[1]):
+        s = dr_shapes[w, i]
+        if s >= 0:
+            shape_mu[s] = mu
+    priv_params[w, 0] = added
+    priv_params[w, 1] = dx
+    priv_params[w, 2] = dy
+    priv_params[w, 3] = dz
+    priv_params[w, 4] = mu
+    if begin:
+        slot[w] = c
+        cursor[w] = c + 1
+    else:
+        slot[w] = -1
+
+
+@wp.kernel
+def end_waiting_kernel(
+    slot: wp.array[wp.int32],
+    cursor: wp.array[wp.int32],
+    lengths: wp.array[wp.int32],
+    # output
+    done: wp.array[wp.bool],
+):
+    """End the step of every world waiting to start its next scheduled episode (``slot`` -1, queue not done)."""
+    w = wp.tid()
+    if slot[w] < 0 and cursor[w] < lengths[w]:
+        done[w] = True
+
+
 @wp.kernel
 def decode_hl_actions_kernel(
     actions: wp.array2d[float],

@@ -1,5 +1,6 @@
 """The LLP evaluation CLI on the committed default checkpoint: the report's fields, ranges and provenance."""
 
+import csv
 import hashlib
 import json
 import re
@@ -10,6 +11,8 @@ from pathlib import Path
 import pytest
 
 from dqwarp.eval import BENCH_LLP_CHECKPOINT, DEFAULT_LLP_CHECKPOINT
+
+REPO = Path(__file__).resolve().parents[1]
 
 KEYS = (
     "vx_rms_error",
@@ -220,39 +223,59 @@ def test_bench_diagnostic_options_refuse_bad_values(tmp_path, extra, message):
     from dqwarp.eval import main
 
     with pytest.raises(SystemExit, match=message):
-        main(["--levels", "0", "--episodes", "1", "--num-envs", "1", "--out", str(tmp_path), *extra])
+        main(["--levels", "0", "--episodes-per-object", "1", "--num-envs", "1", "--out", str(tmp_path), *extra])
 
 
 @pytest.mark.skipif(not DEFAULT_LLP_CHECKPOINT.is_file(), reason="no committed LLP checkpoint")
 def test_bench_eval_end_to_end_writes_the_reports_with_their_provenance(tmp_path):
-    """One level-0 episode of the scripted expert through the CLI: the report files, the layout of results.json
-    and the LLP checkpoint's hash in its provenance."""
+    """Two objects x one level-0 episode of the scripted expert through the CLI, 8 steps each: the report files,
+    the per-episode records in schedule order, the table recomputed from them by tools/bench_recompute.py, and
+    the LLP checkpoint's hash in the provenance."""
     r = _eval_cli(
         "--policy",
         "scripted",
         "--levels",
         "0",
         "--objects",
-        "seen",
-        "--episodes",
+        "055_baseball",
+        "011_banana",
+        "--episodes-per-object",
         "1",
         "--seeds",
-        "0",
+        "100",
         "--num-envs",
-        "1",
+        "2",
+        "--task",
+        "max_steps=8",
         "--out",
         str(tmp_path),
     )
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
-    for name in ("results.json", "results.md", "results.csv"):
+    for name in ("results.json", "results.md", "results.csv", "episodes.csv"):
         assert (tmp_path / name).is_file(), name
     assert list(tmp_path.glob("*.png"))
     rep = json.loads((tmp_path / "results.json").read_text())
     cell = rep["levels"]["0"]["seen"]
-    assert cell["episodes"] == 1 and cell["successes"] in (0, 1)
-    assert cell["gsr"]["mean"] == cell["successes"] and 0.0 <= cell["ossr"]["mean"] <= cell["gsr"]["mean"]
+    assert cell["episodes"] == 2 and cell["successes"] in (0, 1, 2) and cell["objects"] == 2
+    assert cell["gsr"]["mean"] == cell["successes"] / 2 and 0.0 <= cell["ossr"]["mean"] <= cell["gsr"]["mean"]
+    eps = rep["episodes"]
+    assert [(e["object"], e["level"], e["seed"], e["episode_index"]) for e in eps] == [
+        ("055_baseball", 0, 100, 0),
+        ("011_banana", 0, 100, 0),
+    ]
+    assert sorted(e["world"] for e in eps) == [0, 1] and all(e["steps"] <= 8 for e in eps)
+    with (tmp_path / "episodes.csv").open() as fh:
+        rows = list(csv.DictReader(fh))
+    assert [row["object"] for row in rows] == ["055_baseball", "011_banana"]
+    assert [int(row["steps"]) for row in rows] == [e["steps"] for e in eps]
+    check = subprocess.run(
+        [sys.executable, str(REPO / "tools" / "bench_recompute.py"), str(tmp_path / "results.json"), "--check"],
+        capture_output=True,
+        text=True,
+    )
+    assert check.returncode == 0, check.stdout + check.stderr
     meta = rep["meta"]
     # the benchmark runs on its pinned LLP, not on the LLP stage's default
     assert meta["llp_checkpoint_sha256"] == hashlib.sha256(BENCH_LLP_CHECKPOINT.read_bytes()).hexdigest()
-    assert meta["policy"] == "scripted"
+    assert meta["policy"] == "scripted" and meta["episodes_per_object"] == 1 and meta["tuning_seeds_used"] == []
     assert re.fullmatch(r"[0-9a-f]{7,40}( \(modified\))?", meta["commit"]), meta["commit"]

@@ -113,7 +113,7 @@ def test_summary_mean_std_over_seeds_and_tsc_nan_seed():
     assert cell["outcomes"] == pytest.approx(
         {"dropped": 1 / 8, "fell_off": 1 / 8, "robot_fell": 1 / 8, "time_out": 3 / 8}
     )
-    assert s["seeds"] == [0, 1, 2] and s["episodes"] == 8
+    assert s["seeds"] == [0, 1, 2] and s["episode_count"] == 8
     # The pooled TSC would be (20 + 40 + 60) / 3 = 40: the summary averages seeds, not episodes.
     assert cell["tsc"]["mean"] != pytest.approx(40.0)
 
@@ -267,11 +267,22 @@ def full_summary():
 
 def test_json_layout(tmp_path):
     s = full_summary()
-    assert set(s) == {"levels", "seeds", "episodes"}
+    assert set(s) == {"levels", "seeds", "episode_count"}
     for cells in s["levels"].values():
         assert list(cells) == ["seen", "unseen", "all"]
         for cell in cells.values():
-            assert set(cell) == {"gsr", "ossr", "tsc", "episodes", "successes", "per_category", "outcomes"}
+            assert set(cell) == {
+                "gsr_pooled",
+                "gsr_se",
+                "objects",
+                "gsr",
+                "ossr",
+                "tsc",
+                "episodes",
+                "successes",
+                "per_category",
+                "outcomes",
+            }
             for metric in ("gsr", "ossr", "tsc"):
                 assert set(cell[metric]) == {"mean", "std"}
             assert set(cell["outcomes"]) == set(OUTCOMES)
@@ -279,7 +290,8 @@ def test_json_layout(tmp_path):
             assert isinstance(cell["episodes"], int) and isinstance(cell["successes"], int)
     paths = write_reports(s, tmp_path, title="DQ-Bench", meta=META)
     loaded = json.loads(paths["json"].read_text())
-    assert set(loaded) == {"title", "meta", "levels", "seeds", "episodes"}
+    assert set(loaded) == {"title", "meta", "levels", "seeds", "episode_count", "episodes"}
+    assert loaded["episodes"] == []
     assert loaded["meta"] == META and loaded["title"] == "DQ-Bench"
     assert {k: loaded[k] for k in s} == s  # the summary is plain JSON data: it round-trips exactly
 
@@ -302,7 +314,7 @@ def test_markdown_tables_and_plots(tmp_path):
     paths = write_reports(s, tmp_path, title="DQ-Bench: scripted", meta=META)
     md = paths["md"].read_text()
     assert md.startswith("# DQ-Bench: scripted\n")
-    assert f"{s['episodes']} episodes over {len(s['seeds'])} seeds" in md
+    assert f"{s['episode_count']} episodes over {len(s['seeds'])} seeds" in md
     for heading in ("## Seen objects", "## Unseen objects", "## All objects", "## GSR per category", "## Episodes"):
         assert heading in md
     header = "| Method | " + " | ".join(f"L{lv} GSR (%) | L{lv} OSSR (%) | L{lv} TSC" for lv in (1, 2, 3, 4)) + " |"

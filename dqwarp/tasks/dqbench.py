@@ -32,7 +32,15 @@ from dqwarp.kernels import world as kw
 from dqwarp.tasks.locomotion import LocomotionConfig, LocomotionTask, make_locomotion_cfg
 from dqwarp.tasks.obs_buffers import ObsSnapshots
 
-__all__ = ["BENCH_OWN_FIELDS", "BenchConfig", "BenchTask", "EPISODE_FIELDS", "llp_task_fields", "make_bench_cfg"]
+__all__ = [
+    "BENCH_OWN_FIELDS",
+    "BenchConfig",
+    "BenchTask",
+    "EPISODE_COUNTS",
+    "EPISODE_FIELDS",
+    "llp_task_fields",
+    "make_bench_cfg",
+]
 
 EPISODE_FIELDS = (
     "success",
@@ -46,6 +54,8 @@ EPISODE_FIELDS = (
     "steps",
 )
 """Per-episode results in :attr:`BenchTask.last_episode` (columns, in this order)."""
+EPISODE_COUNTS = ("attempts", "steps_to_success", "steps")
+"""The integer columns of :data:`EPISODE_FIELDS` (the others are 0/1 flags)."""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -188,9 +198,20 @@ def llp_task_fields(checkpoint) -> dict:
 
 
 class BenchTask:
-    """The DQ-Bench high-level task; see the module docstring."""
+    """The DQ-Bench high-level task; see the module docstring.
 
-    def __init__(self, cfg: BenchConfig):
+    Args:
+        cfg: Configuration.
+        schedule: Optional fixed episode queues (:class:`dqwarp.schedule.WorldQueues`, one per world; ``cfg.objects``
+            arranged by :func:`dqwarp.schedule.objects_config_for` and ``cfg.world_offset`` 0). World ``w`` then
+            runs exactly its queue's episodes, each from the initial state its key draws (terrain, platform,
+            spawn noise, motor strength, the robot's randomised mass, COM and friction: the same episode on any
+            world), at the queue's levels (``cfg.levels`` is unused), then idles. :attr:`episode_slot_t` names the
+            running episode, :attr:`last_episode_slot` the last finished one. Without a schedule every world
+            draws its episodes from its own random streams, at the cycled levels (training).
+    """
+
+    def __init__(self, cfg: BenchConfig, schedule=None):
         import torch
         from tensordict import TensorDict
 
@@ -228,6 +249,18 @@ class BenchTask:
         self.world = world = low.world
         dev = self.device_wp = world.device
         self.device = low.device
+        self.schedule = schedule
+        if schedule is not None:
+            if schedule.num_worlds != n or cfg.world_offset != 0:
+                raise ValueError(
+                    f"schedule holds {schedule.num_worlds} worlds, the task {n} (offset {cfg.world_offset})"
+                )
+            got = tuple(o.ycb_id for o in world.objects)
+            if got != tuple(schedule.objects):
+                raise ValueError(
+                    f"the world's objects {got} are not the schedule's {schedule.objects}: pass "
+                    "objects=dqwarp.schedule.objects_config_for(schedule.objects, seed)"
+                )
         levels = np.array([cfg.levels[(cfg.world_offset + i) % len(cfg.levels)] for i in range(n)], np.int32)
         self.levels = levels
         d = cfg.platform_distance
@@ -299,6 +332,14 @@ class BenchTask:
         self.episode_length_buf = self.counts_t[:, kb.C_STEP]
         self._hl_step = 0
         self._all = wp.array(np.ones(n, bool), dtype=wp.bool, device=dev)
+        self._slot = wp.full(n, -1, dtype=wp.int32, device=dev)
+        self.episode_slot_t = t(self._slot)
+        """Queue index (N,) int32 of each world's running scheduled episode; -1 while waiting, idle or without a
+        schedule."""
+        self.last_episode_slot = torch.full((n,), -1, dtype=torch.int32)
+        """Queue index (N,) int32 of each world's last finished episode (-1: not a scheduled one)."""
+        if schedule is not None:
+            self._init_schedule(schedule)
         self.on_low_step = None
         """Optional callable run after every low-level step (the USD export records each control step)."""
         if cfg.capture:
@@ -306,6 +347,75 @@ class BenchTask:
         self.reset(self._all)
 
     # ------------------------------------------------------------------ internals
+    def _init_schedule(self, schedule) -> None:
+        """Device copies of the queues, the robot's un-randomised trunk mass and COM, the randomised shapes."""
+        w, low, dev, n = self.world, self.low, self.device_wp, self.num_envs
+        m, bpw, trunk = w.model, w.bodies_per_world, w.body_index["trunk"]
+        self._sched_keys = wp.array(schedule.keys.astype(np.int32), dtype=wp.int32, device=dev)
+        self._sched_levels = wp.array(schedule.levels.astype(np.int32), dtype=wp.int32, device=dev)
+        self._sched_len = wp.array(schedule.lengths.astype(np.int32), dtype=wp.int32, device=dev)
+        self._cursor = wp.zeros(n, dtype=wp.int32, device=dev)
+        # the low-level task randomised the trunk at construction: take world 0's draw back off (host reads, once)
+        # and use that one value everywhere (every world holds the same robot; per-world differences would be
+        # float32 rounding that depends on the world's construction-time draw, i.e. on which world runs an episode)
+        prm = low._priv_params.numpy()
+        mass0 = np.float32(m.body_mass.numpy()[trunk] - prm[0, 0])
+        com0 = (m.body_com.numpy()[trunk] - prm[0, 1:4]).astype(np.float32)
+        self._base_mass = wp.array(np.full(n, mass0, np.float32), dtype=float, device=dev)
+        self._base_com = wp.array(np.tile(com0, (n, 1)), dtype=wp.vec3, device=dev)
+        shape_world, shape_body = m.shape_world.numpy(), m.shape_body.numpy()
+        per_world = [[] for _ in range(n)]
+        for s in range(m.shape_count):  # the shapes LocomotionTask._randomize_physics gives the world's friction
+            wid = shape_world[s]
+            if wid >= 0 and (shape_body[s] < 0 or shape_body[s] - wid * bpw < w.robot_bodies):
+                per_world[wid].append(s)
+        shapes = np.full((n, max(len(x) for x in per_world)), -1, np.int32)
+        for i, x in enumerate(per_world):
+            shapes[i, : len(x)] = x
+        self._dr_shapes = wp.array(shapes, dtype=wp.int32, device=dev)
+        self._terrain_rng = w.terrain.rng_state if w.terrain is not None else wp.zeros(n, dtype=wp.uint32, device=dev)
+
+    def _begin_scheduled(self, mask: wp.array) -> None:
+        import newton
+
+        w, lc = self.world, self.low.cfg
+        m = w.model
+        begin = self._hl_step % len(self.cfg.ll_steps) == 0
+        wp.launch(
+            kb.begin_scheduled_episode_kernel,
+            dim=self.num_envs,
+            inputs=[
+                mask,
+                self._sched_keys,
+                self._sched_levels,
+                self._sched_len,
+                begin,
+                wp.vec2(*lc.added_mass_kg),
+                float(lc.com_offset_m),
+                wp.vec2(*lc.friction_range),
+                w.body_index["trunk"],
+                w.bodies_per_world,
+                self._base_mass,
+                self._base_com,
+                self._dr_shapes,
+            ],
+            outputs=[
+                self._cursor,
+                self._slot,
+                self._platform.levels,
+                self._platform.rng,
+                self.low._rng,
+                self._terrain_rng,
+                m.body_mass,
+                m.body_inv_mass,
+                m.body_com,
+                m.shape_material_mu,
+                self.low._priv_params,
+            ],
+            device=self.device_wp,
+        )
+        w.solver.notify_model_changed(newton.ModelFlags.BODY_INERTIAL_PROPERTIES | newton.ModelFlags.SHAPE_PROPERTIES)
+
     def _substep(self, state) -> None:
         if self._platform is not None:
             self._platform.substep(state)
@@ -390,6 +500,8 @@ class BenchTask:
     def reset(self, mask: wp.array) -> None:
         """Start new episodes in the masked worlds (N,) ``wp.bool``: platform and object, robot, goal, outcomes."""
         c = self.cfg
+        if self.schedule is not None:
+            self._begin_scheduled(mask)
         self._platform.reset(mask)
         self.low.reset(mask)
         if self._harness_ref is not None:
@@ -491,6 +603,14 @@ class BenchTask:
             outputs=[self._flags, self._counts, self._done],
             device=self.device_wp,
         )
+        if self.schedule is not None:
+            wp.launch(
+                kb.end_waiting_kernel,
+                dim=self.num_envs,
+                inputs=[self._slot, self._cursor, self._sched_len],
+                outputs=[self._done],
+                device=self.device_wp,
+            )
         done = self.dones_t
         f, k = self.flags_t, self.counts_t
         result = torch.stack(
@@ -508,6 +628,7 @@ class BenchTask:
             1,
         )
         self.last_episode = torch.where(done[:, None], result, self.last_episode)
+        self.last_episode_slot = torch.where(done, self.episode_slot_t, self.last_episode_slot)
         self.episode_count += done.long()
         self.time_outs_t.copy_(f[:, kb.F_TIME_OUT].bool() & done)
         self.extras["log"] = {"bench/success": f[:, kb.F_SUCCESS].float().mean()}
