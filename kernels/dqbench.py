@@ -6,15 +6,20 @@ Frames. The **goal frame** of a world is the arm base (trunk + ``arm_base_offset
 
 Outcome definitions (one evaluation per high-level step, after its low-level steps; ``docs/dqbench.md``):
 
-* ``in_gripper``: the gripper is commanded closed, its joint is held open by more than ``closed_eps`` (something
-  is between the jaws) and the object's origin lies within ``hold_radius`` of the EE point.
-* ``lifted``: the object's origin is more than ``lift_margin`` above its resting height on the platform's top.
-* ``held``: ``in_gripper`` and ``lifted``; **success** after ``hold_steps`` consecutive held steps.
+* ``held``: the gripper is commanded closed, its joint is held apart (more than ``closed_eps`` from closed: something
+  is between the jaws) and settled (speed below ``grip_settle_speed``), the object touches both the fixed and the
+  moving jaw and neither the platform nor the ground (solver contacts of the last physics step,
+  :class:`dqwarp.contacts.ObjectContacts`), and its origin is more than ``lift_margin`` above its resting height on
+  the platform's top (``lifted``). **Success** after ``hold_steps`` consecutive held steps; ``steps_to_success`` is
+  the first step of that hold (the paper's TSC), ``steps_to_hold_end`` the step the success is declared.
 * **attempt**: the gripper command switches from open to closed while the EE point is within ``attempt_radius``
   of the object.
-* **re-approach**: the EE point came within ``near_radius`` of the object and later went beyond ``far_radius``.
-* **one-shot**: a success with at most one attempt and no re-approach.
-* **drop**: the object was held, then left the gripper before success (the episode goes on).
+* **re-adjustment** (before a success): a second close (any open-to-closed switch after the first), a re-approach
+  (the EE came within ``near_radius`` of the object and later went beyond ``far_radius``, the original's rule), or
+  a retreat (once the EE came within ``attempt_radius``, its distance to the object exceeds the smallest so far by
+  more than ``retreat_distance``: give-ups, backing off to another grasp, a lift that left the object behind).
+* **one-shot**: a success without re-adjustment.
+* **drop**: the object was held, then not, before success (the episode goes on).
 * **fell off**: the object's origin is below the platform's top by more than ``fall_margin`` while not held;
   ends the episode.
 * **robot fell**: the low-level task's termination (roll, pitch, height); ends the episode.
@@ -61,13 +66,17 @@ F_NEAR = 7
 F_WAS_HELD = 8
 F_CLOSED = 9
 F_PREV_CLOSED = 10
-N_FLAGS = 11
+F_CLOSED_ONCE = 11
+F_ADJUSTED = 12
+N_FLAGS = 13
 # per-world counters (columns of ``counts``)
 C_STEP = 0
 C_HELD = 1
 C_ATTEMPTS = 2
 C_SUCCESS_STEP = 3
-N_COUNTS = 4
+C_HOLD_END = 4
+C_FIRST_LIFT = 5
+N_COUNTS = 6
 
 
 @wp.func
@@ -95,6 +104,7 @@ def reset_bench_episode_kernel(
     last_action: wp.array2d[float],
     flags: wp.array2d[wp.int32],
     counts: wp.array2d[wp.int32],
+    min_dist: wp.array[float],
 ):
     """Episode start of the masked worlds: initial EE goal (goal frame), zero last action, cleared outcomes."""
     env_id = wp.tid()
@@ -109,6 +119,9 @@ def reset_bench_episode_kernel(
     for i in range(N_COUNTS):
         counts[env_id, i] = 0
     counts[env_id, C_SUCCESS_STEP] = -1
+    counts[env_id, C_HOLD_END] = -1
+    counts[env_id, C_FIRST_LIFT] = -1
+    min_dist[env_id] = 1.0e6
 
 
 RNG_PLATFORM = 0
@@ -323,35 +336,42 @@ def compute_outcomes_kernel(
     platform_pose: wp.array2d[float],
     ee_pose: wp.array2d[float],
     dof_pos: wp.array2d[float],
+    dof_vel: wp.array2d[float],
     gripper_col: int,
     gripper_closed_q: float,
+    contact_flags: wp.array2d[wp.int32],
     rest_height: wp.array[float],
     platform_half_height: float,
     robot_terminated: wp.array[wp.bool],
     lift_margin: float,
-    hold_radius: float,
     closed_eps: float,
+    grip_settle_speed: float,
     hold_steps: int,
     attempt_radius: float,
     near_radius: float,
     far_radius: float,
+    retreat_distance: float,
     fall_margin: float,
     max_steps: int,
     # output
     flags: wp.array2d[wp.int32],
     counts: wp.array2d[wp.int32],
+    min_dist: wp.array[float],
     done: wp.array[wp.bool],
 ):
     """Advance every world's outcome state by one high-level step (definitions in the module docstring).
 
     Args:
         object_pose, platform_pose, ee_pose: (N, 7) world poses (position [m], quaternion x, y, z, w).
-        dof_pos: (N, 19) robot joint positions [rad]; column ``gripper_col`` is the gripper (closed at
-            ``gripper_closed_q``).
+        dof_pos, dof_vel: (N, 19) robot joint positions [rad] and velocities [rad/s]; column ``gripper_col`` is the
+            gripper (closed at ``gripper_closed_q``).
+        contact_flags: (N, 4) int, the object touches (fixed jaw, moving jaw, platform, ground) in the last
+            physics step (:class:`dqwarp.contacts.ObjectContacts`).
         rest_height: (N,) height [m] of the object's origin above the platform's top when resting on it.
         platform_half_height: Half the platform's height [m].
         robot_terminated: (N,) the low-level task's fall flag of this step.
         flags: (N, N_FLAGS) int flags, counts: (N, N_COUNTS) int counters (``F_*``, ``C_*``).
+        min_dist: (N,) smallest EE-object distance [m] of the episode so far (before a success).
         done: (N,) episode ended this step.
     """
     env_id = wp.tid()
@@ -362,19 +382,35 @@ def compute_outcomes_kernel(
     pe = wp.vec3(ee_pose[env_id, 0], ee_pose[env_id, 1], ee_pose[env_id, 2])
     d = wp.length(po - pe)
     closed = flags[env_id, F_CLOSED] == 1
-    blocked = wp.abs(dof_pos[env_id, gripper_col] - gripper_closed_q) > closed_eps
-    in_gripper = closed and blocked and d < hold_radius
+    apart = wp.abs(dof_pos[env_id, gripper_col] - gripper_closed_q) > closed_eps
+    settled = wp.abs(dof_vel[env_id, gripper_col]) < grip_settle_speed
+    jaws = contact_flags[env_id, 0] == 1 and contact_flags[env_id, 1] == 1
+    free = contact_flags[env_id, 2] == 0 and contact_flags[env_id, 3] == 0
     lifted = po[2] - top - rest_height[env_id] > lift_margin
-    held = in_gripper and lifted
-    # F_CLOSED is this step's command (decode kernel), F_PREV_CLOSED the previous step's
-    if closed and flags[env_id, F_PREV_CLOSED] == 0 and d < attempt_radius:
-        counts[env_id, C_ATTEMPTS] = counts[env_id, C_ATTEMPTS] + 1
-    flags[env_id, F_PREV_CLOSED] = wp.where(closed, 1, 0)
-    if d < near_radius:
-        flags[env_id, F_NEAR] = 1
-    if flags[env_id, F_NEAR] == 1 and d > far_radius and counts[env_id, C_SUCCESS_STEP] < 0:
-        flags[env_id, F_REAPPROACH] = 1
+    held = closed and apart and settled and jaws and free and lifted
     success = flags[env_id, F_SUCCESS] == 1
+    if lifted and counts[env_id, C_FIRST_LIFT] < 0:
+        counts[env_id, C_FIRST_LIFT] = step
+    # F_CLOSED is this step's command (decode kernel), F_PREV_CLOSED the previous step's
+    new_close = closed and flags[env_id, F_PREV_CLOSED] == 0
+    if new_close and d < attempt_radius:
+        counts[env_id, C_ATTEMPTS] = counts[env_id, C_ATTEMPTS] + 1
+    if not success:
+        # re-adjustments before the success: a second close, a re-approach, a retreat of the EE
+        if new_close and flags[env_id, F_CLOSED_ONCE] == 1:
+            flags[env_id, F_ADJUSTED] = 1
+        if d < near_radius:
+            flags[env_id, F_NEAR] = 1
+        if flags[env_id, F_NEAR] == 1 and d > far_radius:
+            flags[env_id, F_REAPPROACH] = 1
+            flags[env_id, F_ADJUSTED] = 1
+        m = wp.min(min_dist[env_id], d)
+        min_dist[env_id] = m
+        if m < attempt_radius and d > m + retreat_distance:
+            flags[env_id, F_ADJUSTED] = 1
+    if new_close:
+        flags[env_id, F_CLOSED_ONCE] = 1
+    flags[env_id, F_PREV_CLOSED] = wp.where(closed, 1, 0)
     if held:
         counts[env_id, C_HELD] = counts[env_id, C_HELD] + 1
         flags[env_id, F_WAS_HELD] = 1
@@ -385,8 +421,9 @@ def compute_outcomes_kernel(
     if not success and counts[env_id, C_HELD] >= hold_steps:
         success = True
         flags[env_id, F_SUCCESS] = 1
-        counts[env_id, C_SUCCESS_STEP] = step
-        if counts[env_id, C_ATTEMPTS] <= 1 and flags[env_id, F_REAPPROACH] == 0:
+        counts[env_id, C_SUCCESS_STEP] = step - hold_steps + 1
+        counts[env_id, C_HOLD_END] = step
+        if flags[env_id, F_ADJUSTED] == 0:
             flags[env_id, F_ONE_SHOT] = 1
     fell_off = (not held) and po[2] < top - fall_margin
     if fell_off and not success:

@@ -13,20 +13,36 @@ TOP = 0.5  # platform top [m] (platform centre 0.45, half height 0.05)
 REST = 0.04  # object origin above the top when resting
 PARAMS = dict(
     lift_margin=0.08,
-    hold_radius=0.1,
     closed_eps=0.02,
+    grip_settle_speed=0.1,
     hold_steps=5,
     attempt_radius=0.12,
     near_radius=0.3,
     far_radius=0.5,
+    retreat_distance=0.1,
     fall_margin=0.015,
     max_steps=100,
 )
 
 
-def _frame(obj_z, ee_dist=0.02, closed=True, grip_q=-0.3, obj_x=0.0, fell=False):
-    """One high-level step of one world: object at (obj_x, 0, obj_z), EE ``ee_dist`` above it along z."""
-    return dict(obj=(obj_x, 0.0, obj_z), ee=(obj_x, 0.0, obj_z + ee_dist), closed=closed, grip_q=grip_q, fell=fell)
+def _frame(obj_z, ee_dist=0.02, closed=True, grip_q=-0.3, obj_x=0.0, fell=False, jaws=None, on=None, grip_v=0.0):
+    """One high-level step of one world: object at (obj_x, 0, obj_z), EE ``ee_dist`` above it along z.
+
+    ``jaws``: the object touches both jaws (default: closed, held apart, EE within 5 cm: a clamped object);
+    ``on``: it touches the platform (default: within 5 mm of its resting height); ``grip_v``: gripper speed."""
+    if jaws is None:
+        jaws = closed and abs(grip_q - CLOSED_Q) > 0.02 and ee_dist < 0.05
+    if on is None:
+        on = obj_z < TOP + REST + 0.005
+    return dict(
+        obj=(obj_x, 0.0, obj_z),
+        ee=(obj_x, 0.0, obj_z + ee_dist),
+        closed=closed,
+        grip_q=grip_q,
+        grip_v=grip_v,
+        fell=fell,
+        contacts=(int(jaws), int(jaws), int(on), 0),
+    )
 
 
 def _run(trace, **over):
@@ -34,7 +50,15 @@ def _run(trace, **over):
     p = {**PARAMS, **over}
     flags = wp.zeros((1, kb.N_FLAGS), dtype=wp.int32)
     counts = wp.zeros((1, kb.N_COUNTS), dtype=wp.int32)
-    counts.assign(np.array([[0, 0, 0, -1]], np.int32))
+    mask = wp.array([True], dtype=wp.bool)
+    goal = wp.zeros(1, dtype=wp.vec3)
+    min_dist = wp.zeros(1, dtype=float)
+    wp.launch(
+        kb.reset_bench_episode_kernel,
+        dim=1,
+        inputs=[mask, wp.vec3(), wp.vec3()],
+        outputs=[goal, goal, wp.zeros((1, kb.N_HL_ACTIONS), dtype=float), flags, counts, min_dist],
+    )
     done = wp.zeros(1, dtype=wp.bool)
     dones = []
     for f in trace:
@@ -44,6 +68,8 @@ def _run(trace, **over):
         pose = lambda p3: wp.array(np.array([[*p3, 0, 0, 0, 1]], np.float32), dtype=float)  # noqa: E731
         dof = np.zeros((1, 19), np.float32)
         dof[0, GRIP_COL] = f["grip_q"]
+        vel = np.zeros((1, 19), np.float32)
+        vel[0, GRIP_COL] = f["grip_v"]
         wp.launch(
             kb.compute_outcomes_kernel,
             dim=1,
@@ -52,22 +78,25 @@ def _run(trace, **over):
                 pose((0.0, 0.0, TOP - 0.05)),
                 pose(f["ee"]),
                 wp.array(dof, dtype=float),
+                wp.array(vel, dtype=float),
                 GRIP_COL,
                 CLOSED_Q,
+                wp.array(np.array([f["contacts"]], np.int32), dtype=wp.int32),
                 wp.array([REST], dtype=float),
                 0.05,
                 wp.array([f["fell"]], dtype=wp.bool),
                 p["lift_margin"],
-                p["hold_radius"],
                 p["closed_eps"],
+                p["grip_settle_speed"],
                 p["hold_steps"],
                 p["attempt_radius"],
                 p["near_radius"],
                 p["far_radius"],
+                p["retreat_distance"],
                 p["fall_margin"],
                 p["max_steps"],
             ],
-            outputs=[flags, counts, done],
+            outputs=[flags, counts, min_dist, done],
         )
         dones.append(bool(done.numpy()[0]))
         if dones[-1]:
@@ -89,8 +118,10 @@ def test_real_grasp_succeeds_after_hold_steps_and_is_one_shot():
     flags, counts, dones = _run(trace)
     assert flags[kb.F_SUCCESS] == 1 and flags[kb.F_ONE_SHOT] == 1
     assert counts[kb.C_ATTEMPTS] == 1
-    # held from step 6 (index 5) on; success after 5 consecutive held steps, at step 10
-    assert counts[kb.C_SUCCESS_STEP] == 3 + 2 + 5 and len(dones) == 10 and dones[-1]
+    # held from step 6 (index 5) on; success declared after 5 consecutive held steps, at step 10; TSC is the
+    # hold's first step, the declaration its end
+    assert counts[kb.C_SUCCESS_STEP] == 6 and counts[kb.C_HOLD_END] == 10 and len(dones) == 10 and dones[-1]
+    assert counts[kb.C_FIRST_LIFT] == 6
     assert flags[kb.F_DROPPED] == 0 and flags[kb.F_FELL_OFF] == 0
 
 
@@ -161,9 +192,62 @@ def test_second_attempt_or_reapproach_is_not_one_shot():
     flags, counts, _ = _run(away)
     assert flags[kb.F_SUCCESS] == 1 and counts[kb.C_ATTEMPTS] == 1 and flags[kb.F_REAPPROACH] == 1
     assert flags[kb.F_ONE_SHOT] == 0
+    # a close far from the object is no attempt, but closing again is a re-adjustment (the paper's "without any
+    # re-adjustment")
     far_close = [_frame(REST_Z, ee_dist=0.4, closed=True)] + _approach() + [_frame(REST_Z)] + [_frame(LIFT_Z)] * 5
     flags, counts, _ = _run(far_close)
-    assert counts[kb.C_ATTEMPTS] == 1 and flags[kb.F_ONE_SHOT] == 1
+    assert counts[kb.C_ATTEMPTS] == 1 and flags[kb.F_SUCCESS] == 1 and flags[kb.F_ONE_SHOT] == 0
+
+
+def _open(ee_dist):
+    return _frame(REST_Z, ee_dist=ee_dist, closed=False, grip_q=OPEN_Q)
+
+
+def test_a_give_up_or_a_retreat_without_a_second_close_is_not_one_shot():
+    """The EE came to 4 cm, backed off to 18 cm (another grasp: a give-up, no close, no 0.5 m re-approach), came
+    back and grasped once: a success, not one-shot. Backing off 8 cm (below the retreat distance) keeps it."""
+    tail = [_frame(REST_Z)] + [_frame(LIFT_Z)] * 5
+    flags, counts, _ = _run(_approach() + [_open(0.04), _open(0.18), _open(0.04)] + tail)
+    assert flags[kb.F_SUCCESS] == 1 and counts[kb.C_ATTEMPTS] == 1 and flags[kb.F_REAPPROACH] == 0
+    assert flags[kb.F_ONE_SHOT] == 0
+    flags, _, _ = _run(_approach() + [_open(0.04), _open(0.12), _open(0.04)] + tail)
+    assert flags[kb.F_ONE_SHOT] == 1
+    # before the EE came within the attempt radius, moving away is no retreat (the approach, the robot's sway)
+    flags, _, _ = _run(_approach(2) + [_open(0.2), _open(0.3), _open(0.04)] + tail)
+    assert flags[kb.F_ONE_SHOT] == 1
+
+
+def test_retreat_after_the_first_close_is_not_one_shot():
+    """Closed at 2 cm, the EE rose 12 cm without the object (the object stays), then came back with the jaws still
+    closed and the object lifted with them: a success with one close, not one-shot."""
+    trace = (
+        _approach()
+        + [_frame(REST_Z)]
+        + [_frame(REST_Z, ee_dist=0.14, grip_q=CLOSED_Q - 0.001)]
+        + [_frame(REST_Z)]
+        + [_frame(LIFT_Z)] * 5
+    )
+    flags, counts, _ = _run(trace)
+    assert flags[kb.F_SUCCESS] == 1 and counts[kb.C_ATTEMPTS] == 1 and flags[kb.F_ONE_SHOT] == 0
+
+
+def test_held_needs_both_jaws_a_settled_joint_and_no_support():
+    """The same lifted trace fails with one jaw's contact missing, with the gripper still swinging, or with the
+    object still touching the platform (a pivot) or the ground."""
+    base = _approach() + [_frame(REST_Z)]
+    ok, _, _ = _run(base + [_frame(LIFT_Z)] * 5)
+    assert ok[kb.F_SUCCESS] == 1
+    for frame in (
+        dict(jaws=False),
+        dict(grip_v=0.3),
+        dict(on=True),
+    ):
+        flags, _, _ = _run(base + [_frame(LIFT_Z, **frame)] * 8)
+        assert flags[kb.F_SUCCESS] == 0, frame
+    one_jaw = [{**_frame(LIFT_Z), "contacts": (1, 0, 0, 0)}] * 8
+    assert _run(base + one_jaw)[0][kb.F_SUCCESS] == 0
+    on_ground = [{**_frame(LIFT_Z), "contacts": (1, 1, 0, 1)}] * 8
+    assert _run(base + on_ground)[0][kb.F_SUCCESS] == 0
 
 
 def test_decode_accumulates_clipped_increments_in_the_workspace():

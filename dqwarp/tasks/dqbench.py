@@ -27,6 +27,7 @@ import numpy as np
 import warp as wp
 
 from dqwarp import b1z1_constants as rc
+from dqwarp.contacts import ObjectContacts
 from dqwarp.kernels import dqbench as kb
 from dqwarp.kernels import world as kw
 from dqwarp.tasks.locomotion import LocomotionConfig, LocomotionTask, make_locomotion_cfg
@@ -51,10 +52,12 @@ EPISODE_FIELDS = (
     "time_out",
     "attempts",
     "steps_to_success",
+    "steps_to_hold_end",
+    "first_lift_step",
     "steps",
 )
 """Per-episode results in :attr:`BenchTask.last_episode` (columns, in this order)."""
-EPISODE_COUNTS = ("attempts", "steps_to_success", "steps")
+EPISODE_COUNTS = ("attempts", "steps_to_success", "steps_to_hold_end", "first_lift_step", "steps")
 """The integer columns of :data:`EPISODE_FIELDS` (the others are 0/1 flags)."""
 
 
@@ -91,8 +94,6 @@ class BenchConfig:
     0.5``), as its training zeroes them."""
     lift_margin: float = 0.08
     """Success: the object's origin this high [m] above its resting height on the platform top."""
-    hold_radius: float = 0.1
-    """Success: object origin within this distance [m] of the EE point (the original's 0.1)."""
     gripper_open: float | None = -1.2
     """Joint target [rad] of the open gripper (``None``: the joint's lower limit, -pi/2, the upper jaw at right angles
     to the lower one). -1.2 rad (69 deg) still opens the 8.5 cm the grasp banks assume (reached at about 65 deg,
@@ -100,9 +101,15 @@ class BenchConfig:
     episodes, session 9) 19 successes against 15 fully open, 25 against 21 with the expert's jaw clearance. Must
     lie in the joint's range."""
     closed_eps: float = 0.02
-    """The gripper holds something when its joint stays this far [rad] from fully closed."""
+    """Held: the gripper joint stays this far [rad] from fully closed (the jaws are held apart)."""
+    grip_settle_speed: float = 0.1
+    """Held: the gripper joint moves slower than this [rad/s] (settled). The soft drive (Kp 5, Kd 2.5) swings the
+    jaw at up to about 1.5 rad/s while closing; clamped on an object it stands still (tests/test_grasp_scenes.py)."""
     hold_steps: int = 5
     """Consecutive held high-level steps (0.75 s) for a success."""
+    retreat_distance: float = 0.1
+    """One-shot: once the EE came within ``attempt_radius`` of the object, a distance this much [m] above the
+    smallest so far is a retreat (a re-adjustment). Above the trunk's sway at the EE (2-3 cm median per step)."""
     attempt_radius: float = 0.12
     near_radius: float = 0.3
     far_radius: float = 0.5
@@ -276,6 +283,10 @@ class BenchTask:
         self._last_action = z(n, kb.N_HL_ACTIONS)
         self._flags = z(n, kb.N_FLAGS, dtype=wp.int32)
         self._counts = z(n, kb.N_COUNTS, dtype=wp.int32)
+        self._min_dist = z(n)
+        self.contacts = ObjectContacts(world)
+        """The object's contacts with the jaws, the platform and the ground (:class:`dqwarp.contacts.ObjectContacts`),
+        updated once per high-level step, before the outcomes."""
         self._done = z(n, dtype=wp.bool)
         self._robot_fell = z(n, dtype=wp.bool)
         self._teacher = z(n, kb.TEACHER_DIM)
@@ -516,7 +527,7 @@ class BenchTask:
             kb.reset_bench_episode_kernel,
             dim=self.num_envs,
             inputs=[mask, wp.vec3(*c.init_goal_pos), wp.vec3(*c.init_goal_rpy)],
-            outputs=[self._goal_pos, self._goal_rpy, self._last_action, self._flags, self._counts],
+            outputs=[self._goal_pos, self._goal_rpy, self._last_action, self._flags, self._counts, self._min_dist],
             device=self.device_wp,
         )
         # zero action: gripper open, base at rest, goal unchanged
@@ -577,6 +588,7 @@ class BenchTask:
             if self.on_low_step is not None:
                 self.on_low_step()
         self._hl_step += 1
+        self.contacts.update()
         wp.launch(
             kb.compute_outcomes_kernel,
             dim=self.num_envs,
@@ -585,22 +597,25 @@ class BenchTask:
                 w._platform_pose,
                 w._ee_pose,
                 w._dof_pos,
+                w._dof_vel,
                 self._gripper_col,
                 self._gripper_closed,
+                self.contacts.flags,
                 self._rest_height,
                 self._half_h,
                 self._robot_fell,
                 c.lift_margin,
-                c.hold_radius,
                 c.closed_eps,
+                c.grip_settle_speed,
                 c.hold_steps,
                 c.attempt_radius,
                 c.near_radius,
                 c.far_radius,
+                c.retreat_distance,
                 c.fall_margin,
                 c.max_steps,
             ],
-            outputs=[self._flags, self._counts, self._done],
+            outputs=[self._flags, self._counts, self._min_dist, self._done],
             device=self.device_wp,
         )
         if self.schedule is not None:
@@ -623,6 +638,8 @@ class BenchTask:
                 f[:, kb.F_TIME_OUT],
                 k[:, kb.C_ATTEMPTS],
                 k[:, kb.C_SUCCESS_STEP],
+                k[:, kb.C_HOLD_END],
+                k[:, kb.C_FIRST_LIFT],
                 k[:, kb.C_STEP],
             ],
             1,
