@@ -14,7 +14,7 @@ REST = 0.04  # object origin above the top when resting
 PARAMS = dict(
     lift_margin=0.08,
     closed_eps=0.02,
-    grip_settle_speed=0.1,
+    grip_settle_speed=0.3,
     hold_steps=5,
     attempt_radius=0.12,
     near_radius=0.3,
@@ -239,7 +239,7 @@ def test_held_needs_both_jaws_a_settled_joint_and_no_support():
     assert ok[kb.F_SUCCESS] == 1
     for frame in (
         dict(jaws=False),
-        dict(grip_v=0.3),
+        dict(grip_v=0.5),
         dict(on=True),
     ):
         flags, _, _ = _run(base + [_frame(LIFT_Z, **frame)] * 8)

@@ -102,9 +102,11 @@ class BenchConfig:
     lie in the joint's range."""
     closed_eps: float = 0.02
     """Held: the gripper joint stays this far [rad] from fully closed (the jaws are held apart)."""
-    grip_settle_speed: float = 0.1
-    """Held: the gripper joint moves slower than this [rad/s] (settled). The soft drive (Kp 5, Kd 2.5) swings the
-    jaw at up to about 1.5 rad/s while closing; clamped on an object it stands still (tests/test_grasp_scenes.py)."""
+    grip_settle_speed: float = 0.3
+    """Held: the gripper joint moves slower than this [rad/s] (settled). Measured in tests/test_grasp_scenes.py
+    (soft drive Kp 5, Kd 2.5): an empty close swings the jaw at 1.7, 1.3, 0.9, 0.7, 0.5 rad/s over its first
+    high-level steps and takes about 12 (1.8 s) to come within 0.02 rad of closed; a Rubik's cube clamped between
+    the jaws creeps at 0.01-0.22 rad/s while the jaw settles on it."""
     hold_steps: int = 5
     """Consecutive held high-level steps (0.75 s) for a success."""
     retreat_distance: float = 0.1

@@ -1,0 +1,152 @@
+"""The contact grasp rule on physics scenes: the gripper and a Rubik's cube in a small World (trunk held by a PD
+wrench, joint targets and poses written directly), the outcome kernel evaluated every 8 control steps (one
+high-level step) on the world's state and its contacts (dqwarp.contacts.ObjectContacts)."""
+
+import numpy as np
+import pytest
+import warp as wp
+
+from dqwarp import b1z1_constants as rc
+from dqwarp.contacts import CONTACT_ROLES, ObjectContacts
+from dqwarp.kernels import dqbench as kb
+from dqwarp.kernels import world as kw
+from dqwarp.tasks.dqbench import BenchConfig
+
+CUBE = "077_rubiks_cube"
+HALF = 0.0285  # the cube's half edge [m]
+HL = 8  # control steps per high-level step
+
+
+@pytest.fixture(scope="module")
+def scenes():
+    """World 0: the cube resting on the open fixed jaw, lifted far above the platform; the gripper closes at
+    high-level step 4. World 1: an empty close next to the cube, which rests on its platform beside the jaws."""
+    from dqwarp.terrain import make_terrain_cfg
+    from dqwarp.world import World, make_world_cfg
+
+    n = 2
+    ref = (wp.array([[0.0, 0.0, 0.55]] * n, dtype=wp.vec3), wp.zeros(n, dtype=wp.vec3))
+    ref_q = wp.array([[0.0, 0.0, 0.0, 1.0]] * n, dtype=wp.quat)
+    holder = {}
+
+    def harness(state):
+        w = holder.get("w")
+        if w is not None:
+            wp.launch(
+                kw.apply_platform_wrench_kernel,
+                dim=n,
+                inputs=[state.body_q, state.body_qd, w.body_index["trunk"], w.bodies_per_world, ref[0], ref[1]]
+                + [ref_q, 0.0, 9.81, 20000.0, 2000.0, 3000.0, 300.0, 3000.0],
+                outputs=[state.body_f],
+            )
+
+    low = BenchConfig().low
+    cfg = make_world_cfg(
+        num_worlds=n,
+        objects=(CUBE,) * n,
+        terrain=make_terrain_cfg(mode="flat"),
+        capture=False,
+        gripper_kp=low.gripper_kp,
+        gripper_kd=low.gripper_kd,
+        contact_cone=low.contact_cone,
+        contact_impratio=low.contact_impratio,
+        njmax=256,
+    )
+    w = World(cfg, substep_hook=harness)
+    holder["w"] = w
+    w.capture()
+    gi = w.joint_index[rc.GRIPPER_JOINT]
+    w.joint_target[:, w.joint_index["z1_wrist_rotate"]] = 0.0  # the jaws one above the other
+    w.joint_target[:, gi] = -1.2
+    for _ in range(40):
+        w.step()
+    l6 = w.body_q[0, w.body_index["link06"]].numpy()
+    # the fixed jaw's top face is 1.8 cm below link06's axis; the cube 1 cm in from its tip
+    on_jaw = l6[:3] + np.array([0.15, 0.0, -0.018 + HALF + 0.001])
+    beside = on_jaw + np.array([0.0, -0.16, 0.0])
+    plat = np.array([on_jaw - [0.0, 0.0, 0.6], beside - [0.0, 0.0, HALF + 0.001 + 0.05]])
+    obj = np.array([on_jaw, beside])
+    q = wp.to_torch(w.state_0.joint_q).view(n, w.coords_per_world)
+    qd = wp.to_torch(w.state_0.joint_qd).view(n, w.dofs_per_world)
+    rc0 = w.robot_coords
+    for i in range(n):
+        q[i, rc0 : rc0 + 3] = wp.to_torch(wp.array(plat[i], dtype=float))
+        q[i, rc0 + 3 : rc0 + 7] = wp.to_torch(wp.array([0.0, 0.0, 0.0, 1.0], dtype=float))
+        q[i, rc0 + 7 : rc0 + 10] = wp.to_torch(wp.array(obj[i], dtype=float))
+        q[i, rc0 + 10 : rc0 + 14] = wp.to_torch(wp.array([0.0, 0.0, 0.0, 1.0], dtype=float))
+    qd[:, w.robot_dofs :] = 0.0
+    w.platform_ref_pos.assign(plat.astype(np.float32))
+    w.platform_ref_vel.zero_()
+    import newton
+
+    newton.eval_fk(w.model, w.state_0.joint_q, w.state_0.joint_qd, w.state_0)
+    contacts = ObjectContacts(w)
+    c = BenchConfig()
+    rest = wp.array([HALF + 0.001] * n, dtype=float)
+    flags = wp.zeros((n, kb.N_FLAGS), dtype=wp.int32)
+    counts = wp.zeros((n, kb.N_COUNTS), dtype=wp.int32)
+    min_dist = wp.zeros(n, dtype=float)
+    done = wp.zeros(n, dtype=wp.bool)
+    g = wp.zeros(n, dtype=wp.vec3)
+    wp.launch(
+        kb.reset_bench_episode_kernel,
+        dim=n,
+        inputs=[wp.array([True] * n, dtype=wp.bool), wp.vec3(), wp.vec3()],
+        outputs=[g, g, wp.zeros((n, kb.N_HL_ACTIONS), dtype=float), flags, counts, min_dist],
+    )
+    log = []
+    for step in range(16):
+        close = step >= 4
+        w.joint_target[:, gi] = 0.0 if close else -1.2
+        for _ in range(HL):
+            w.step()
+        contacts.update()
+        f = flags.numpy()
+        f[:, kb.F_CLOSED] = int(close)
+        flags.assign(f)
+        wp.launch(
+            kb.compute_outcomes_kernel,
+            dim=n,
+            inputs=[w._object_pose, w._platform_pose, w._ee_pose, w._dof_pos, w._dof_vel, gi, 0.0]
+            + [contacts.flags, rest, 0.05, wp.zeros(n, dtype=wp.bool), c.lift_margin, c.closed_eps]
+            + [c.grip_settle_speed, c.hold_steps, c.attempt_radius, c.near_radius, c.far_radius]
+            + [c.retreat_distance, c.fall_margin, 1000],
+            outputs=[flags, counts, min_dist, done],
+        )
+        log.append(
+            dict(
+                contacts=contacts.flags.numpy().copy(),
+                held_steps=counts.numpy()[:, kb.C_HELD].copy(),
+                success=flags.numpy()[:, kb.F_SUCCESS].copy(),
+                grip_q=w.dof_pos[:, gi].numpy().copy(),
+                grip_v=w.dof_vel[:, gi].numpy().copy(),
+                obj_z=w.object_pose[:, 2].numpy().copy(),
+                tsc=counts.numpy()[:, kb.C_SUCCESS_STEP].copy(),
+            )
+        )
+    return log
+
+
+def test_cube_on_the_open_fixed_jaw_is_not_held_until_both_jaws_clamp_it(scenes):
+    """Lifted 0.5 m above its platform, resting on the fixed jaw (the open upper jaw leaning on it too): not held
+    while the gripper is open; after the close the jaws clamp it (both jaws, joint settled apart) and the hold
+    succeeds."""
+    fixed, moving = CONTACT_ROLES.index("fixed_jaw"), CONTACT_ROLES.index("moving_jaw")
+    platform = CONTACT_ROLES.index("platform")
+    for e in scenes[:4]:
+        assert e["contacts"][0, fixed] == 1 and e["contacts"][0, platform] == 0
+        assert e["held_steps"][0] == 0
+    assert scenes[-1]["success"][0] == 1
+    first = scenes[-1]["tsc"][0]
+    e = scenes[first - 1]
+    assert e["contacts"][0, fixed] == 1 and e["contacts"][0, moving] == 1 and abs(e["grip_v"][0]) < 0.3
+    assert e["grip_q"][0] < -0.02  # held apart by the cube
+
+
+def test_an_empty_close_next_to_the_cube_is_never_held(scenes):
+    """The jaws close on nothing beside the cube: no jaw contact, never held; the soft drive takes several
+    high-level steps to close (the old rule counted a lifted object near the EE as held meanwhile)."""
+    assert all(e["held_steps"][1] == 0 and e["contacts"][1, :2].sum() == 0 for e in scenes)
+    assert scenes[-1]["success"][1] == 0
+    apart = [i for i, e in enumerate(scenes[4:]) if abs(e["grip_q"][1]) > 0.02]
+    assert len(apart) >= 2, [round(float(e["grip_q"][1]), 3) for e in scenes]
