@@ -10,8 +10,10 @@ the task's step or a captured graph.
 
 Backends: the mujoco_warp solver of :class:`~dqwarp.world.World` (``world.solver.mjw_data.contact``, its pool of
 ``naconmax`` slots of which ``nacon`` are filled, each with a world id and two MuJoCo geom ids that the solver's
-``mjc_geom_to_newton_shape`` (nworld, ngeom) maps to Newton shapes). A second backend provides the same flags
-from its own contact list in a branch of :meth:`ObjectContacts.update`.
+``mjc_geom_to_newton_shape`` (nworld, ngeom) maps to Newton shapes). The MuJoCo C backend
+(:mod:`dqwarp.physics_c`) has no contact list in its batch's outputs: its worlds' models carry MuJoCo contact
+sensors between the object and the same four roles (the fixed jaw's boxes, the moving jaw, the platform, the world
+body), and :meth:`dqwarp.physics_c.MujocoCPhysics.object_contacts` turns their counts into the same flags.
 """
 
 from __future__ import annotations
@@ -82,7 +84,12 @@ class ObjectContacts:
         self.flags = wp.zeros((world.num_worlds, kc.N_CONTACT_ROLES), dtype=wp.int32, device=dev)
         self.flags_t = wp.to_torch(self.flags)
         solver = world.solver
-        if getattr(solver, "mjw_data", None) is None or solver.mjc_geom_to_newton_shape is None:
+        if world.physics is not None:
+            if self.max_dist != 0.0:
+                raise ValueError("the MuJoCo C backend's contact sensors count touching contacts only: max_dist 0")
+            if not world.physics.has_object_contacts:
+                raise ValueError("the MuJoCo C model carries no object contact sensors")
+        elif getattr(solver, "mjw_data", None) is None or solver.mjc_geom_to_newton_shape is None:
             raise NotImplementedError(
                 f"ObjectContacts reads mujoco_warp's contacts; {type(solver).__name__} has none (add its branch)"
             )
@@ -90,6 +97,9 @@ class ObjectContacts:
     def update(self) -> None:
         """Write :attr:`flags` from the last physics step's contacts (kernels only)."""
         w = self.world
+        if w.physics is not None:  # MuJoCo C: the contact sensors compiled into every world's model
+            w.physics.object_contacts(self.flags)
+            return
         data = w.solver.mjw_data
         wp.launch(kc.clear_contact_flags_kernel, dim=w.num_worlds, outputs=[self.flags], device=w.device)
         wp.launch(

@@ -101,7 +101,10 @@ class WorldConfig:
     solver_iterations: int = 50
     """MuJoCo Newton-solver iterations."""
     ls_iterations: int = 10
-    """MuJoCo line-search iterations."""
+    """MuJoCo line-search iterations (mujoco_warp)."""
+    c_ls_iterations: int = 50
+    """MuJoCo C line-search iterations (``physics="mujoco_c"``; MuJoCo's default): 10 leave MuJoCo C's Newton
+    solver stopping early on elliptic cones at a high ``contact_impratio`` (:mod:`dqwarp.physics_c`)."""
     multiccd: bool = True
     """MuJoCo multi-point convex collision: several contacts per convex-convex pair instead of one. Without it a
     convex object hull rests on the platform on a single contact point and jitters (measured: up to 4 cm/s after
@@ -375,6 +378,7 @@ class World:
                 mj_spec,
                 cfg.dt,
                 nthread=cfg.physics_threads,
+                ls_iterations=cfg.c_ls_iterations,
                 terrain_data=self.terrain.normalized if self.terrain is not None else None,
             )
 

@@ -17,8 +17,8 @@ HALF = 0.0285  # the cube's half edge [m]
 HL = 8  # control steps per high-level step
 
 
-@pytest.fixture(scope="module")
-def scenes():
+@pytest.fixture(scope="module", params=["mujoco_warp", "mujoco_c"])
+def scenes(request):
     """World 0: the cube resting on the open fixed jaw, lifted far above the platform; the gripper closes at
     high-level step 4. World 1: an empty close next to the cube, which rests on its platform beside the jaws."""
     from dqwarp.terrain import make_terrain_cfg
@@ -51,6 +51,7 @@ def scenes():
         contact_cone=low.contact_cone,
         contact_impratio=low.contact_impratio,
         njmax=256,
+        physics=request.param,
     )
     w = World(cfg, substep_hook=harness)
     holder["w"] = w

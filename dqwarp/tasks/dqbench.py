@@ -427,7 +427,7 @@ class BenchTask:
             ],
             device=self.device_wp,
         )
-        w.solver.notify_model_changed(newton.ModelFlags.BODY_INERTIAL_PROPERTIES | newton.ModelFlags.SHAPE_PROPERTIES)
+        w.notify_model_changed(newton.ModelFlags.BODY_INERTIAL_PROPERTIES | newton.ModelFlags.SHAPE_PROPERTIES)
 
     def _substep(self, state) -> None:
         if self._platform is not None:
