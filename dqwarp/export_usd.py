@@ -42,7 +42,7 @@ def export_episode(
     spacing: float = 4.0,
     policy: str | None = None,
     level: int = 1,
-    physics: str = "mujoco_warp",
+    physics: str | None = None,
 ) -> Path:
     """Simulate ``worlds`` worlds and write the animated stage to ``out``.
 

@@ -270,7 +270,7 @@ def measure_object_slide(
     cfg: PlatformConfig | None = None,
     settle_s: float = 0.5,
     device: str = "cpu",
-    physics: str = "mujoco_warp",
+    physics: str | None = None,
 ) -> list[dict]:
     """Ride each object on the moving platform for one episode per level and measure how it moves on it.
 

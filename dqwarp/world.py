@@ -38,9 +38,10 @@ class WorldConfig:
     """Warp device: ``"cpu"`` (default) or a CUDA device."""
     seed: int = 0
     """Seed of object assignment, terrain and resets."""
-    physics: str = "mujoco_warp"
+    physics: str | None = None
     """Physics backend, one of :data:`dqwarp.physics.PHYSICS_BACKENDS`: ``"mujoco_warp"`` (CPU or CUDA) or
-    ``"mujoco_c"`` (CPU only). :func:`dqwarp.physics.default_physics` gives the default for a device."""
+    ``"mujoco_c"`` (CPU only); ``None``: :func:`dqwarp.physics.default_physics` of ``device`` (MuJoCo C on the CPU,
+    mujoco_warp on CUDA). :attr:`World.physics_backend` is the one in use."""
     physics_threads: int = 1
     """Threads of the MuJoCo C batch (``mujoco_c`` only); 1 steps the worlds on the calling thread."""
     world_offset: int = 0
@@ -127,7 +128,8 @@ def make_world_cfg(**overrides) -> WorldConfig:
 
 
 def _validate(cfg: WorldConfig) -> None:
-    validate_physics(cfg.physics, cfg.device)
+    if cfg.physics is not None:
+        validate_physics(cfg.physics, cfg.device)
     if cfg.physics_threads < 1:
         raise ValueError(f"physics_threads must be >= 1, got {cfg.physics_threads}")
     if cfg.num_worlds < 1:
@@ -241,7 +243,9 @@ class World:
         newton.solvers.SolverMuJoCo.register_custom_attributes(main)
         from dqwarp.terrain import add_terrain
 
-        use_c = cfg.physics == "mujoco_c"
+        self.physics_backend = cfg.physics or default_physics(cfg.device)
+        """The physics backend in use (``cfg.physics``, or the device's default)."""
+        use_c = self.physics_backend == "mujoco_c"
 
         # robot shapes that do not collide with the ground (terrain or plane): all but the foot spheres and the trunk
         feet = set(rc.FEET_BODIES)
@@ -598,7 +602,7 @@ class World:
 
     def __repr__(self) -> str:
         return (
-            f"World(num_worlds={self.num_worlds}, device={self.device}, physics={self.cfg.physics}, "
+            f"World(num_worlds={self.num_worlds}, device={self.device}, physics={self.physics_backend}, "
             f"terrain={self.cfg.terrain.mode}, "
             f"dt={self.cfg.dt}, substeps={self.cfg.substeps}, "
             f"captured={self._graph is not None or (self.physics is not None and self.physics.captured)})"

@@ -62,7 +62,7 @@ for _p in (REPO, REPO / "tools"):
     if str(_p) not in sys.path:
         sys.path.insert(0, str(_p))
 
-from bench_throughput import DEFAULT_CHECKPOINT, bench_task_cfg, low_level_cfg, quiet  # noqa: E402
+from bench_throughput import DEFAULT_CHECKPOINT, Variant, bench_task_cfg, low_level_cfg, quiet  # noqa: E402
 
 PHYSICS = "physics (incl. IK, platform)"
 POLICY = "LLP policy inference (torch)"
@@ -194,7 +194,7 @@ def profile_low_level(args, us_per_call: float) -> dict:
     import dqwarp.tasks.locomotion as loco
     from dqwarp.eval import load_llp_policy
 
-    task = loco.LocomotionTask(low_level_cfg(args.worlds, args.checkpoint, args.terrain, args.seed))
+    task = loco.LocomotionTask(low_level_cfg(args.worlds, args.checkpoint, args.terrain, args.seed, _variant(args)))
     with quiet():
         policy = load_llp_policy(task, args.checkpoint)
     obs = task.get_observations()
@@ -233,7 +233,7 @@ def profile_high_level(args, us_per_call: float) -> dict:
     import dqwarp.tasks.locomotion as loco
     from dqwarp.tasks.dqbench import BenchTask
 
-    cfg = bench_task_cfg(args.worlds, args.checkpoint, args.terrain, args.seed)
+    cfg = bench_task_cfg(args.worlds, args.checkpoint, args.terrain, args.seed, _variant(args))
     with quiet():
         task = BenchTask(cfg)
     expert = None
@@ -358,6 +358,10 @@ def write_markdown(result: dict, path: Path) -> None:
     path.write_text("\n".join(lines))
 
 
+def _variant(args) -> Variant:
+    return Variant(name=args.physics, physics=args.physics, threads=args.physics_threads)
+
+
 def _parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
         description=__doc__.split("\n\n")[0], formatter_class=argparse.ArgumentDefaultsHelpFormatter
@@ -372,6 +376,8 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument("--terrain", choices=("rough", "flat"), default="rough")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--torch-threads", type=int, default=0, help="torch threads (0: torch default)")
+    ap.add_argument("--physics", choices=("mujoco_warp", "mujoco_c"), default="mujoco_c", help="physics backend")
+    ap.add_argument("--physics-threads", type=int, default=1, help="threads of the MuJoCo C batch")
     ap.add_argument("--checkpoint", type=Path, default=DEFAULT_CHECKPOINT, help="LLP checkpoint")
     ap.add_argument("--json", type=Path, default=None, help="write the JSON here")
     ap.add_argument("--md", type=Path, default=None, help="write the Markdown table here")
@@ -409,7 +415,7 @@ def main(argv: list[str] | None = None) -> int:
         "versions": {"warp": wp.__version__, "newton": getattr(newton, "__version__", "?"),
                      "mujoco": mujoco.__version__, "torch": torch.__version__},
         "settings": {"worlds": args.worlds, "steps": args.steps, "hl_steps": args.hl_steps, "warmup": args.warmup,
-                     "hl_warmup": args.hl_warmup, "terrain": args.terrain, "seed": args.seed,
+                     "hl_warmup": args.hl_warmup, "terrain": args.terrain, "seed": args.seed, "physics": args.physics, "physics_threads": args.physics_threads,
                      "hl_policy": None if args.skip_hl else args.hl_policy, "checkpoint": str(args.checkpoint),
                      "torch_threads": torch.get_num_threads()},
         "instrumentation": {"us_per_call": us},

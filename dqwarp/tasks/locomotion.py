@@ -111,8 +111,9 @@ class LocomotionConfig:
 
     num_envs: int = 64
     device: str = "cpu"
-    physics: str = "mujoco_warp"
-    """Physics backend (:data:`dqwarp.world.PHYSICS_BACKENDS`)."""
+    physics: str | None = None
+    """Physics backend (:data:`dqwarp.physics.PHYSICS_BACKENDS`); ``None``: the device's default (MuJoCo C on the
+    CPU, mujoco_warp on CUDA)."""
     physics_threads: int = 1
     """Threads of the MuJoCo C batch (``physics="mujoco_c"``)."""
     seed: int = 0
