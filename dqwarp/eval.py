@@ -244,6 +244,7 @@ def evaluate_llp(
     seed: int = 0,
     terrain: str = "rough",
     overrides: dict | None = None,
+    physics: str | None = None,
     progress: bool = True,
 ) -> dict:
     """Run ``episodes`` 10 s episodes and return the tracking metrics (see the module docstring).
@@ -259,6 +260,8 @@ def evaluate_llp(
             (a diagnostic, e.g. ``{"motor_strength": (1.3, 1.3)}``; the protocol's own fields, such as the
             command ranges, may be changed too, and the report then no longer measures the issue's protocol). The
             report lists them under ``"overrides"``.
+        physics: Physics backend (:data:`dqwarp.physics.PHYSICS_BACKENDS`); ``None``: the CPU's default. The
+            report names the one used under ``"physics"``.
         progress: Show a progress bar.
     """
     import numpy as np
@@ -280,6 +283,7 @@ def evaluate_llp(
         terrain=make_terrain_cfg(mode=terrain),
         push_interval_s=0.0,
         terrain_curriculum=False,
+        physics=physics,
     )
     cfg = dataclasses.replace(cfg, **(overrides or {}))
     task = LocomotionTask(cfg)
@@ -407,6 +411,7 @@ def evaluate_llp(
         "checkpoint": str(checkpoint),
         "checkpoint_sha256": _sha256(checkpoint),
         "overrides": dict(overrides or {}),
+        "physics": task.world.physics_backend,
         # per episode (round by round, world by world): sums of squared errors over its walking steps, their
         # number and the episode's world, for paired comparisons of two checkpoints (tools/llp_compare.py)
         "per_episode": {
@@ -439,6 +444,7 @@ def evaluate_bench(
     low_overrides: dict | None = None,
     expert_overrides: dict | None = None,
     bench_overrides: dict | None = None,
+    physics: str | None = None,
     progress: bool = True,
 ):
     """Run the fixed DQ-Bench schedule and return its records (:class:`dqwarp.metrics.EpisodeRecord`).
@@ -467,6 +473,9 @@ def evaluate_bench(
         expert_overrides: Fields of :class:`dqwarp.policies.scripted.ExpertConfig` to change (diagnostic).
         bench_overrides: Fields of :class:`dqwarp.tasks.dqbench.BenchConfig` to change (the gripper's opening, the
             success thresholds; not those set by the arguments above: :data:`EVALUATOR_BENCH_FIELDS`).
+        physics: Physics backend of the task (:data:`dqwarp.physics.PHYSICS_BACKENDS`); ``None``: the CPU's
+            default.
+        progress: Show a progress bar.
     """
     import torch
     from tqdm import tqdm
@@ -490,7 +499,9 @@ def evaluate_bench(
     clash = sorted(set(bench_overrides or {}) & set(EVALUATOR_BENCH_FIELDS))
     if clash:
         raise SystemExit(f"--task {clash}: set by the evaluator's own options")
-    low = dataclasses.replace(BenchConfig().low, terrain=make_terrain_cfg(mode=terrain), **(low_overrides or {}))
+    low = dataclasses.replace(
+        BenchConfig().low, terrain=make_terrain_cfg(mode=terrain), physics=physics, **(low_overrides or {})
+    )
     if isinstance(objects, str):
         splits = {
             sp: [o.ycb_id for o in select_objects(sp)]
@@ -659,7 +670,7 @@ def main(argv: list[str] | None = None) -> int:
     from dqwarp.tasks.locomotion import LocomotionConfig
     from dqwarp.train import parse_overrides
 
-    overrides = {"physics": args.physics, **parse_overrides(args.set, LocomotionConfig)}
+    overrides = parse_overrides(args.set, LocomotionConfig)
     episodes = 256 if args.episodes is None else args.episodes
     if episodes < 1:
         raise SystemExit("--episodes must be >= 1")
@@ -670,6 +681,7 @@ def main(argv: list[str] | None = None) -> int:
         seed=args.seed,
         terrain=args.terrain,
         overrides=overrides,
+        physics=args.physics,
         progress=not args.no_progress,
     )
     if args.json:
@@ -711,7 +723,7 @@ def _main_bench(args) -> int:
     from dqwarp.train import parse_overrides
 
     expert_overrides = parse_overrides(args.expert, ExpertConfig, flag="--expert")
-    low_overrides = {"physics": args.physics, **parse_overrides(args.set, LocomotionConfig)}
+    low_overrides = parse_overrides(args.set, LocomotionConfig)
     bench_overrides = parse_overrides(args.task, BenchConfig, flag="--task")
     t0 = time.time()
     # provenance taken before the run (commits and edits made during a long run are not the figures' code)
@@ -736,6 +748,7 @@ def _main_bench(args) -> int:
         low_overrides=low_overrides,
         expert_overrides=expert_overrides,
         bench_overrides=bench_overrides,
+        physics=args.physics,
         progress=not args.no_progress,
     )
     summary = summarize(records)
@@ -752,6 +765,7 @@ def _main_bench(args) -> int:
         "num_envs": args.num_envs or 32,
         "tuning_seeds_used": sorted(sd for sd in args.seeds if sd < min(REPORTING_SEEDS)),
         "low_overrides": low_overrides,
+        "physics": args.physics,
         "expert_overrides": expert_overrides,
         "bench_overrides": bench_overrides,
         "wall_s": round(time.time() - t0, 1),

@@ -35,7 +35,7 @@ __all__ = ["CONTACT_ROLES", "MujocoCPhysics", "PER_WORLD_FIELD_PREFIXES", "captu
 PER_WORLD_FIELD_PREFIXES = ("body_", "geom_", "dof_", "jnt_", "actuator_", "eq_", "pair_", "tendon_", "site_")
 """MjModel fields copied per world from mujoco_warp's per-world arrays (plus ``qpos0`` and ``qpos_spring``)."""
 
-_SOLVER_OPTIONS = ("iterations", "tolerance", "ls_tolerance", "ccd_iterations", "ccd_tolerance",
+_SOLVER_OPTIONS = ("iterations", "ls_tolerance", "ccd_iterations", "ccd_tolerance",
                    "noslip_iterations", "noslip_tolerance", "impratio", "cone", "solver", "integrator")
 
 
@@ -139,16 +139,27 @@ class MujocoCPhysics:
         dt: Physics step [s].
         nthread: Threads of the batch's pool (1 runs on the calling thread).
         ls_iterations: MuJoCo C's line-search iterations (its default, 50). The other solver settings are
-            mujoco_warp's (``WorldConfig``); its 10 line-search iterations leave MuJoCo C's Newton solver stopping
-            early on elliptic cones at a high ``impratio`` (measured: a cube resting on the gripper's fixed jaw,
-            impratio 50, thrown off at 6 m/s with a final gradient of 192; 20 iterations suffice there).
+            mujoco_warp's (``WorldConfig``) but for this and ``tolerance``: its 10 line-search iterations leave
+            MuJoCo C's Newton solver stopping early on elliptic cones at a high ``impratio`` (measured: a cube
+            resting on the gripper's fixed jaw, impratio 50, thrown off at 6 m/s with a final gradient of 192;
+            20 iterations suffice there).
+        tolerance: MuJoCo C's solver tolerance (its default, 1e-8; mujoco_warp's float32 solver stops at 1e-6).
+            At 1e-6 the wood block ``070-b`` resting on the platform crept at 3.6 cm/s after 1.5 s (mujoco_warp
+            2.0 cm/s, 1e-8 0.4 cm/s).
         terrain_data: ``None`` (no per-world terrain), or the (num_worlds, nrow * ncol) float32 array into which
             :class:`~dqwarp.terrain.Terrain` writes each world's normalised heights; the compiled model must hold
             exactly one heightfield, shared by all worlds.
     """
 
     def __init__(
-        self, solver, spec, dt: float, nthread: int = 1, terrain_data: wp.array | None = None, ls_iterations: int = 50
+        self,
+        solver,
+        spec,
+        dt: float,
+        nthread: int = 1,
+        terrain_data: wp.array | None = None,
+        ls_iterations: int = 50,
+        tolerance: float = 1e-8,
     ):
         import mujoco
         import mujoco.batch
@@ -166,6 +177,7 @@ class MujocoCPhysics:
             value = value.numpy().ravel()[0] if isinstance(value, wp.array) else value
             setattr(base.opt, name, type(getattr(base.opt, name))(value))
         base.opt.ls_iterations = int(ls_iterations)
+        base.opt.tolerance = float(tolerance)
         # the compiled body bounding-volume trees are world 0's object; mujoco_warp has no mid-phase either
         base.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_MIDPHASE)
         if terrain_data is not None and base.nhfield != 1:

@@ -106,6 +106,9 @@ class WorldConfig:
     c_ls_iterations: int = 50
     """MuJoCo C line-search iterations (``physics="mujoco_c"``; MuJoCo's default): 10 leave MuJoCo C's Newton
     solver stopping early on elliptic cones at a high ``contact_impratio`` (:mod:`dqwarp.physics_c`)."""
+    c_tolerance: float = 1e-8
+    """MuJoCo C solver tolerance (``physics="mujoco_c"``; MuJoCo's default; mujoco_warp's float32 solver runs at
+    1e-6, at which MuJoCo C leaves a resting wood block creeping at 3.6 cm/s)."""
     multiccd: bool = True
     """MuJoCo multi-point convex collision: several contacts per convex-convex pair instead of one. Without it a
     convex object hull rests on the platform on a single contact point and jitters (measured: up to 4 cm/s after
@@ -383,6 +386,7 @@ class World:
                 cfg.dt,
                 nthread=cfg.physics_threads,
                 ls_iterations=cfg.c_ls_iterations,
+                tolerance=cfg.c_tolerance,
                 terrain_data=self.terrain.normalized if self.terrain is not None else None,
             )
 

@@ -119,7 +119,8 @@ def test_probe_phase_share_sums_steps_over_episodes():
 
 
 def test_object_contacts_name_the_robot_shape_that_touches_the_object():
-    """An object placed inside the trunk touches trunk shapes; resting on the platform it touches no robot shape."""
+    """An object placed inside the trunk touches trunk shapes; resting on the platform it touches no robot shape
+    (mujoco_warp: the tool reads its contact list)."""
     sys.path.insert(0, str(REPO / "tools"))
     import numpy as np
     import warp as wp
@@ -127,7 +128,7 @@ def test_object_contacts_name_the_robot_shape_that_touches_the_object():
 
     from dqwarp.world import World, make_world_cfg
 
-    w = World(make_world_cfg(num_worlds=2, objects=("025_mug",), seed=0, capture=False))
+    w = World(make_world_cfg(num_worlds=2, objects=("025_mug",), seed=0, capture=False, physics="mujoco_warp"))
     c = ObjectContacts(w)
     w.step()
     c()

@@ -48,6 +48,8 @@ class ObjectContacts:
     """The robot shapes touching each world's object, read from MuJoCo-Warp's contacts after a low-level step."""
 
     def __init__(self, world, max_dist: float = 0.002):
+        if world.physics is not None:
+            raise ValueError("ObjectContacts reads mujoco_warp's contact list: build the world with physics='mujoco_warp'")
         self.solver, self.max_dist = world.solver, max_dist
         self.geom_shape = world.solver.mjc_geom_to_newton_shape.numpy()
         body = world.model.shape_body.numpy()
@@ -106,7 +108,9 @@ def probe(args: argparse.Namespace) -> dict:
     from dqwarp.terrain import make_terrain_cfg
 
     torch.set_num_threads(1)
-    low = dataclasses.replace(BenchConfig().low, terrain=make_terrain_cfg(mode=args.terrain))
+    # the first robot shape to touch the object comes from mujoco_warp's contact list (MuJoCo C's batch has none)
+    physics = "mujoco_warp" if args.contacts else args.physics
+    low = dataclasses.replace(BenchConfig().low, terrain=make_terrain_cfg(mode=args.terrain), physics=physics)
     cfg = make_bench_cfg(
         num_envs=args.worlds,
         levels=(args.level,),
@@ -254,7 +258,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--terrain", choices=("rough", "flat"), default="rough")
     ap.add_argument("--checkpoint", type=Path, default=None, help="LLP checkpoint (default: the committed one)")
-    ap.add_argument("--contacts", action="store_true", help="record the first robot shape to touch each object")
+    ap.add_argument(
+        "--contacts", action="store_true", help="record the first robot shape to touch each object (on mujoco_warp)"
+    )
+    ap.add_argument("--physics", choices=("mujoco_warp", "mujoco_c"), default=None, help="physics (default: CPU's)")
     ap.add_argument("--trace", action="store_true", help="record every step's state and diagnostics in the JSON")
     ap.add_argument("--phases", action="store_true", help="print each world's phase per step (one character each)")
     ap.add_argument("--verbose", action="store_true", help="print the phases every step")

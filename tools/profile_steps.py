@@ -29,7 +29,8 @@ JSON keys:
 * ``benchmark``: ``"profile_steps"``; ``command``; ``date`` (UTC); ``machine`` (``platform``, ``cpu_count``,
   ``python``); ``load_avg_before`` / ``load_avg_after`` (``os.getloadavg()``); ``versions`` (``warp``,
   ``newton``, ``mujoco``, ``torch``).
-* ``settings``: ``worlds``, ``steps``, ``hl_steps``, ``warmup``, ``hl_warmup``, ``terrain``, ``seed``,
+* ``settings``: ``worlds``, ``steps``, ``hl_steps``, ``warmup``, ``hl_warmup``, ``terrain``, ``seed``, ``physics``,
+  ``physics_threads`` (the backend, ``--physics``, and its MuJoCo C batch threads),
   ``hl_policy``, ``checkpoint``, ``torch_threads``.
 * ``instrumentation``: ``us_per_call`` (measured cost of one timing wrapper around an empty call).
 * ``low_level`` and ``high_level`` (the latter ``null`` with ``--skip-hl``), each with
@@ -415,7 +416,8 @@ def main(argv: list[str] | None = None) -> int:
         "versions": {"warp": wp.__version__, "newton": getattr(newton, "__version__", "?"),
                      "mujoco": mujoco.__version__, "torch": torch.__version__},
         "settings": {"worlds": args.worlds, "steps": args.steps, "hl_steps": args.hl_steps, "warmup": args.warmup,
-                     "hl_warmup": args.hl_warmup, "terrain": args.terrain, "seed": args.seed, "physics": args.physics, "physics_threads": args.physics_threads,
+                     "hl_warmup": args.hl_warmup, "terrain": args.terrain, "seed": args.seed, "physics": args.physics,
+                     "physics_threads": args.physics_threads,
                      "hl_policy": None if args.skip_hl else args.hl_policy, "checkpoint": str(args.checkpoint),
                      "torch_threads": torch.get_num_threads()},
         "instrumentation": {"us_per_call": us},
