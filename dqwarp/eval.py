@@ -662,7 +662,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         args.physics = resolve_physics(args.physics, "cpu")
     except ValueError as e:
-        raise SystemExit(f"dqwarp.eval: error: {e}") from None
+        print(f"dqwarp.eval: error: {e}", file=sys.stderr)
+        raise SystemExit(2) from None
     if args.stage == "bench":
         return _main_bench(args)
     if args.expert or args.task:

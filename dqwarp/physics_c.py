@@ -35,8 +35,9 @@ __all__ = ["CONTACT_ROLES", "MujocoCPhysics", "PER_WORLD_FIELD_PREFIXES", "captu
 PER_WORLD_FIELD_PREFIXES = ("body_", "geom_", "dof_", "jnt_", "actuator_", "eq_", "pair_", "tendon_", "site_")
 """MjModel fields copied per world from mujoco_warp's per-world arrays (plus ``qpos0`` and ``qpos_spring``)."""
 
-_SOLVER_OPTIONS = ("iterations", "ls_tolerance", "ccd_iterations", "ccd_tolerance",
-                   "noslip_iterations", "noslip_tolerance", "impratio", "cone", "solver", "integrator")
+_SOLVER_OPTIONS = ("iterations", "ls_tolerance", "ccd_iterations", "ccd_tolerance", "noslip_iterations",
+                   "noslip_tolerance", "cone", "solver", "integrator")
+"""Solver options taken from mujoco_warp's model (the compiled ``MjModel`` holds the same ``impratio``)."""
 
 
 @contextlib.contextmanager
@@ -169,7 +170,7 @@ class MujocoCPhysics:
         self.num_worlds = n = mjw_data.qpos.shape[0]
         base, self._contact_columns = _compile_c_model(spec, solver.mj_model)
         base.opt.timestep = dt
-        # the solver settings mujoco_warp runs with (Newton sets some on the Warp model only, e.g. the tolerance)
+        # the solver settings mujoco_warp runs with, but for MuJoCo C's own line search and tolerance (see Args)
         for name in _SOLVER_OPTIONS:
             value = getattr(mjw_model.opt, name, None)
             if value is None:

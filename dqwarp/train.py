@@ -438,7 +438,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         args.physics = resolve_physics(args.physics, args.device)
     except ValueError as e:
-        raise SystemExit(f"dqwarp.train: error: {e}") from None
+        print(f"dqwarp.train: error: {e}", file=sys.stderr)
+        raise SystemExit(2) from None
     stages = ("llp", "teacher", "student") if args.stage == "all" else (args.stage,)
     for stage in stages:
         if stage == "llp":

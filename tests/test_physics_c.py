@@ -154,3 +154,20 @@ def test_object_contacts_find_the_ground():
     flags = wp.zeros((2, 4), dtype=wp.int32)
     w.physics.object_contacts(flags)
     np.testing.assert_array_equal(flags.numpy(), [[0, 0, 0, 1], [0, 0, 0, 1]])
+
+
+@pytest.mark.parametrize(
+    "cli, args, message",
+    [
+        ("train", ["--physics", "mujoco_c", "--device", "cuda"], "runs on the CPU only"),
+        ("eval", ["--physics", "physx"], "invalid choice: 'physx'"),
+        ("render", ["--physics", "mujoco_c", "--device", "cuda:0", "--out", "unused"], "runs on the CPU only"),
+    ],
+)
+def test_cli_refuses_bad_physics_before_start_up(cli, args, message):
+    import subprocess
+    import sys
+
+    r = subprocess.run([sys.executable, "-m", f"dqwarp.{cli}", *args], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and message in r.stderr, r.stderr[-500:]
+    assert "Traceback" not in r.stderr
