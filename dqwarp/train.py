@@ -290,6 +290,7 @@ def train_llp(args: argparse.Namespace) -> Path:
         num_envs=preset["num_envs"],
         device=args.device,
         physics=args.physics,
+        physics_threads=args.physics_threads,
         seed=args.seed,
         terrain=make_terrain_cfg(mode=args.terrain),
         **task_fields,
@@ -314,7 +315,11 @@ def train_llp(args: argparse.Namespace) -> Path:
         ],
     }
     (run_dir / "config.json").write_text(json.dumps(resolved, indent=1, default=str))
-    print(f"[dqwarp.train] llp: {preset['num_envs']} envs on {args.device}, run dir {run_dir}", flush=True)
+    print(
+        f"[dqwarp.train] llp: {preset['num_envs']} envs on {args.device} ({args.physics}, {workers} worker(s), "
+        f"{args.physics_threads} physics thread(s)), run dir {run_dir}",
+        flush=True,
+    )
     t0 = time.time()
     if workers > 1:
         from dqwarp.sharded import ShardedTask
@@ -427,6 +432,12 @@ def _parser() -> argparse.ArgumentParser:
         help="processes that step the worlds (0: one per CPU core); more than 1 shards them (dqwarp.sharded)",
     )
     add_physics_argument(ap)
+    ap.add_argument(
+        "--physics-threads",
+        type=int,
+        default=1,
+        help="threads of each process's MuJoCo C batch (mujoco_c); with --workers 1, 2 uses both cores of a 2-core CPU",
+    )
     ap.add_argument("--no-progress", action="store_true", help="no progress bar")
     return ap
 
@@ -435,6 +446,9 @@ def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     if args.device != "cpu" and not args.device.startswith("cuda"):
         raise SystemExit(f"unknown device {args.device!r}: valid are 'cpu' or 'cuda[:N]'")
+    if args.physics_threads < 1:
+        print(f"dqwarp.train: error: --physics-threads must be >= 1, got {args.physics_threads}", file=sys.stderr)
+        raise SystemExit(2)
     try:
         args.physics = resolve_physics(args.physics, args.device)
     except ValueError as e:
