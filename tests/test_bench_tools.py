@@ -163,3 +163,13 @@ def test_llp_speed_zero_policy_with_yaw_and_overrides(tmp_path):
     (row,) = rep["rows"]
     assert row["yaw_command_rad_s"] == 0.8 and math.isfinite(row["mean_yaw_rate_rad_s"])
     assert rep["config"]["zero_policy"] == "True" and "gait_prior_lift=0.2" in rep["config"]["set"]
+
+
+def test_bench_ppo_update_tiny(tmp_path):
+    out = tmp_path / "ppo.json"
+    proc = _run("bench_ppo_update.py", "--batch", "64", "--threads", "1", "--repeats", "1", "--json", str(out))
+    rep = json.loads(out.read_text())
+    assert proc.stdout.rstrip().splitlines()[-1].startswith("bench_ppo_update:")
+    assert rep["parameters"] == 2 * (512 * 256 + 256 + 256 * 128 + 128) + 737 * 512 + 512 + 758 * 512 + 512 + (
+        128 * 12 + 12) + (128 + 1)
+    assert all(v > 0 for v in [*rep["fwd_bwd_ms"].values(), *rep["adam_step_ms"].values()])
