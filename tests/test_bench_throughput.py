@@ -56,6 +56,7 @@ def test_bench_throughput_both_backends_tiny(tmp_path, capfd):
     rep = json.loads(out.read_text())
     assert json.loads(stdout[: stdout.index("\n}\n") + 2]) == rep  # stdout: the JSON, the table, the summary
     assert stdout.rstrip().splitlines()[-1].startswith("bench_throughput [")
+    assert rep["commit"] and rep["commit"] != "unknown"
     for key in (*REPORT_HEADER, "total_s", "results"):
         assert key in rep
     st = rep["settings"]

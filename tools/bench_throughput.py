@@ -49,7 +49,8 @@ then a one-line summary.
 
 JSON keys (top level):
 
-* ``benchmark``: ``"bench_throughput"``; ``command``: the command line; ``date``: UTC time of the start.
+* ``benchmark``: ``"bench_throughput"``; ``command``: the command line; ``date``: UTC time of the start;
+  ``commit``: the repository's short commit, with `` (modified)`` when tracked files differ from it.
 * ``machine``: ``platform``, ``cpu_count`` (``os.cpu_count()``), ``cpus_available`` (this process's affinity),
   ``python``; ``load_avg_before`` / ``load_avg_after``: ``os.getloadavg()`` (1, 5, 15 min) around the whole run.
 * ``versions``: ``warp``, ``newton``, ``mujoco``, ``torch``, ``rsl_rl``.
@@ -735,6 +736,18 @@ def summary(result: dict) -> str:
 
 
 # ----------------------------------------------------------------------------------------------- main
+def _commit() -> str:
+    """The short commit of the repository, `` (modified)`` appended when tracked files differ from it."""
+    import subprocess
+
+    def git(*a):
+        return subprocess.run(["git", *a], capture_output=True, text=True, cwd=REPO).stdout.strip()
+
+    return (git("rev-parse", "--short", "HEAD") or "unknown") + (
+        " (modified)" if git("status", "--porcelain", "--untracked-files=no") else ""
+    )
+
+
 def _versions() -> dict:
     """Versions of the libraries the figures depend on."""
     import mujoco
@@ -850,6 +863,7 @@ def main(argv: list[str] | None = None) -> int:
         "benchmark": "bench_throughput",
         "command": " ".join(["python tools/bench_throughput.py", *(sys.argv[1:] if argv is None else argv)]),
         "date": date,
+        "commit": _commit(),
         "machine": {
             "platform": platform.platform(),
             "cpu_count": os.cpu_count(),
