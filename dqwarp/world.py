@@ -1,9 +1,12 @@
-"""N simulated worlds of DQ-Bench: the B1 + Z1 robot, a platform, one YCB object, terrain (Newton + MuJoCo-Warp).
+"""N simulated worlds of DQ-Bench: the B1 + Z1 robot, a platform, one YCB object, terrain (Newton + MuJoCo).
 
 The :class:`World` owns the Newton model, the ``SolverMuJoCo`` solver, every buffer and the captured control step.
 One control step is ``substeps`` physics steps of ``dt`` (default 4 x 5 ms = 20 ms, 50 Hz); each physics step first
-applies the platform's PD wrench. The whole control step (wrench, solver, state gather) is recorded once as a Warp
-graph and replayed (CPU graph capture, Warp 1.19), which removes most of the host overhead of eager mujoco_warp.
+applies the platform's PD wrench. Two physics backends step the same model (``WorldConfig.physics``): MuJoCo C
+batches (:mod:`dqwarp.physics_c`, the default on the CPU), whose control step is recorded as Warp graphs split at
+each physics step, and mujoco_warp (the default on CUDA), whose whole control step (wrench, solver, state gather) is
+recorded once as a Warp graph and replayed (CPU graph capture, Warp 1.19), which removes most of the host overhead
+of eager mujoco_warp. ``docs/physics.md`` compares them.
 
 Layout: world ``w`` owns bodies ``[w * B, (w + 1) * B)``, coordinates ``[w * C, (w + 1) * C)`` and dofs
 ``[w * D, (w + 1) * D)``: first the robot (free base, 19 revolute joints), then the platform (free), then the object
@@ -347,9 +350,12 @@ class World:
         self.ee_body = self.body_index[rc.EE_BODY]
         self.ee_offset = wp.vec3(*spec["frames"]["ee"]["pos"])
 
+        import contextlib
+
         from dqwarp.physics_c import capture_compiled_specs
 
-        with capture_compiled_specs() as compiled:
+        # the MuJoCo C backend recompiles the MjSpec Newton compiles (and does not keep)
+        with capture_compiled_specs() if use_c else contextlib.nullcontext([]) as compiled:
             self.solver = newton.solvers.SolverMuJoCo(
                 model,
                 nconmax=cfg.nconmax,
