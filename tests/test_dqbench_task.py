@@ -77,6 +77,22 @@ def test_goal_frame_and_grasps_match_numpy(task):
         np.testing.assert_allclose(g[i, :, 10], bank_w[np.arange(task.num_grasps) % len(bank_w)], atol=1e-6)
 
 
+def test_object_feature_holds_each_worlds_stored_feature(task):
+    from dqwarp.models.pointnet import load_object_features
+
+    _, features = load_object_features(task.object_ids)
+    assert (features > 0).any(axis=1).all()  # real features, not the former zero slot
+    np.testing.assert_array_equal(task.get_observations()["object_feature"].numpy(), features)
+    task.step(torch.zeros(N, task.num_actions))
+    task.reset(task._all)
+    np.testing.assert_array_equal(task.get_observations()["object_feature"].numpy(), features)
+
+
+def test_config_rejects_a_feature_width_other_than_the_stored_one():
+    with pytest.raises(ValueError, match="object_feature_dim"):
+        make_bench_cfg(object_feature_dim=512)
+
+
 def test_partial_reset_leaves_other_worlds_untouched(task):
     for _ in range(2):
         task.step(torch.zeros(N, task.num_actions))

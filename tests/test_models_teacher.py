@@ -325,7 +325,7 @@ def test_teacher_runs_on_the_bench_task():
     task = BenchTask(make_bench_cfg(num_envs=2, levels=(1,), seed=3))
     obs = task.get_observations()
     _, features = load_object_features(task.object_ids)
-    obs["object_feature"].copy_(torch.from_numpy(features))  # what the task must fill (docs/teacher_models.md)
+    torch.testing.assert_close(obs["object_feature"], torch.from_numpy(features))  # the task fills the group
     for variant in TEACHER_VARIANTS:
         actor = GFMTeacher(obs, teacher_obs_groups(variant), "actor", task.num_actions, **_kw("actor", variant))
         actions = actor(obs, stochastic_output=True)

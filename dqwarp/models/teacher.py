@@ -37,9 +37,8 @@ Variants are configurations of this one model (:data:`TEACHER_VARIANTS`, :func:`
   and critic alike. The task is unchanged (the columns are still observed and stored); only the model's input
   selection differs. MLP input 80 + 128 + 6 = 214.
 
-What the task must still provide: the ``object_feature`` group is zeros in ``BenchTask`` today; it has to hold
-each world's row of ``dqwarp.models.pointnet.load_object_features(task.object_ids)`` (constant per world, since
-every world keeps its object). Everything else the teacher reads is in the groups above.
+The task fills the ``object_feature`` group with each world's row of
+``dqwarp.models.pointnet.load_object_features(task.object_ids)`` (once, at construction: a world keeps its object).
 
 Export: :meth:`GFMTeacher.as_jit` / :meth:`GFMTeacher.as_onnx` return modules taking the three groups as explicit
 tensors ``(teacher, grasps, object_feature)`` (rsl-rl's own export copies only a normaliser and the MLP, which does

@@ -13,7 +13,8 @@ Observation groups (``TensorDict``, batch ``num_envs``; all in the robot frame: 
 * ``"proprio"`` (N, 67): what the student may see besides images (EE pose, EE goal, gripper, commands, attitude,
   joints, last action).
 * ``"grasps"`` (N, K * 11): the object's K bank grasps (``assets_usd/grasps``) re-posed with its current pose.
-* ``"object_feature"`` (N, F): slot for the object's point-cloud feature (zeros until the teacher fills it).
+* ``"object_feature"`` (N, F = 1024): the world's object's PointNet feature
+  (:func:`dqwarp.models.pointnet.load_object_features`, written once at construction: a world keeps its object).
 * ``"images"`` (N, 12, 54, 96): depth + mask of the two cameras, 3 frames, 4-frame delay (when ``render``).
 """
 
@@ -119,6 +120,7 @@ class BenchConfig:
     fall_margin: float = 0.015
     """The object fell off when its origin is this far [m] below the platform top (the original's 0.015)."""
     object_feature_dim: int = 1024
+    """Width of the ``object_feature`` group: that of the stored features (``assets_usd/object_features``)."""
     render: bool = False
     """Render the ``"images"`` group (dqwarp.render) after every high-level step."""
     llp_checkpoint: str | None = None
@@ -177,6 +179,11 @@ def make_bench_cfg(**overrides) -> BenchConfig:
         raise ValueError(f"levels must be a non-empty tuple of 0..4, got {cfg.levels}")
     if not cfg.ll_steps or min(cfg.ll_steps) < 1:
         raise ValueError(f"ll_steps must be positive, got {cfg.ll_steps}")
+    from dqwarp.models.pointnet import load_object_features
+
+    width = load_object_features()[1].shape[1]
+    if cfg.object_feature_dim != width:
+        raise ValueError(f"object_feature_dim must be the stored features' width {width}, got {cfg.object_feature_dim}")
     if cfg.gripper_open is not None:
         lo, hi = gripper_range()
         if not lo <= cfg.gripper_open < hi:
@@ -226,6 +233,7 @@ class BenchTask:
 
         from dqwarp.eval import BENCH_LLP_CHECKPOINT, load_llp_policy
         from dqwarp.grasps import stack_grasp_banks
+        from dqwarp.models.pointnet import load_object_features
         from dqwarp.platform import PlatformTrajectory, make_platform_cfg
 
         self.cfg = cfg
@@ -300,7 +308,8 @@ class BenchTask:
         self._grasp_valid = wp.array(valid.astype(np.float32), dtype=wp.float32, device=dev)
         self._grasp_width = wp.array(widths, dtype=wp.float32, device=dev)
         self._grasps = z(n, k, kb.GRASP_FEATURES)
-        self._object_feature = z(n, cfg.object_feature_dim)
+        _, features = load_object_features(ids)  # one row per world: its object's stored PointNet feature
+        self._object_feature = wp.array(features, dtype=float, device=dev)
         spawn_p = world.spawn_platform.numpy()
         spawn_o = world.spawn_object.numpy()
         half_h = 0.5 * world.cfg.platform_size[2]
