@@ -68,7 +68,9 @@ F_CLOSED = 9
 F_PREV_CLOSED = 10
 F_CLOSED_ONCE = 11
 F_ADJUSTED = 12
-N_FLAGS = 13
+F_YAW_LIMIT = 13
+"""The trunk turned beyond the yaw limit (``dqwarp.kernels.hl_rewards``; training only): the episode ended."""
+N_FLAGS = 14
 # per-world counters (columns of ``counts``)
 C_STEP = 0
 C_HELD = 1
@@ -91,6 +93,24 @@ def _frame(root_pose: wp.array2d[float], env_id: int, arm_base_offset: wp.vec3) 
 def _pose(a: wp.array2d[float], env_id: int) -> wp.transform:
     p = wp.vec3(a[env_id, 0], a[env_id, 1], a[env_id, 2])
     return wp.transform(p, wp.quat(a[env_id, 3], a[env_id, 4], a[env_id, 5], a[env_id, 6]))
+
+
+@wp.func
+def gripping(
+    flags: wp.array2d[wp.int32],
+    dof_pos: wp.array2d[float],
+    contact_flags: wp.array2d[wp.int32],
+    env_id: int,
+    gripper_col: int,
+    gripper_closed_q: float,
+    closed_eps: float,
+) -> bool:
+    """The jaws grip the object: the gripper is commanded closed (``F_CLOSED``), its joint is more than
+    ``closed_eps`` [rad] from closed (something is between the jaws) and the object touches both the fixed and the
+    moving jaw (``contact_flags`` columns 0 and 1). ``held`` adds settled, free and lifted (module docstring)."""
+    closed = flags[env_id, F_CLOSED] == 1
+    apart = wp.abs(dof_pos[env_id, gripper_col] - gripper_closed_q) > closed_eps
+    return closed and apart and contact_flags[env_id, 0] == 1 and contact_flags[env_id, 1] == 1
 
 
 @wp.kernel
@@ -382,12 +402,11 @@ def compute_outcomes_kernel(
     pe = wp.vec3(ee_pose[env_id, 0], ee_pose[env_id, 1], ee_pose[env_id, 2])
     d = wp.length(po - pe)
     closed = flags[env_id, F_CLOSED] == 1
-    apart = wp.abs(dof_pos[env_id, gripper_col] - gripper_closed_q) > closed_eps
+    grip = gripping(flags, dof_pos, contact_flags, env_id, gripper_col, gripper_closed_q, closed_eps)
     settled = wp.abs(dof_vel[env_id, gripper_col]) < grip_settle_speed
-    jaws = contact_flags[env_id, 0] == 1 and contact_flags[env_id, 1] == 1
     free = contact_flags[env_id, 2] == 0 and contact_flags[env_id, 3] == 0
     lifted = po[2] - top - rest_height[env_id] > lift_margin
-    held = closed and apart and settled and jaws and free and lifted
+    held = grip and settled and free and lifted
     success = flags[env_id, F_SUCCESS] == 1
     if lifted and counts[env_id, C_FIRST_LIFT] < 0:
         counts[env_id, C_FIRST_LIFT] = step

@@ -1,5 +1,7 @@
 """The DQ-Bench task as a VecEnv: observation groups, the EE goal frame, grasp re-posing, partial resets."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 import torch
@@ -7,7 +9,7 @@ import warp as wp
 
 from dqwarp.grasps import load_grasp_bank, quat_xyzw_to_matrix, repose_grasps
 from dqwarp.kernels import dqbench as kb
-from dqwarp.tasks.dqbench import EPISODE_FIELDS, BenchTask, make_bench_cfg
+from dqwarp.tasks.dqbench import EPISODE_FIELDS, HL_REWARD_TERMS, BenchTask, make_bench_cfg
 
 N = 2
 
@@ -91,6 +93,40 @@ def test_object_feature_holds_each_worlds_stored_feature(task):
 def test_config_rejects_a_feature_width_other_than_the_stored_one():
     with pytest.raises(ValueError, match="object_feature_dim"):
         make_bench_cfg(object_feature_dim=512)
+
+
+def test_step_returns_the_high_level_reward_and_logs_its_terms(task):
+    _, rew, _, extras = task.step(torch.zeros(N, task.num_actions))
+    terms = task.reward_terms_t
+    assert terms.shape == (N, len(HL_REWARD_TERMS)) and task.reward_names == tuple(n for n, _ in HL_REWARD_TERMS)
+    torch.testing.assert_close(rew, terms.sum(1))
+    assert (terms != 0).any(1).all()  # not the former zero reward
+    assert (terms[:, task.reward_names.index("base_orn")] > 0).all()  # the robots face the platform ahead
+    for k, name in enumerate(task.reward_names):
+        torch.testing.assert_close(extras["log"][f"reward/{name}"], terms[:, k].mean())
+
+
+def test_a_turn_beyond_the_yaw_limit_ends_the_episode(task):
+    saved = task.cfg
+    task.cfg = dataclasses.replace(saved, yaw_limit_deg=2.0)  # the turn of a step or two
+    try:
+        turn = torch.zeros(N, task.num_actions)
+        turn[:, 8] = 0.6  # the largest yaw rate [rad/s]: about 5 deg per high-level step
+        ended = torch.zeros(N, dtype=torch.bool)
+        for _ in range(4):
+            _, _, dones, extras = task.step(turn)
+            if extras["log"]["bench/yaw_limit"] > 0:
+                ended |= dones & ~task.time_outs_t
+        assert ended.any()
+    finally:
+        task.cfg = saved
+
+
+def test_random_episode_lengths_reach_the_step_counter(task):
+    task.episode_length_buf = torch.full((N,), task.max_episode_length - 1)  # what rsl-rl's random init does
+    assert (task.episode_length_buf == task.max_episode_length - 1).all()
+    _, _, dones, extras = task.step(torch.zeros(N, task.num_actions))
+    assert dones.all() and extras["time_outs"].all()
 
 
 def test_partial_reset_leaves_other_worlds_untouched(task):

@@ -16,11 +16,16 @@ Observation groups (``TensorDict``, batch ``num_envs``; all in the robot frame: 
 * ``"object_feature"`` (N, F = 1024): the world's object's PointNet feature
   (:func:`dqwarp.models.pointnet.load_object_features`, written once at construction: a world keeps its object).
 * ``"images"`` (N, 12, 54, 96): depth + mask of the two cameras, 3 frames, 4-frame delay (when ``render``).
+
+Reward: the high-level reward of the teacher (:data:`HL_REWARD_TERMS`, ``dqwarp/kernels/hl_rewards.py``,
+``docs/teacher.md``), each weighted term logged as ``reward/<name>``. With ``yaw_limit_deg`` set (the teacher's
+training) a turn of the trunk beyond it from its initial heading ends the episode.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -30,8 +35,9 @@ import warp as wp
 from dqwarp import b1z1_constants as rc
 from dqwarp.contacts import ObjectContacts
 from dqwarp.kernels import dqbench as kb
+from dqwarp.kernels import hl_rewards as kh
 from dqwarp.kernels import world as kw
-from dqwarp.tasks.locomotion import LocomotionConfig, LocomotionTask, make_locomotion_cfg
+from dqwarp.tasks.locomotion import LocomotionConfig, LocomotionTask, make_locomotion_cfg, reward_weights, step_log
 from dqwarp.tasks.obs_buffers import ObsSnapshots
 
 __all__ = [
@@ -40,6 +46,7 @@ __all__ = [
     "BenchTask",
     "EPISODE_COUNTS",
     "EPISODE_FIELDS",
+    "HL_REWARD_TERMS",
     "llp_task_fields",
     "make_bench_cfg",
 ]
@@ -60,6 +67,23 @@ EPISODE_FIELDS = (
 """Per-episode results in :attr:`BenchTask.last_episode` (columns, in this order)."""
 EPISODE_COUNTS = ("attempts", "steps_to_success", "steps_to_hold_end", "first_lift_step", "steps")
 """The integer columns of :data:`EPISODE_FIELDS` (the others are 0/1 flags)."""
+
+HL_REWARD_TERMS = (
+    ("approach", 0.5),
+    ("lift", 0.8),
+    ("completion", 3.5),
+    ("acc", -0.001),
+    ("command", 0.05),
+    ("action_rate", -0.001),
+    ("ee_orn", 0.01),
+    ("base_orn", 0.25),
+    ("base_approach", 0.01),
+    ("base_height", 0.5),
+    ("yaw", -0.4),
+)
+"""(name, weight) of each high-level reward term, in kernel column order (``dqwarp.kernels.hl_rewards``): the
+paper's table, with the yaw term's weight negative so that its net sign is a penalty (the authors' code; as
+printed, weight -0.4 times -tanh would reward turning). Definitions and the other choices: ``docs/teacher.md``."""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -119,6 +143,18 @@ class BenchConfig:
     """Re-approach: the EE came within ``near_radius`` and later went beyond ``far_radius`` (the original's OSSR)."""
     fall_margin: float = 0.015
     """The object fell off when its origin is this far [m] below the platform top (the original's 0.015)."""
+    reward_terms: tuple[tuple[str, float], ...] = HL_REWARD_TERMS
+    """High-level reward weights (names of :data:`HL_REWARD_TERMS`; a term not listed weighs 0)."""
+    command_radius: float = 0.6
+    """The ``command`` term acts while the object is this close [m] to the arm base, horizontally (VBC's command
+    penalty radius; the DQ code's 0.2 lies inside the arm's reach, where the expert stands 0.45 m off)."""
+    base_distance: float = 0.6
+    """The ``base_approach`` term peaks at this horizontal trunk-object distance [m] (the paper's offset)."""
+    yaw_penalty_deg: float = 60.0
+    """The ``yaw`` term acts beyond this turn [deg] of the trunk from its initial heading."""
+    yaw_limit_deg: float | None = None
+    """A turn beyond this [deg] ends the episode (flag ``F_YAW_LIMIT``); ``None``: never (the benchmark's episodes
+    end by their outcomes only; the teacher trains with the paper's 70)."""
     object_feature_dim: int = 1024
     """Width of the ``object_feature`` group: that of the stored features (``assets_usd/object_features``)."""
     render: bool = False
@@ -179,6 +215,7 @@ def make_bench_cfg(**overrides) -> BenchConfig:
         raise ValueError(f"levels must be a non-empty tuple of 0..4, got {cfg.levels}")
     if not cfg.ll_steps or min(cfg.ll_steps) < 1:
         raise ValueError(f"ll_steps must be positive, got {cfg.ll_steps}")
+    reward_weights(cfg.reward_terms, HL_REWARD_TERMS)  # raises on an unknown or repeated term
     from dqwarp.models.pointnet import load_object_features
 
     width = load_object_features()[1].shape[1]
@@ -299,6 +336,11 @@ class BenchTask:
         updated once per high-level step, before the outcomes."""
         self._done = z(n, dtype=wp.bool)
         self._robot_fell = z(n, dtype=wp.bool)
+        self.reward_names, weights = reward_weights(cfg.reward_terms, HL_REWARD_TERMS)
+        self._reward_weights = wp.array(np.array(weights, np.float32), dtype=float, device=dev)
+        self._reward_state = z(n, kh.N_STATE)
+        self._reward_terms = z(n, kh.N_HL_TERMS)
+        self._reward = z(n)
         self._teacher = z(n, kb.TEACHER_DIM)
         self._proprio = z(n, kb.PROPRIO_DIM)
         ids = [o.ycb_id for o in world.objects]
@@ -328,7 +370,9 @@ class BenchTask:
         t = wp.to_torch
         self.actions_t = t(self._actions)
         self.dones_t = t(self._done)
-        self.rewards_t = torch.zeros(n)
+        self.rewards_t = t(self._reward)
+        self.reward_terms_t = t(self._reward_terms)
+        """Weighted high-level reward terms of the last step (N, len(HL_REWARD_TERMS)), columns ``reward_names``."""
         self.time_outs_t = torch.zeros(n, dtype=torch.bool)
         self.flags_t = t(self._flags)
         self.counts_t = t(self._counts)
@@ -351,7 +395,6 @@ class BenchTask:
         self.obs = TensorDict(groups, batch_size=[n], device=self.device)
         self._obs_out = ObsSnapshots(self.obs)  # what get_observations() / step() return
         self.extras: dict = {"time_outs": self.time_outs_t, "log": {}}
-        self.episode_length_buf = self.counts_t[:, kb.C_STEP]
         self._hl_step = 0
         self._all = wp.array(np.ones(n, bool), dtype=wp.bool, device=dev)
         self._slot = wp.full(n, -1, dtype=wp.int32, device=dev)
@@ -367,6 +410,16 @@ class BenchTask:
         if cfg.capture:
             low.capture()  # the platform's substep kernel is in place: record the control step with it
         self.reset(self._all)
+
+    @property
+    def episode_length_buf(self):
+        """High-level steps of each world's running episode (N,) int32 (a view of the outcome counters)."""
+        return self.counts_t[:, kb.C_STEP]
+
+    @episode_length_buf.setter
+    def episode_length_buf(self, value) -> None:
+        # rsl-rl's init_at_random_ep_len assigns random lengths: the worlds then time out at different steps
+        self.counts_t[:, kb.C_STEP] = value.to(self.counts_t.dtype)
 
     # ------------------------------------------------------------------ internals
     def _init_schedule(self, schedule) -> None:
@@ -519,6 +572,47 @@ class BenchTask:
         if self.renderer is not None:
             self.renderer.update()
 
+    def _compute_rewards(self) -> None:
+        """The high-level reward of the step and the yaw limit (after the outcomes: it reads their counters)."""
+        c, w, low = self.cfg, self.world, self.low
+        cmds, _, _ = low.command_arrays
+        yaw_limit = 0.0 if c.yaw_limit_deg is None else math.radians(c.yaw_limit_deg)
+        wp.launch(
+            kh.compute_hl_rewards_kernel,
+            dim=self.num_envs,
+            inputs=[
+                w._root_pose,
+                w._dof_pos,
+                w._dof_vel,
+                low._policy_to_newton,
+                self._gripper_col,
+                self._gripper_closed,
+                c.closed_eps,
+                w._ee_pose,
+                w._object_pose,
+                w._platform_pose,
+                self._half_h,
+                self._rest_height,
+                self.contacts.flags,
+                self._counts,
+                cmds,
+                self._actions,
+                low._heights,
+                low._half[0],
+                low._half[1],
+                self._arm_base_offset,
+                self._reward_weights,
+                c.lift_margin,
+                c.command_radius,
+                c.base_distance,
+                low.cfg.base_height_target,
+                math.radians(c.yaw_penalty_deg),
+                yaw_limit,
+            ],
+            outputs=[self._reward_state, self._flags, self._reward_terms, self._reward, self._done],
+            device=self.device_wp,
+        )
+
     def reset(self, mask: wp.array) -> None:
         """Start new episodes in the masked worlds (N,) ``wp.bool``: platform and object, robot, goal, outcomes."""
         c = self.cfg
@@ -541,6 +635,24 @@ class BenchTask:
             outputs=[self._goal_pos, self._goal_rpy, self._last_action, self._flags, self._counts, self._min_dist],
             device=self.device_wp,
         )
+        w = self.world
+        wp.launch(
+            kh.reset_hl_rewards_kernel,
+            dim=self.num_envs,
+            inputs=[
+                mask,
+                w._root_pose,
+                w._dof_vel,
+                self.low._policy_to_newton,
+                w._ee_pose,
+                w._object_pose,
+                w._platform_pose,
+                self._half_h,
+                self._rest_height,
+            ],
+            outputs=[self._reward_state],
+            device=self.device_wp,
+        )
         # zero action: gripper open, base at rest, goal unchanged
         cmds, _, _ = self.low.command_arrays
         wp.to_torch(cmds)[wp.to_torch(mask)] = 0.0
@@ -559,8 +671,8 @@ class BenchTask:
     def step(self, actions):
         """One high-level step (``ll_steps`` low-level steps). Returns ``(obs, rewards (N,), dones (N,), extras)``.
 
-        Rewards are zero: the teacher issue adds its reward terms. Finished worlds are reset; their results are in
-        :attr:`last_episode` and counted in :attr:`episode_count`.
+        The reward is the high-level one (:data:`HL_REWARD_TERMS`; its weighted terms in :attr:`reward_terms_t`).
+        Finished worlds are reset; their results are in :attr:`last_episode` and counted in :attr:`episode_count`.
         """
         import torch
 
@@ -629,6 +741,7 @@ class BenchTask:
             outputs=[self._flags, self._counts, self._min_dist, self._done],
             device=self.device_wp,
         )
+        self._compute_rewards()
         if self.schedule is not None:
             wp.launch(
                 kb.end_waiting_kernel,
@@ -659,7 +772,11 @@ class BenchTask:
         self.last_episode_slot = torch.where(done, self.episode_slot_t, self.last_episode_slot)
         self.episode_count += done.long()
         self.time_outs_t.copy_(f[:, kb.F_TIME_OUT].bool() & done)
-        self.extras["log"] = {"bench/success": f[:, kb.F_SUCCESS].float().mean()}
+        self.extras["log"] = {
+            **step_log(self.reward_names, self.reward_terms_t),
+            "bench/success": f[:, kb.F_SUCCESS].float().mean(),
+            "bench/yaw_limit": f[:, kb.F_YAW_LIMIT].float().mean(),
+        }
         self.reset(self._done)
         return self._obs_out.publish(), self.rewards_t, self.dones_t, self.extras
 

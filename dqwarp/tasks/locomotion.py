@@ -79,14 +79,16 @@ two thirds of the forward-speed error's mean square in the first 0.2 s after a c
 the response more than the episode's tracking does. Default 0."""
 
 
-def reward_weights(terms) -> tuple[tuple[str, ...], list[float]]:
+def reward_weights(terms, known=LOCO_REWARD_TERMS) -> tuple[tuple[str, ...], list[float]]:
     """Kernel-ordered reward names and weights of a ``(name, weight)`` list.
 
     Terms may come in any order; a term that is not listed gets weight 0 (a run configured before the term existed
     trains and evaluates as it did).
 
     Args:
-        terms: ``(name, weight)`` pairs, names from :data:`LOCO_REWARD_TERMS`.
+        terms: ``(name, weight)`` pairs, names from ``known``.
+        known: every term of the kernel, in its column order, with default weights (:data:`LOCO_REWARD_TERMS`, or
+            the high level's :data:`dqwarp.tasks.dqbench.HL_REWARD_TERMS`).
 
     Returns:
         The names in kernel column order and their weights.
@@ -94,7 +96,7 @@ def reward_weights(terms) -> tuple[tuple[str, ...], list[float]]:
     Raises:
         ValueError: On an unknown or repeated name.
     """
-    names = tuple(t[0] for t in LOCO_REWARD_TERMS)
+    names = tuple(t[0] for t in known)
     given = [t[0] for t in terms]
     unknown = sorted(set(given) - set(names))
     if unknown:
@@ -767,17 +769,19 @@ class LocomotionTask:
         self._qd_t[:, 0:2] += (u * 2 - 1) * self.cfg.push_vel
 
 
-def step_log(reward_names, reward_terms, terrain_level) -> dict:
-    """Per-step scalars for rsl-rl's logger (new tensors: the logger keeps them until the iteration ends).
+def step_log(reward_names, reward_terms, terrain_level=None) -> dict:
+    """Per-step scalars for rsl-rl's logger (new tensors, reduced on the device: the logger keeps them until the
+    iteration ends and reads them then).
 
     Args:
         reward_names: Names of the reward columns.
         reward_terms: Weighted per-term rewards of the step, (N, n_terms).
-        terrain_level: Terrain curriculum level per world, (N,) int.
+        terrain_level: Terrain curriculum level per world, (N,) int; ``None``: not logged.
     """
     means = reward_terms.mean(0)
     log = {f"reward/{nm}": means[k] for k, nm in enumerate(reward_names)}
-    log["curriculum/terrain_level"] = terrain_level.float().mean()
+    if terrain_level is not None:
+        log["curriculum/terrain_level"] = terrain_level.float().mean()
     return log
 
 
