@@ -1,9 +1,12 @@
 """``python -m dqwarp.train``: the staged DQ-Net pipeline (LLP -> teacher -> student) with rsl-rl.
 
 Stages: ``llp`` (low-level whole-body policy, PPO on :class:`~dqwarp.tasks.locomotion.LocomotionTask`),
-``teacher`` and ``student`` (not built yet: they are announced and skipped), ``all`` (every stage that exists, in
-order). Presets: ``smoke`` (about a minute, what the tests use), ``cpu`` (this machine, hours), ``paper`` (GPU
-scale, thousands of worlds). A run folder holds the resolved config (``config.json``), TensorBoard logs and
+``teacher`` (the privileged high-level teacher, :class:`~dqwarp.models.teacher.GFMTeacher`, PPO on
+:class:`~dqwarp.tasks.dqbench.BenchTask` at level 4 with the high-level rewards of ``docs/teacher.md``),
+``student`` (not built yet: announced and skipped), ``all`` (every stage that exists, in order; with ``--run-dir
+DIR`` each stage runs in ``DIR/<stage>``). Presets: ``smoke`` (seconds to a minute, what the tests use), ``cpu``
+(this machine, hours), ``paper`` (GPU scale, thousands of worlds); each stage has its own (:data:`PRESETS`,
+:data:`TEACHER_PRESETS`). A run folder holds the resolved config (``config.json``), TensorBoard logs and
 checkpoints ``model_<it>.pt``; ``--resume`` continues from the newest checkpoint in ``--run-dir``.
 """
 
@@ -20,15 +23,41 @@ from pathlib import Path
 
 from dqwarp.physics import add_physics_argument, resolve_physics
 
-__all__ = ["PRESETS", "SYMMETRY", "llp_train_cfg", "main", "parse_overrides", "reweighted"]
+__all__ = [
+    "PRESETS",
+    "SYMMETRY",
+    "TEACHER_PRESETS",
+    "llp_train_cfg",
+    "main",
+    "parse_overrides",
+    "reweighted",
+    "teacher_run_cfg",
+]
 
 PRESETS = {
     "smoke": {"num_envs": 8, "iterations": 3, "num_steps_per_env": 8, "save_interval": 2},
     "cpu": {"num_envs": 128, "iterations": 20000, "num_steps_per_env": 24, "save_interval": 25},
     "paper": {"num_envs": 4096, "iterations": 45000, "num_steps_per_env": 24, "save_interval": 500},
 }
+"""Presets of the LLP stage."""
+TEACHER_PRESETS = {
+    "smoke": {"num_envs": 2, "iterations": 2, "num_steps_per_env": 4, "save_interval": 1},
+    "cpu": {"num_envs": 128, "iterations": 1000, "num_steps_per_env": 24, "save_interval": 25},
+    # the paper's 6,000 worlds x 24 steps x 3,334 updates (its 80,000 vectorised steps, 4.8e8 samples)
+    "paper": {"num_envs": 6000, "iterations": 3334, "num_steps_per_env": 24, "save_interval": 200},
+}
+"""Presets of the teacher stage. ``smoke``: 37 s for the whole command on this project's two cores under a load of
+4.5 (imports, 4.5 s to build the task, 4-14 s per iteration)."""
+TEACHER_LEVELS = (4,)
+"""Platform levels the teacher trains on (the paper: level 4 only; ``--set levels=[1,2,3,4]`` mixes them)."""
+TEACHER_YAW_LIMIT_DEG = 70.0
+"""The teacher's episodes end at a trunk turn beyond this [deg] (the paper's training)."""
+TEACHER_INIT_STD = 0.1
+"""Initial action std of the teacher's actor. The authors' 1.0 is 20 times the task's EE-goal step clip (0.05 m;
+theirs was 0.02), so early exploration saturates the clips; 0.1 lies between the EE increments' clips (0.05 m,
+0.1 rad) and the base commands' (0.45 m/s, 0.6 rad/s), and leaves a warm-started policy recognisable."""
 STAGES = ("llp", "teacher", "student", "all")
-_NOT_BUILT = {"teacher": "the privileged teacher with the Grasp Fusion Module", "student": "the vision student"}
+_NOT_BUILT = {"student": "the vision student"}
 
 
 SYMMETRY = ("off", "augment", "loss", "both")
@@ -107,7 +136,7 @@ def parse_overrides(items: list[str] | None, cfg_cls, flag: str = "--set") -> di
     Raises:
         SystemExit: on a malformed item or a field that ``cfg_cls`` does not have (the message lists the fields).
     """
-    fields = {f.name for f in dataclasses.fields(cfg_cls)} - {"num_envs", "device", "seed", "terrain"}
+    fields = {f.name for f in dataclasses.fields(cfg_cls)} - {"num_envs", "device", "seed", "terrain", "low"}
     out = {}
     for item in items or ():
         key, sep, raw = item.partition("=")
@@ -121,16 +150,19 @@ def parse_overrides(items: list[str] | None, cfg_cls, flag: str = "--set") -> di
     return out
 
 
-def saved_task_fields(config_json: Path, exclude=()) -> dict:
+def saved_task_fields(config_json: Path, exclude=(), cfg_cls=None) -> dict:
     """Task fields recorded in a run folder's ``config.json`` (its ``"task"``), as config keyword overrides.
 
     Args:
         config_json: the file ``dqwarp.train`` wrote into the run folder.
-        exclude: field names to leave out (the nested ``terrain`` is always left out: it is built from its mode).
+        exclude: field names to leave out (the nested ``terrain`` and ``low`` are always left out: they are built
+            from the command line).
+        cfg_cls: the task's config class (default :class:`~dqwarp.tasks.locomotion.LocomotionConfig`; the
+            teacher's :class:`~dqwarp.tasks.dqbench.BenchConfig`).
 
     Returns:
-        ``{field: value}`` for the :class:`~dqwarp.tasks.locomotion.LocomotionConfig` fields the file holds, lists
-        as tuples; empty when the file does not exist.
+        ``{field: value}`` for the fields of ``cfg_cls`` the file holds, lists as tuples; empty when the file does
+        not exist.
     """
     from dqwarp.tasks.locomotion import LocomotionConfig
 
@@ -138,7 +170,7 @@ def saved_task_fields(config_json: Path, exclude=()) -> dict:
     if not path.is_file():
         return {}
     task = json.loads(path.read_text()).get("task", {})
-    known = {f.name for f in dataclasses.fields(LocomotionConfig)} - {"terrain", *exclude}
+    known = {f.name for f in dataclasses.fields(cfg_cls or LocomotionConfig)} - {"terrain", "low", *exclude}
     out = {}
     for key, val in task.items():
         if key in known:
@@ -148,31 +180,44 @@ def saved_task_fields(config_json: Path, exclude=()) -> dict:
     return out
 
 
-def _resumed_settings(args: argparse.Namespace, run_dir: Path) -> tuple[argparse.Namespace, dict, dict]:
+def _resumed_settings(
+    args: argparse.Namespace, run_dir: Path, cfg_cls=None, terms=None
+) -> tuple[argparse.Namespace, dict, dict]:
     """On ``--resume``, what the command line leaves unsaid comes from the run's ``config.json``: the preset, the
-    number of worlds, the terrain, the seed and every task field (``--set`` still overrides a field).
+    number of worlds, the terrain, the seed, the PPO changes and every task field (``--set`` still overrides a
+    field, ``--weight`` a reward weight).
+
+    Args:
+        args: the parsed command line.
+        run_dir: the run folder.
+        cfg_cls: the task's config class (default :class:`~dqwarp.tasks.locomotion.LocomotionConfig`).
+        terms: its reward terms with their default weights (default
+            :data:`~dqwarp.tasks.locomotion.LOCO_REWARD_TERMS`).
 
     Returns:
         ``(args completed, task field overrides, the saved config.json or {} when not resuming)``.
     """
-    from dqwarp.tasks.locomotion import LocomotionConfig
+    from dqwarp.tasks.locomotion import LOCO_REWARD_TERMS, LocomotionConfig
 
+    cfg_cls = cfg_cls or LocomotionConfig
+    terms = terms or LOCO_REWARD_TERMS
     path = run_dir / "config.json"
     saved = json.loads(path.read_text()) if args.resume and path.is_file() else {}
     task = saved.get("task", {})
     args = argparse.Namespace(**vars(args))
     args.preset = args.preset or saved.get("preset", "smoke")
     args.num_envs = args.num_envs or task.get("num_envs")
-    args.terrain = args.terrain or task.get("terrain", {}).get("mode", "rough")
+    args.terrain = args.terrain or task.get("terrain", task.get("low", {}).get("terrain", {})).get("mode", "rough")
     args.seed = task.get("seed", 0) if args.seed is None else args.seed
     args.symmetry = args.symmetry or saved.get("symmetry", "off")
     args.ppo_given = ppo_overrides(args.ppo)
     args.ppo_all = {**saved.get("ppo", {}), **args.ppo_given}
-    fields = saved_task_fields(path, exclude=("num_envs", "device", "seed", "world_offset")) if saved else {}
-    given = parse_overrides(args.set, LocomotionConfig)
+    exclude = ("num_envs", "device", "seed", "world_offset")
+    fields = saved_task_fields(path, exclude=exclude, cfg_cls=cfg_cls) if saved else {}
+    given = parse_overrides(args.set, cfg_cls)
     if args.weight:
-        base = given.get("reward_terms", fields.get("reward_terms", LocomotionConfig.reward_terms))
-        given["reward_terms"] = reweighted(base, args.weight)
+        base = given.get("reward_terms", fields.get("reward_terms", terms))
+        given["reward_terms"] = reweighted(base, args.weight, terms)
     if saved:
         print(
             f"[dqwarp.train] resuming with {path}'s task config ({len(fields)} fields); "
@@ -182,10 +227,15 @@ def _resumed_settings(args: argparse.Namespace, run_dir: Path) -> tuple[argparse
     return args, {**fields, **given}, saved
 
 
-def reweighted(terms, items: list[str]) -> tuple[tuple[str, float], ...]:
+def reweighted(terms, items: list[str], known_terms=None) -> tuple[tuple[str, float], ...]:
     """``terms`` (``((name, weight), ...)``) with the weights that ``["name=weight", ...]`` give changed (a term
-    of :data:`~dqwarp.tasks.locomotion.LOCO_REWARD_TERMS` that ``terms`` lacks, e.g. one added after the run was
-    configured, is added).
+    of ``known_terms`` that ``terms`` lacks, e.g. one added after the run was configured, is added).
+
+    Args:
+        terms: the current weights.
+        items: the changes.
+        known_terms: the task's reward terms (default :data:`~dqwarp.tasks.locomotion.LOCO_REWARD_TERMS`; the
+            teacher's :data:`~dqwarp.tasks.dqbench.HL_REWARD_TERMS`).
 
     Raises:
         SystemExit: on a malformed item, a weight that is not a number, or a name that is not a reward term.
@@ -193,7 +243,7 @@ def reweighted(terms, items: list[str]) -> tuple[tuple[str, float], ...]:
     from dqwarp.tasks.locomotion import LOCO_REWARD_TERMS
 
     out = {str(n): float(w) for n, w in terms}
-    known = [n for n, _ in LOCO_REWARD_TERMS]
+    known = [n for n, _ in known_terms or LOCO_REWARD_TERMS]
     for item in items:
         name, sep, raw = item.partition("=")
         if not sep or name not in known:
@@ -262,28 +312,99 @@ def _latest_checkpoint(run_dir: Path) -> Path | None:
     return ckpts[-1] if ckpts else None
 
 
+def _run_dir(args: argparse.Namespace, stage: str) -> Path:
+    """The stage's run folder; refuses one that holds checkpoints unless ``--resume``."""
+    # without --run-dir every run gets a fresh folder, so that the quickstart can be run again
+    run_dir = Path(args.run_dir or f"runs/{stage}_{args.preset or 'smoke'}_{time.strftime('%Y%m%d-%H%M%S')}").resolve()
+    if run_dir.exists() and any(run_dir.glob("model_*.pt")) and not args.resume:
+        raise SystemExit(f"{run_dir} already holds checkpoints: pass --resume to continue, or another --run-dir")
+    return run_dir
+
+
+def _preset(args: argparse.Namespace, presets: dict) -> dict:
+    """The preset's scale with ``--num-envs`` and ``--iterations`` applied."""
+    preset = dict(presets[args.preset])
+    if args.num_envs:
+        preset["num_envs"] = args.num_envs
+    if args.iterations:
+        preset["iterations"] = args.iterations
+    return preset
+
+
+def _write_config(run_dir: Path, previous: dict, resolved: dict) -> None:
+    """Write the run's ``config.json``: ``resolved`` plus this start's command and every earlier one."""
+    resolved = {
+        **resolved,
+        "command": " ".join(sys.argv),
+        # every start of this run, oldest first (a resume rewrites the rest of this file)
+        "commands": [
+            *previous.get("commands", [previous["command"]] if "command" in previous else []),
+            " ".join(sys.argv),
+        ],
+    }
+    run_dir.mkdir(parents=True, exist_ok=True)
+    (run_dir / "config.json").write_text(json.dumps(resolved, indent=1, default=str))
+
+
+def _learn(args: argparse.Namespace, stage: str, env, train_cfg: dict, run_dir: Path, preset: dict, t0: float) -> Path:
+    """Run (or resume) rsl-rl's ``OnPolicyRunner`` on ``env`` up to ``preset["iterations"]``, checkpointing every
+    ``save_interval`` iterations; returns the last checkpoint."""
+    from rsl_rl.runners import OnPolicyRunner
+    from tqdm import tqdm
+
+    runner = OnPolicyRunner(env, train_cfg, log_dir=str(run_dir), device="cpu" if args.device == "cpu" else args.device)
+    start = 0
+    if args.resume:
+        ckpt = _latest_checkpoint(run_dir)
+        if ckpt is not None:
+            runner.load(str(ckpt))
+            if "learning_rate" in args.ppo_given:  # the checkpoint's optimizer carries the rate it had reached
+                runner.alg.learning_rate = args.ppo_given["learning_rate"]
+                for group in runner.alg.optimizer.param_groups:
+                    group["lr"] = args.ppo_given["learning_rate"]
+            start = runner.current_learning_iteration + 1
+            runner.current_learning_iteration = start
+            print(f"[dqwarp.train] resumed from {ckpt} (iteration {start})", flush=True)
+    total = preset["iterations"]
+    chunk = max(1, preset["save_interval"])
+    bar = tqdm(total=total, initial=min(start, total), desc=stage, unit="it", disable=args.no_progress)
+    it = start
+    first = True
+    while it < total:
+        n = min(chunk, total - it)
+        # every start, resumes too: the task's worlds all begin their episodes at once, and without random
+        # episode lengths every resumed run's worlds stayed in step (time-outs and base-command changes in every
+        # world on the same steps: each PPO batch held a command's transient in all worlds or in none; until v27's
+        # iteration 8350). The command timers still start together; they part at each world's first time-out
+        runner.learn(n, init_at_random_ep_len=first)
+        first = False
+        it += n
+        runner.current_learning_iteration = it
+        bar.update(n)
+    bar.close()
+    last = _latest_checkpoint(run_dir)
+    steps = (total - start) * preset["num_steps_per_env"] * preset["num_envs"]
+    wall = time.time() - t0
+    print(
+        f"[dqwarp.train] {stage} done: {total - start} iterations, {steps} env-steps in {wall:.0f} s "
+        f"({steps / max(wall, 1e-9):.0f} env-steps/s incl. setup), last checkpoint {last}",
+        flush=True,
+    )
+    return last
+
+
 def train_llp(args: argparse.Namespace) -> Path:
     """Train (or resume) the low-level policy; returns the last checkpoint."""
     import torch
-    from rsl_rl.runners import OnPolicyRunner
-    from tqdm import tqdm
 
     from dqwarp.sharded import resolve_workers
     from dqwarp.tasks.locomotion import LocomotionTask, make_locomotion_cfg
     from dqwarp.terrain import make_terrain_cfg
 
     workers = resolve_workers(args.workers)
-    # without --run-dir every run gets a fresh folder, so that the quickstart can be run again
-    run_dir = Path(args.run_dir or f"runs/llp_{args.preset or 'smoke'}_{time.strftime('%Y%m%d-%H%M%S')}").resolve()
-    if run_dir.exists() and any(run_dir.glob("model_*.pt")) and not args.resume:
-        raise SystemExit(f"{run_dir} already holds checkpoints: pass --resume to continue, or another --run-dir")
+    run_dir = _run_dir(args, "llp")
     args, task_fields, previous = _resumed_settings(args, run_dir)
-    preset = dict(PRESETS[args.preset])
-    if args.num_envs:
-        preset["num_envs"] = args.num_envs
-    if args.iterations:
-        preset["iterations"] = args.iterations
-    run_dir.mkdir(parents=True, exist_ok=True)
+    preset = _preset(args, PRESETS)
     torch.manual_seed(args.seed)
     task_fields = {k: v for k, v in task_fields.items() if k not in ("physics", "physics_threads")}
     task_cfg = make_locomotion_cfg(
@@ -306,14 +427,8 @@ def train_llp(args: argparse.Namespace) -> Path:
         "ppo": args.ppo_all,
         "task": dataclasses.asdict(task_cfg),
         "train": train_cfg,
-        "command": " ".join(sys.argv),
-        # every start of this run, oldest first (a resume rewrites the rest of this file)
-        "commands": [
-            *previous.get("commands", [previous["command"]] if "command" in previous else []),
-            " ".join(sys.argv),
-        ],
     }
-    (run_dir / "config.json").write_text(json.dumps(resolved, indent=1, default=str))
+    _write_config(run_dir, previous, resolved)
     print(f"[dqwarp.train] llp: {preset['num_envs']} envs on {args.device}, run dir {run_dir}", flush=True)
     t0 = time.time()
     if workers > 1:
@@ -324,47 +439,75 @@ def train_llp(args: argparse.Namespace) -> Path:
     else:
         env = LocomotionTask(task_cfg)
     print(f"[dqwarp.train] task ready in {time.time() - t0:.1f} s", flush=True)
-    runner = OnPolicyRunner(env, train_cfg, log_dir=str(run_dir), device="cpu" if args.device == "cpu" else args.device)
-    start = 0
-    if args.resume:
-        ckpt = _latest_checkpoint(run_dir)
-        if ckpt is not None:
-            runner.load(str(ckpt))
-            if "learning_rate" in args.ppo_given:  # the checkpoint's optimizer carries the rate it had reached
-                runner.alg.learning_rate = args.ppo_given["learning_rate"]
-                for group in runner.alg.optimizer.param_groups:
-                    group["lr"] = args.ppo_given["learning_rate"]
-            start = runner.current_learning_iteration + 1
-            runner.current_learning_iteration = start
-            print(f"[dqwarp.train] resumed from {ckpt} (iteration {start})", flush=True)
-    total = preset["iterations"]
-    chunk = max(1, preset["save_interval"])
-    bar = tqdm(total=total, initial=min(start, total), desc="llp", unit="it", disable=args.no_progress)
-    it = start
-    first = True
-    while it < total:
-        n = min(chunk, total - it)
-        # every start, resumes too: the task's worlds all begin their episodes at once, and without random
-        # episode lengths every resumed run's worlds stayed in step (time-outs and base-command changes in every
-        # world on the same steps: each PPO batch held a command's transient in all worlds or in none; until v27's
-        # iteration 8350). The command timers still start together; they part at each world's first time-out
-        runner.learn(n, init_at_random_ep_len=first)
-        first = False
-        it += n
-        runner.current_learning_iteration = it
-        bar.update(n)
-    bar.close()
+    last = _learn(args, "llp", env, train_cfg, run_dir, preset, t0)
     if workers > 1:
         env.close()  # (on an error the task's finalizer stops the workers at exit)
-    last = _latest_checkpoint(run_dir)
-    steps = (total - start) * preset["num_steps_per_env"] * preset["num_envs"]
-    wall = time.time() - t0
-    print(
-        f"[dqwarp.train] llp done: {total - start} iterations, {steps} env-steps in {wall:.0f} s "
-        f"({steps / max(wall, 1e-9):.0f} env-steps/s incl. setup), last checkpoint {last}",
-        flush=True,
-    )
     return last
+
+
+def teacher_run_cfg(variant: str, preset: dict, ppo: dict | None = None) -> dict:
+    """The teacher stage's rsl-rl ``OnPolicyRunner`` config: the authors' PPO settings
+    (:func:`~dqwarp.models.teacher.teacher_train_cfg`) at the preset's rollout length and checkpoint interval,
+    ``ppo`` changes, TensorBoard, and the actor's initial std :data:`TEACHER_INIT_STD`."""
+    from dqwarp.models.teacher import make_teacher_model_cfg, teacher_train_cfg
+
+    cfg = teacher_train_cfg(variant, **(ppo or {}))
+    cfg["num_steps_per_env"] = preset["num_steps_per_env"]
+    cfg["save_interval"] = preset["save_interval"]
+    cfg["logger"] = "tensorboard"
+    actor = make_teacher_model_cfg("actor", variant)
+    actor["distribution_cfg"] = {**actor["distribution_cfg"], "init_std": TEACHER_INIT_STD}
+    cfg["actor"] = actor
+    return cfg
+
+
+def train_teacher(args: argparse.Namespace) -> Path:
+    """Train (or resume) the privileged teacher with PPO on the benchmark task; returns the last checkpoint."""
+    import torch
+
+    from dqwarp.models.teacher import TEACHER_VARIANTS
+    from dqwarp.tasks.dqbench import HL_REWARD_TERMS, BenchConfig, BenchTask, make_bench_cfg
+    from dqwarp.terrain import make_terrain_cfg
+
+    # options of the llp stage: refused here, ignored under --stage all
+    if args.stage == "teacher" and args.workers != 1:
+        raise SystemExit(
+            "--workers: the teacher stage runs its worlds in one process (the benchmark task is not sharded)"
+        )
+    if args.stage == "teacher" and args.symmetry not in (None, "off"):
+        raise SystemExit("--symmetry is an option of the llp stage")
+    args = argparse.Namespace(**{**vars(args), "symmetry": None, "workers": 1})
+    run_dir = _run_dir(args, "teacher")
+    args, task_fields, previous = _resumed_settings(args, run_dir, BenchConfig, HL_REWARD_TERMS)
+    variant = args.variant or previous.get("variant", "dq")
+    if variant not in TEACHER_VARIANTS:
+        raise SystemExit(f"--variant {variant!r}: expected one of {list(TEACHER_VARIANTS)}")
+    preset = _preset(args, TEACHER_PRESETS)
+    torch.manual_seed(args.seed)
+    low = dataclasses.replace(BenchConfig().low, terrain=make_terrain_cfg(mode=args.terrain), physics=args.physics)
+    fields = {"levels": TEACHER_LEVELS, "yaw_limit_deg": TEACHER_YAW_LIMIT_DEG, **task_fields}
+    try:
+        task_cfg = make_bench_cfg(num_envs=preset["num_envs"], device=args.device, seed=args.seed, low=low, **fields)
+    except ValueError as e:
+        raise SystemExit(f"--set: {e}") from None
+    train_cfg = teacher_run_cfg(variant, preset, args.ppo_all)
+    resolved = {
+        "stage": "teacher",
+        "preset": args.preset,
+        "iterations": preset["iterations"],
+        "variant": variant,
+        "ppo": args.ppo_all,
+        "task": dataclasses.asdict(task_cfg),
+        "train": train_cfg,
+    }
+    _write_config(run_dir, previous, resolved)
+    print(
+        f"[dqwarp.train] teacher ({variant}): {preset['num_envs']} envs on {args.device}, run dir {run_dir}", flush=True
+    )
+    t0 = time.time()
+    env = BenchTask(task_cfg)
+    print(f"[dqwarp.train] task ready in {time.time() - t0:.1f} s", flush=True)
+    return _learn(args, "teacher", env, train_cfg, run_dir, preset, t0)
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -395,8 +538,9 @@ def _parser() -> argparse.ArgumentParser:
         "--set",
         action="append",
         metavar="KEY=VALUE",
-        help="override a field of the task config (JSON value), e.g. --set leg_kp=150; repeatable. With --resume "
-        "the run's config.json gives every field not set here",
+        help="override a field of the stage's task config (JSON value; llp: LocomotionConfig, e.g. --set leg_kp=150; "
+        "teacher: BenchConfig, e.g. --set levels=[1,2,3,4]); repeatable. With --resume the run's config.json gives "
+        "every field not set here",
     )
     ap.add_argument(
         "--symmetry",
@@ -409,8 +553,14 @@ def _parser() -> argparse.ArgumentParser:
         "--weight",
         action="append",
         metavar="TERM=WEIGHT",
-        help="change one reward term's weight, e.g. --weight track_yaw=1.0 (repeatable; the other terms keep theirs, "
-        "from the resumed run's config.json or the defaults)",
+        help="change one reward term's weight, e.g. --weight track_yaw=1.0 (llp) or --weight base_orn=0.05 "
+        "(teacher); repeatable; the other terms keep theirs, from the resumed run's config.json or the defaults",
+    )
+    ap.add_argument(
+        "--variant",
+        default=None,
+        help="teacher: the model variant (dqwarp.models.teacher.TEACHER_VARIANTS: dq, no_gfm, no_vel; default dq, "
+        "or the resumed run's)",
     )
     ap.add_argument(
         "--ppo",
@@ -441,11 +591,15 @@ def main(argv: list[str] | None = None) -> int:
         print(f"dqwarp.train: error: {e}", file=sys.stderr)
         raise SystemExit(2) from None
     stages = ("llp", "teacher", "student") if args.stage == "all" else (args.stage,)
+    trainers = {"llp": train_llp, "teacher": train_teacher}
     for stage in stages:
-        if stage == "llp":
-            train_llp(args)
-        else:
+        if stage not in trainers:
             print(f"[dqwarp.train] stage {stage!r} ({_NOT_BUILT[stage]}) is not built yet: skipped", flush=True)
+            continue
+        stage_args = args
+        if args.stage == "all" and args.run_dir:  # one folder per stage
+            stage_args = argparse.Namespace(**{**vars(args), "run_dir": str(Path(args.run_dir) / stage)})
+        trainers[stage](stage_args)
     return 0
 
 

@@ -1,0 +1,54 @@
+"""``python -m dqwarp.train --stage teacher``: a smoke training through rsl-rl's runner on the benchmark task, and
+its resume."""
+
+import json
+
+import pytest
+import torch
+
+from dqwarp import train
+from dqwarp.tasks.dqbench import HL_REWARD_TERMS
+
+
+def test_teacher_smoke_training_through_the_runner_and_resume(tmp_path, capsys):
+    run = tmp_path / "teacher"
+    cmd = ["--stage", "teacher", "--preset", "smoke", "--run-dir", str(run), "--no-progress"]
+    first = [*cmd, "--seed", "2", "--weight", "base_orn=0.05", "--ppo", "desired_kl=0.02"]
+    assert train.main(first) == 0
+    out = capsys.readouterr().out
+    assert (run / "config.json").is_file() and (run / "model_1.pt").is_file()
+    assert list(run.glob("events.out.tfevents.*"))  # TensorBoard
+    for name, _ in HL_REWARD_TERMS:  # every term reaches rsl-rl's log
+        assert f"reward/{name}:" in out, name
+    saved = json.loads((run / "config.json").read_text())
+    assert saved["stage"] == "teacher" and saved["variant"] == "dq"
+    assert saved["task"]["levels"] == [4] and saved["task"]["yaw_limit_deg"] == 70.0
+    assert saved["train"]["actor"]["class_name"] == "dqwarp.models.teacher:GFMTeacher"
+    assert saved["train"]["actor"]["distribution_cfg"]["init_std"] == train.TEACHER_INIT_STD
+    ckpt = torch.load(run / "model_1.pt", weights_only=False)
+    std = ckpt["actor_state_dict"]["distribution.log_std_param"].exp()
+    assert (std < 0.5).all()  # the small initial std (PPO moved it a little)
+    with pytest.raises(SystemExit, match="--resume"):
+        train.main(cmd)
+    # a bare --resume continues with the run's own task config, weights, seed and PPO changes
+    assert train.main([*cmd, "--resume", "--iterations", "3"]) == 0
+    out = capsys.readouterr().out
+    assert "resumed from" in out and (run / "model_2.pt").is_file()
+    assert torch.load(run / "model_2.pt", weights_only=False)["iter"] == 2
+    saved = json.loads((run / "config.json").read_text())
+    assert dict(saved["task"]["reward_terms"])["base_orn"] == 0.05 and saved["task"]["seed"] == 2
+    assert saved["task"]["num_envs"] == train.TEACHER_PRESETS["smoke"]["num_envs"]
+    assert saved["train"]["algorithm"]["desired_kl"] == 0.02
+    assert len(saved["commands"]) == 2
+
+
+def test_teacher_stage_refuses_options_it_cannot_honour(tmp_path):
+    base = ["--stage", "teacher", "--run-dir", str(tmp_path / "t"), "--no-progress"]
+    with pytest.raises(SystemExit, match="--workers"):
+        train.main([*base, "--workers", "2"])
+    with pytest.raises(SystemExit, match="--variant"):
+        train.main([*base, "--variant", "nope"])
+    with pytest.raises(SystemExit, match="expected name=weight"):
+        train.main([*base, "--weight", "track_yaw=1"])  # an LLP term
+    with pytest.raises(SystemExit, match="levels"):
+        train.main([*base, "--set", "levels=[7]"])
