@@ -1,10 +1,10 @@
 """``python -m dqwarp.eval``: evaluation CLIs.
 
-``--stage bench`` (default) runs DQ-Bench episodes of a high-level policy (``--policy scripted``) at the given
-levels, splits and seeds and writes ``results.json``, ``results.md``, ``results.csv`` and plots
-(``dqwarp.metrics``). ``--stage llp`` evaluates the low-level policy's tracking on fixed seeds: base forward
-velocity and yaw rate against their commands, the end-effector against its goal (standing and walking), falls.
-Writes a JSON report. ``--set KEY=VALUE`` evaluates under changed task fields (a diagnostic, e.g. the domain
+``--stage bench`` (default) runs DQ-Bench episodes of a high-level policy (``--policy scripted``, or ``--policy
+teacher --checkpoint PATH``) at the given levels, splits and seeds and writes ``results.json``, ``results.md``,
+``results.csv`` and plots (``dqwarp.metrics``). ``--stage llp`` evaluates the low-level policy's tracking on fixed
+seeds: base forward velocity and yaw rate against their commands, the end-effector against its goal (standing and
+walking), falls. Writes a JSON report. ``--set KEY=VALUE`` evaluates under changed task fields (a diagnostic, e.g. the domain
 randomisation fixed; the report lists them under ``"overrides"``).
 
 Metrics (all over control steps before each world's first termination in an episode):
@@ -53,6 +53,7 @@ from dqwarp.physics import add_physics_argument, resolve_physics
 
 __all__ = [
     "BENCH_LLP_CHECKPOINT",
+    "BENCH_POLICIES",
     "DEFAULT_LLP_CHECKPOINT",
     "REPORTING_SEEDS",
     "evaluate_bench",
@@ -424,6 +425,8 @@ def evaluate_llp(
     }
 
 
+BENCH_POLICIES = ("scripted", "teacher")
+"""High-level policies :func:`evaluate_bench` runs (``--policy``)."""
 REPORTING_SEEDS = (100,)
 """Default seeds of benchmark tables (``--seeds``): 100 and up are reporting seeds, which no setting of the task or
 the expert was ever tuned on (tuning uses seeds 0-99; docs/dqbench.md, "Tuning and reporting seeds")."""
@@ -445,6 +448,7 @@ def evaluate_bench(
     expert_overrides: dict | None = None,
     bench_overrides: dict | None = None,
     physics: str | None = None,
+    policy_checkpoint: Path | None = None,
     progress: bool = True,
 ):
     """Run the fixed DQ-Bench schedule and return its records (:class:`dqwarp.metrics.EpisodeRecord`).
@@ -456,7 +460,8 @@ def evaluate_bench(
     physics and the batched policies make of the world count (tests/test_bench_schedule.py).
 
     Args:
-        policy: ``"scripted"`` (the privileged expert). Learned high-level policies come with the teacher issue.
+        policy: ``"scripted"`` (the privileged expert) or ``"teacher"`` (a trained teacher's mean action,
+            :class:`dqwarp.policies.teacher.TeacherPolicy`, from ``policy_checkpoint``).
         levels: Platform levels (0-4).
         objects: ``"seen"``, ``"unseen"`` or ``"all"`` (both splits, evaluated separately), or a tuple of YCB ids
             of one split.
@@ -475,6 +480,7 @@ def evaluate_bench(
             success thresholds; not those set by the arguments above: :data:`EVALUATOR_BENCH_FIELDS`).
         physics: Physics backend of the task (:data:`dqwarp.physics.PHYSICS_BACKENDS`); ``None``: the CPU's
             default.
+        policy_checkpoint: The teacher's checkpoint (``policy="teacher"``).
         progress: Show a progress bar.
     """
     import torch
@@ -483,15 +489,15 @@ def evaluate_bench(
     from dqwarp.metrics import EpisodeRecord
     from dqwarp.objects import get_object, select_objects
     from dqwarp.policies.scripted import ExpertConfig, ScriptedExpert
+    from dqwarp.policies.teacher import TeacherPolicy
     from dqwarp.schedule import make_schedule, objects_config_for, plan_rounds
     from dqwarp.tasks.dqbench import EPISODE_FIELDS, BenchConfig, BenchTask, make_bench_cfg
     from dqwarp.terrain import make_terrain_cfg
 
-    if policy != "scripted":
-        raise SystemExit(
-            f"--policy {policy!r}: only 'scripted' exists; learned high-level policies (a checkpoint PATH) come "
-            "with the teacher issue"
-        )
+    if policy not in BENCH_POLICIES:
+        raise SystemExit(f"--policy {policy!r}: expected one of {list(BENCH_POLICIES)}")
+    if policy == "teacher" and policy_checkpoint is None:
+        raise SystemExit("--policy teacher needs --checkpoint PATH (a model_<it>.pt of a teacher run)")
     if episodes_per_object < 1 or num_envs < 1:
         raise SystemExit("--episodes-per-object and --num-envs must be >= 1")
     if platform_distance < 0.5:
@@ -513,6 +519,7 @@ def evaluate_bench(
             raise SystemExit(f"objects {tuple(objects)} mix splits; pass the ids of one split")
         splits = {next(iter(split_of.values())): list(objects)}
     col = {name: i for i, name in enumerate(EPISODE_FIELDS)}
+    teacher = None
     records = []
     total = len(seeds) * sum(len(ids) for ids in splits.values()) * len(levels) * episodes_per_object
     bar = tqdm(total=total, desc="dq-bench", unit="ep", disable=not progress)
@@ -535,9 +542,12 @@ def evaluate_bench(
                     **(bench_overrides or {}),
                 )
                 task = BenchTask(cfg, schedule=queues)
-                expert = ScriptedExpert(task.num_envs, task.num_grasps, ExpertConfig(**(expert_overrides or {})))
-                left = int(queues.lengths.sum())
                 obs = task.get_observations()
+                if policy == "scripted":
+                    expert = ScriptedExpert(task.num_envs, task.num_grasps, ExpertConfig(**(expert_overrides or {})))
+                elif teacher is None:  # one model for every round: it does not depend on the worlds
+                    expert = teacher = TeacherPolicy(policy_checkpoint, obs)
+                left = int(queues.lengths.sum())
                 while left > 0:
                     with torch.inference_mode():
                         actions = expert(obs)
@@ -594,7 +604,9 @@ def main(argv: list[str] | None = None) -> int:
         "--checkpoint",
         type=Path,
         default=None,
-        help=f"LLP checkpoint (llp: default {DEFAULT_LLP_CHECKPOINT}; bench: the pinned {BENCH_LLP_CHECKPOINT})",
+        help=f"llp: the LLP checkpoint (default {DEFAULT_LLP_CHECKPOINT}); bench with --policy scripted: the LLP "
+        f"(default the pinned {BENCH_LLP_CHECKPOINT}); bench with --policy teacher: the teacher's model_<it>.pt (the "
+        "LLP is the one its run trained on, named in its config.json)",
     )
     ap.add_argument(
         "--episodes", type=int, default=None, help="llp: episodes of 10 s (256); bench: use --episodes-per-object"
@@ -607,7 +619,11 @@ def main(argv: list[str] | None = None) -> int:
     )
     ap.add_argument("--num-envs", type=int, default=None, help="parallel worlds (llp 64, bench 32)")
     ap.add_argument("--seed", type=int, default=0, help="llp: seed of terrain, commands and resets")
-    ap.add_argument("--policy", default="scripted", help="bench: 'scripted' (the privileged expert)")
+    ap.add_argument(
+        "--policy",
+        default="scripted",
+        help="bench: 'scripted' (the privileged expert) or 'teacher' (a trained teacher, --checkpoint PATH)",
+    )
     ap.add_argument("--levels", type=int, nargs="+", default=[1, 2, 3, 4], help="bench: platform levels (0-4)")
     ap.add_argument(
         "--objects",
@@ -733,7 +749,21 @@ def _main_bench(args) -> int:
     dirty = subprocess.run(
         ["git", "status", "--porcelain", "--untracked-files=no"], capture_output=True, text=True, cwd=REPO
     )
-    llp = Path(args.checkpoint or BENCH_LLP_CHECKPOINT)
+    policy_checkpoint = None
+    llp_arg = args.checkpoint
+    if args.policy == "teacher":
+        from dqwarp.policies.teacher import teacher_run_config
+
+        if args.checkpoint is None:
+            raise SystemExit("--policy teacher needs --checkpoint PATH (a model_<it>.pt of a teacher run)")
+        try:
+            run_cfg = teacher_run_config(args.checkpoint)
+        except (FileNotFoundError, ValueError) as e:
+            raise SystemExit(f"--checkpoint: {e}") from None
+        policy_checkpoint = args.checkpoint
+        trained_llp = run_cfg["task"].get("llp_checkpoint")
+        llp_arg = Path(trained_llp) if trained_llp else None
+    llp = Path(llp_arg or BENCH_LLP_CHECKPOINT)
     llp_sha = _sha256(llp) if llp.is_file() else None
     records = evaluate_bench(
         args.policy,
@@ -742,7 +772,7 @@ def _main_bench(args) -> int:
         episodes_per_object=args.episodes_per_object,
         seeds=tuple(args.seeds),
         num_envs=args.num_envs or 32,
-        llp_checkpoint=args.checkpoint,
+        llp_checkpoint=llp_arg,
         platform_distance=args.platform_distance,
         terrain=args.terrain,
         harness=args.harness,
@@ -750,6 +780,7 @@ def _main_bench(args) -> int:
         expert_overrides=expert_overrides,
         bench_overrides=bench_overrides,
         physics=args.physics,
+        policy_checkpoint=policy_checkpoint,
         progress=not args.no_progress,
     )
     summary = summarize(records)
@@ -757,6 +788,8 @@ def _main_bench(args) -> int:
         "command": "python -m dqwarp.eval " + " ".join(sys.argv[1:]),
         "commit": (commit.stdout.strip() or "unknown") + (" (modified)" if dirty.stdout.strip() else ""),
         "policy": args.policy,
+        "policy_checkpoint": str(policy_checkpoint) if policy_checkpoint else None,
+        "policy_checkpoint_sha256": _sha256(Path(policy_checkpoint)) if policy_checkpoint else None,
         "llp_checkpoint": str(llp),
         "llp_checkpoint_sha256": llp_sha,
         "platform_distance_m": args.platform_distance,

@@ -1,2 +1,2 @@
-"""Policies with the benchmark's action interface (the scripted privileged expert; learned ones come with the
-teacher and student issues)."""
+"""Policies with the benchmark's action interface: the scripted privileged expert (``scripted``) and a trained
+teacher (``teacher``); the student comes with its issue."""
