@@ -553,7 +553,7 @@ def _parser() -> argparse.ArgumentParser:
         "--weight",
         action="append",
         metavar="TERM=WEIGHT",
-        help="change one reward term's weight, e.g. --weight track_yaw=1.0 (llp) or --weight base_orn=0.05 "
+        help="change one reward term's weight, e.g. --weight track_yaw=1.0 (llp) or --weight base_orn=0.1 "
         "(teacher); repeatable; the other terms keep theirs, from the resumed run's config.json or the defaults",
     )
     ap.add_argument(

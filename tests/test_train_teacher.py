@@ -13,7 +13,7 @@ from dqwarp.tasks.dqbench import HL_REWARD_TERMS
 def test_teacher_smoke_training_through_the_runner_and_resume(tmp_path, capsys):
     run = tmp_path / "teacher"
     cmd = ["--stage", "teacher", "--preset", "smoke", "--run-dir", str(run), "--no-progress"]
-    first = [*cmd, "--seed", "2", "--weight", "base_orn=0.05", "--ppo", "desired_kl=0.02"]
+    first = [*cmd, "--seed", "2", "--weight", "base_orn=0.1", "--ppo", "desired_kl=0.02"]
     assert train.main(first) == 0
     out = capsys.readouterr().out
     assert (run / "config.json").is_file() and (run / "model_1.pt").is_file()
@@ -36,7 +36,7 @@ def test_teacher_smoke_training_through_the_runner_and_resume(tmp_path, capsys):
     assert "resumed from" in out and (run / "model_2.pt").is_file()
     assert torch.load(run / "model_2.pt", weights_only=False)["iter"] == 2
     saved = json.loads((run / "config.json").read_text())
-    assert dict(saved["task"]["reward_terms"])["base_orn"] == 0.05 and saved["task"]["seed"] == 2
+    assert dict(saved["task"]["reward_terms"])["base_orn"] == 0.1 and saved["task"]["seed"] == 2
     assert saved["task"]["num_envs"] == train.TEACHER_PRESETS["smoke"]["num_envs"]
     assert saved["train"]["algorithm"]["desired_kl"] == 0.02
     assert len(saved["commands"]) == 2

@@ -76,14 +76,17 @@ HL_REWARD_TERMS = (
     ("command", 0.05),
     ("action_rate", -0.001),
     ("ee_orn", 0.01),
-    ("base_orn", 0.25),
+    ("base_orn", 0.05),
     ("base_approach", 0.01),
     ("base_height", 0.5),
     ("yaw", -0.4),
 )
 """(name, weight) of each high-level reward term, in kernel column order (``dqwarp.kernels.hl_rewards``): the
 paper's table, with the yaw term's weight negative so that its net sign is a penalty (the authors' code; as
-printed, weight -0.4 times -tanh would reward turning). Definitions and the other choices: ``docs/teacher.md``."""
+printed, weight -0.4 times -tanh would reward turning), and ``base_orn`` at the code's 0.05 instead of the paper's
+0.25: facing the object then paid about 24 per 100-step episode, as much as a success, which ends the episode
+(the scripted expert, level 1, 8 worlds: returns 32-72 for successes, 26-40 for failures; at 0.05: 25-63 against
+6-21). Definitions and the other choices: ``docs/teacher.md``."""
 
 
 @dataclass(frozen=True, kw_only=True)
