@@ -756,6 +756,8 @@ def _main_bench(args) -> int:
 
         if args.checkpoint is None:
             raise SystemExit("--policy teacher needs --checkpoint PATH (a model_<it>.pt of a teacher run)")
+        if expert_overrides:
+            raise SystemExit("--expert changes the scripted expert; it does not apply to --policy teacher")
         try:
             run_cfg = teacher_run_config(args.checkpoint)
         except (FileNotFoundError, ValueError) as e:

@@ -71,3 +71,5 @@ def test_bench_eval_of_a_teacher_writes_the_results_files(teacher_run, tmp_path)
     assert ep["object"] == "055_baseball" and ep["level"] == 1 and 1 <= ep["steps"] <= 6
     with pytest.raises(SystemExit, match="needs --checkpoint"):
         main(["--policy", "teacher", "--levels", "1", "--out", str(out)])
+    with pytest.raises(SystemExit, match="does not apply to --policy teacher"):
+        main([*args, "--expert", "lead_s=0.1", "--out", str(out)])
