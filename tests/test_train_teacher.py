@@ -13,10 +13,10 @@ from dqwarp.tasks.dqbench import HL_REWARD_TERMS
 def test_teacher_smoke_training_through_the_runner_and_resume(tmp_path, capsys):
     run = tmp_path / "teacher"
     cmd = ["--stage", "teacher", "--preset", "smoke", "--run-dir", str(run), "--no-progress"]
-    first = [*cmd, "--seed", "2", "--weight", "base_orn=0.1", "--ppo", "desired_kl=0.02"]
+    first = [*cmd, "--iterations", "1", "--seed", "2", "--weight", "base_orn=0.1", "--ppo", "desired_kl=0.02"]
     assert train.main(first) == 0
     out = capsys.readouterr().out
-    assert (run / "config.json").is_file() and (run / "model_1.pt").is_file()
+    assert (run / "config.json").is_file() and (run / "model_0.pt").is_file()
     assert list(run.glob("events.out.tfevents.*"))  # TensorBoard
     for name, _ in HL_REWARD_TERMS:  # every term reaches rsl-rl's log
         assert f"reward/{name}:" in out, name
@@ -25,16 +25,16 @@ def test_teacher_smoke_training_through_the_runner_and_resume(tmp_path, capsys):
     assert saved["task"]["levels"] == [4] and saved["task"]["yaw_limit_deg"] == 70.0
     assert saved["train"]["actor"]["class_name"] == "dqwarp.models.teacher:GFMTeacher"
     assert saved["train"]["actor"]["distribution_cfg"]["init_std"] == train.TEACHER_INIT_STD
-    ckpt = torch.load(run / "model_1.pt", weights_only=False)
+    ckpt = torch.load(run / "model_0.pt", weights_only=False)
     std = ckpt["actor_state_dict"]["distribution.log_std_param"].exp()
     assert (std < 0.5).all()  # the small initial std (PPO moved it a little)
     with pytest.raises(SystemExit, match="--resume"):
         train.main(cmd)
     # a bare --resume continues with the run's own task config, weights, seed and PPO changes
-    assert train.main([*cmd, "--resume", "--iterations", "3"]) == 0
+    assert train.main([*cmd, "--resume"]) == 0  # to the smoke preset's 2 iterations
     out = capsys.readouterr().out
-    assert "resumed from" in out and (run / "model_2.pt").is_file()
-    assert torch.load(run / "model_2.pt", weights_only=False)["iter"] == 2
+    assert "resumed from" in out and (run / "model_1.pt").is_file()
+    assert torch.load(run / "model_1.pt", weights_only=False)["iter"] == 1
     saved = json.loads((run / "config.json").read_text())
     assert dict(saved["task"]["reward_terms"])["base_orn"] == 0.1 and saved["task"]["seed"] == 2
     assert saved["task"]["num_envs"] == train.TEACHER_PRESETS["smoke"]["num_envs"]
