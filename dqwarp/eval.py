@@ -49,7 +49,18 @@ import json
 import sys
 from pathlib import Path
 
-from dqwarp.physics import add_physics_argument, resolve_physics
+from dqwarp.cli import (
+    ArgumentParser,
+    UsageError,
+    at_least,
+    checked_physics,
+    checkpoint_file,
+    cli_main,
+    empty_folder,
+    json_file,
+    object_ids,
+)
+from dqwarp.physics import add_physics_argument
 
 __all__ = [
     "BENCH_LLP_CHECKPOINT",
@@ -583,12 +594,54 @@ def _rotate_inv(q, v):
     return v * (2 * w * w - 1) - 2 * w * u.cross(v, dim=1) + 2 * u * (u * v).sum(1, keepdim=True)
 
 
+def _check_args(args: argparse.Namespace) -> None:
+    """Refuse what the parser's types and choices cannot see, before anything is imported or built: the physics on
+    the device, the LLP checkpoint (missing, truncated, not a checkpoint; the ``config.json`` beside it unreadable),
+    the benchmark's objects, levels and ``--out`` folder (it must be empty unless ``--overwrite``). Sets
+    ``args.physics`` (resolved) and ``args.objects_arg`` (a split or a tuple of YCB ids).
+
+    Raises:
+        UsageError: naming the argument or file.
+    """
+    args.physics = checked_physics(args.physics, "cpu")
+    bench = args.stage == "bench"
+    if not bench and (args.expert or args.task):
+        raise UsageError("--expert and --task are options of the benchmark (--stage bench)")
+    if bench and args.episodes is not None:
+        raise UsageError(
+            "--episodes is the LLP evaluation's; the benchmark runs --episodes-per-object episodes of every "
+            "(level, object) pair"
+        )
+    ckpt = args.checkpoint or (BENCH_LLP_CHECKPOINT if bench else DEFAULT_LLP_CHECKPOINT)
+    checkpoint_file(ckpt)
+    if ckpt.with_name("config.json").exists():
+        json_file(ckpt.with_name("config.json"), "the checkpoint's training config")
+    if not bench:
+        return
+    bad = [lv for lv in args.levels if lv not in (0, 1, 2, 3, 4)]
+    if bad:
+        raise UsageError(f"--levels: unknown level(s) {bad}; valid are 0 (static), 1, 2, 3, 4")
+    if args.platform_distance < 0.5:
+        raise UsageError(
+            f"--platform-distance must be >= 0.5 m (the robot's half length), got {args.platform_distance}"
+        )
+    if len(args.objects) == 1 and args.objects[0] in ("seen", "unseen", "all"):
+        args.objects_arg = args.objects[0]
+    else:
+        from dqwarp.objects import get_object
+
+        args.objects_arg = object_ids(args.objects)
+        splits = sorted({get_object(o).split for o in args.objects_arg})
+        if len(splits) > 1:
+            raise UsageError(f"--objects {' '.join(args.objects_arg)} mix the splits {splits}: pass ids of one split")
+    if args.out is None:
+        raise UsageError("--out DIR is required for the benchmark")
+    empty_folder(args.out, "--out", overwrite=args.overwrite)
+
+
+@cli_main("eval")
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(
-        prog="python -m dqwarp.eval",
-        description=__doc__.splitlines()[0],
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
-    )
+    ap = ArgumentParser("eval", description=__doc__.splitlines()[0])
     ap.add_argument("--stage", choices=("llp", "bench"), default="bench", help="what to evaluate")
     ap.add_argument(
         "--checkpoint",
@@ -597,17 +650,22 @@ def main(argv: list[str] | None = None) -> int:
         help=f"LLP checkpoint (llp: default {DEFAULT_LLP_CHECKPOINT}; bench: the pinned {BENCH_LLP_CHECKPOINT})",
     )
     ap.add_argument(
-        "--episodes", type=int, default=None, help="llp: episodes of 10 s (256); bench: use --episodes-per-object"
+        "--episodes",
+        type=at_least(1),
+        default=None,
+        help="llp: episodes of 10 s (default 256); bench: use --episodes-per-object",
     )
     ap.add_argument(
         "--episodes-per-object",
-        type=int,
+        type=at_least(1),
         default=1,
         help="bench: episodes per (level, object) pair, per split and seed (the schedule's unit)",
     )
-    ap.add_argument("--num-envs", type=int, default=None, help="parallel worlds (llp 64, bench 32)")
+    ap.add_argument("--num-envs", type=at_least(1), default=None, help="parallel worlds (default: llp 64, bench 32)")
     ap.add_argument("--seed", type=int, default=0, help="llp: seed of terrain, commands and resets")
-    ap.add_argument("--policy", default="scripted", help="bench: 'scripted' (the privileged expert)")
+    ap.add_argument(
+        "--policy", choices=("scripted",), default="scripted", help="bench: 'scripted' (the privileged expert)"
+    )
     ap.add_argument("--levels", type=int, nargs="+", default=[1, 2, 3, 4], help="bench: platform levels (0-4)")
     ap.add_argument(
         "--objects",
@@ -623,6 +681,9 @@ def main(argv: list[str] | None = None) -> int:
         help="bench: seeds (mean and std over them); tables use reporting seeds >= 100, tuning seeds 0-99",
     )
     ap.add_argument("--out", type=Path, default=None, help="bench: output folder for results.{json,md,csv} and plots")
+    ap.add_argument(
+        "--overwrite", action="store_true", help="bench: write into an --out folder that already holds files"
+    )
     ap.add_argument("--terrain", choices=("flat", "rough"), default="rough", help="terrain")
     ap.add_argument(
         "--platform-distance",
@@ -658,23 +719,19 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", type=Path, default=None, help="write the report here")
     add_physics_argument(ap)
     ap.add_argument("--no-progress", action="store_true", help="no progress bar")
+    ap.add_argument("--verbose", action="store_true", help="Warp's start-up and module-load log")
     args = ap.parse_args(argv)
-    try:
-        args.physics = resolve_physics(args.physics, "cpu")
-    except ValueError as e:
-        print(f"dqwarp.eval: error: {e}", file=sys.stderr)
-        raise SystemExit(2) from None
+    _check_args(args)
+    from dqwarp.warp_setup import init_warp
+
+    init_warp(verbose=args.verbose)
     if args.stage == "bench":
         return _main_bench(args)
-    if args.expert or args.task:
-        raise SystemExit("--expert and --task are options of the benchmark (--stage bench)")
     from dqwarp.tasks.locomotion import LocomotionConfig
     from dqwarp.train import parse_overrides
 
     overrides = parse_overrides(args.set, LocomotionConfig)
     episodes = 256 if args.episodes is None else args.episodes
-    if episodes < 1:
-        raise SystemExit("--episodes must be >= 1")
     report = evaluate_llp(
         args.checkpoint or DEFAULT_LLP_CHECKPOINT,
         episodes=episodes,
@@ -699,25 +756,7 @@ def _main_bench(args) -> int:
 
     from dqwarp.metrics import summarize, write_reports
 
-    if len(args.objects) == 1 and args.objects[0] in ("seen", "unseen", "all"):
-        objects = args.objects[0]
-    else:
-        from dqwarp.objects import get_object
-
-        try:
-            objects = tuple(get_object(o).ycb_id for o in args.objects)
-        except KeyError as e:
-            raise SystemExit(f"--objects: {e.args[0]}") from None
-    bad = [lv for lv in args.levels if lv not in (0, 1, 2, 3, 4)]
-    if bad:
-        raise SystemExit(f"--levels: unknown level(s) {bad}; valid are 0 (static), 1, 2, 3, 4")
-    if args.out is None:
-        raise SystemExit("--out DIR is required for the benchmark")
-    if args.episodes is not None:
-        raise SystemExit(
-            "--episodes is the LLP evaluation's; the benchmark runs --episodes-per-object episodes of every "
-            "(level, object) pair"
-        )
+    objects = args.objects_arg  # checked by _check_args
     from dqwarp.policies.scripted import ExpertConfig
     from dqwarp.tasks.dqbench import BenchConfig
     from dqwarp.tasks.locomotion import LocomotionConfig

@@ -14,7 +14,6 @@ terrain mesh shows the first episode's terrain).
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import os
 import sys
@@ -22,9 +21,13 @@ from pathlib import Path
 
 import numpy as np
 
-from dqwarp.physics import add_physics_argument, resolve_physics
+from dqwarp.cli import ArgumentParser, UsageError, at_least, checked_physics, cli_main, object_ids
+from dqwarp.physics import add_physics_argument
 
-__all__ = ["export_episode", "main"]
+__all__ = ["USD_SUFFIXES", "export_episode", "main"]
+
+USD_SUFFIXES = (".usda", ".usdc", ".usd")
+"""File name endings of a USD stage that ``Usd.Stage.CreateNew`` writes."""
 
 
 def _rel(target: Path, start: Path) -> str:
@@ -200,27 +203,29 @@ def _terrain_mesh(stage, path: str, world, w: int) -> None:
     m.CreateDisplayColorAttr([(0.45, 0.42, 0.38)])
 
 
+@cli_main("export_usd")
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(
-        prog="python -m dqwarp.export_usd",
-        description=__doc__.splitlines()[0],
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
-    )
-    ap.add_argument("--out", required=True, type=Path, help="USD file to write (.usda or .usd)")
-    ap.add_argument("--worlds", type=int, default=2, help="number of worlds")
-    ap.add_argument("--steps", type=int, default=100, help="control steps to simulate (20 ms each)")
+    ap = ArgumentParser("export_usd", description=__doc__.splitlines()[0])
+    ap.add_argument("--out", required=True, type=Path, help="USD file to write (.usda, .usdc or .usd)")
+    ap.add_argument("--worlds", type=at_least(1), default=2, help="number of worlds")
+    ap.add_argument("--steps", type=at_least(0), default=100, help="control steps to simulate (20 ms each)")
     ap.add_argument("--object", default=None, help="YCB id of the object in every world (default: seen objects)")
     ap.add_argument("--seed", type=int, default=0, help="seed of object assignment and terrain")
     ap.add_argument("--terrain", choices=("rough", "flat"), default="rough", help="terrain (without --policy)")
     ap.add_argument("--policy", choices=("scripted",), default=None, help="run DQ-Bench episodes with this policy")
     ap.add_argument("--level", type=int, choices=(0, 1, 2, 3, 4), default=1, help="platform level with --policy")
+    ap.add_argument("--verbose", action="store_true", help="Warp's start-up and module-load log")
     add_physics_argument(ap)
     args = ap.parse_args(argv)
-    try:
-        args.physics = resolve_physics(args.physics)
-    except ValueError as e:
-        ap.error(str(e))
-    objects = (args.object,) if args.object else "seen"
+    args.physics = checked_physics(args.physics)
+    if args.out.suffix not in USD_SUFFIXES:
+        raise UsageError(f"--out {args.out}: a USD file ends in {', '.join(USD_SUFFIXES)}")
+    if args.out.is_dir():
+        raise UsageError(f"--out {args.out} is a folder; name the USD file to write")
+    objects = object_ids((args.object,), "--object") if args.object else "seen"
+    from dqwarp.warp_setup import init_warp
+
+    init_warp(verbose=args.verbose)
     path = export_episode(
         args.out,
         worlds=args.worlds,

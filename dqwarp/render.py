@@ -50,7 +50,18 @@ import numpy as np
 import warp as wp
 
 from dqwarp import b1z1_constants as rc
+from dqwarp.cli import (
+    ArgumentParser,
+    UsageError,
+    at_least,
+    checked_physics,
+    cli_main,
+    device_name,
+    object_ids,
+    require_device,
+)
 from dqwarp.kernels import render as kr
+from dqwarp.physics import add_physics_argument
 
 __all__ = [
     "CAMERA_PRIMS",
@@ -760,46 +771,42 @@ def save_scene_preview(renderer: DepthMaskRenderer, world_index: int, path: Path
     plt.close(fig)
 
 
+@cli_main("render")
 def main(argv: list[str] | None = None) -> int:
     """``python -m dqwarp.render``: simulate a few steps and write depth, masks, previews and cameras.json."""
-    import argparse
-
-    parser = argparse.ArgumentParser(
-        prog="python -m dqwarp.render",
-        description=__doc__.split("\n\n")[0],
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
-    )
-    parser.add_argument("--worlds", type=int, default=2, help="number of worlds")
+    parser = ArgumentParser("render", description=__doc__.split("\n\n")[0])
+    parser.add_argument("--worlds", type=at_least(1), default=2, help="number of worlds")
     parser.add_argument("--seed", type=int, default=0, help="seed of objects and terrain")
     parser.add_argument("--level", type=int, default=0, help="platform-motion level (0 static, 1-4 DQ-Bench's)")
     parser.add_argument("--out", type=Path, required=True, help="output folder")
-    parser.add_argument("--steps", type=int, default=25, help="control steps (20 ms) simulated before rendering")
+    parser.add_argument(
+        "--steps", type=at_least(0), default=25, help="control steps (20 ms) simulated before rendering"
+    )
     parser.add_argument("--objects", default="seen", help="split (seen, unseen, all) or comma-separated YCB ids")
     parser.add_argument("--terrain", default="rough", choices=("rough", "flat"), help="terrain mode")
     parser.add_argument("--object-geometry", default="visual", choices=tuple(OBJECT_GEOMETRIES), help="object mesh")
-    parser.add_argument("--device", default="cpu", help="Warp device")
+    parser.add_argument("--device", type=device_name, default="cpu", help="Warp device")
     parser.add_argument("--preview", type=Path, default=None, help="also write both views of world 0 into this PNG")
     parser.add_argument("--no-previews", action="store_true", help="skip the per-image PNG previews")
-    from dqwarp.physics import add_physics_argument, resolve_physics
-
+    parser.add_argument("--verbose", action="store_true", help="Warp's start-up and module-load log")
     add_physics_argument(parser)
     args = parser.parse_args(argv)
-    try:
-        args.physics = resolve_physics(args.physics, args.device)
-    except ValueError as e:
-        parser.error(str(e))
+    args.physics = checked_physics(args.physics, args.device)
     try:
         _check_level(args.level)
     except ValueError as e:
-        parser.error(str(e))
-    if args.worlds < 1 or args.steps < 0:
-        parser.error("--worlds must be >= 1 and --steps >= 0")
+        raise UsageError(str(e)) from None
+    require_device(args.device)
+    if args.out.exists() and not args.out.is_dir():
+        raise UsageError(f"--out {args.out} is a file, not a folder")
+    objects = args.objects if args.objects in ("seen", "unseen", "all") else object_ids(args.objects.split(","))
+    from dqwarp.warp_setup import init_warp
 
+    init_warp(verbose=args.verbose)
     from dqwarp.platform import PlatformTrajectory, make_platform_cfg
     from dqwarp.terrain import make_terrain_cfg
     from dqwarp.world import World, make_world_cfg
 
-    objects = args.objects if args.objects in ("seen", "unseen", "all") else tuple(args.objects.split(","))
     holder = []  # the platform is built on the world: its substep kernel joins once it exists (eager stepping)
     world = World(
         make_world_cfg(

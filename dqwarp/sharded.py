@@ -107,9 +107,9 @@ def _worker_main(rank: int, cfg: LocomotionConfig, first: int, bufs: dict, conn,
         import torch
 
         torch.set_num_threads(1)  # the physics is single-threaded Warp; torch only copies here
-        import warp as wp
+        from dqwarp.warp_setup import init_warp
 
-        wp.config.log_level = wp.LOG_WARNING  # one banner and module-load log per worker is noise
+        init_warp()  # one banner, module-load log and CUDA-driver warning per worker is noise
         from dqwarp.tasks.locomotion import LocomotionTask
 
         task = LocomotionTask(cfg)

@@ -3,8 +3,13 @@
 Stages: ``llp`` (low-level whole-body policy, PPO on :class:`~dqwarp.tasks.locomotion.LocomotionTask`),
 ``teacher`` and ``student`` (not built yet: they are announced and skipped), ``all`` (every stage that exists, in
 order). Presets: ``smoke`` (about a minute, what the tests use), ``cpu`` (this machine, hours), ``paper`` (GPU
-scale, thousands of worlds). A run folder holds the resolved config (``config.json``), TensorBoard logs and
-checkpoints ``model_<it>.pt``; ``--resume`` continues from the newest checkpoint in ``--run-dir``.
+scale, thousands of worlds). A run folder holds the resolved config (``config.json``), one TensorBoard event file
+per start and checkpoints ``model_<it>.pt``, each written to a temporary name and renamed: the newest
+``--keep-last`` and those of every ``--keep-every`` iterations are kept (:mod:`dqwarp.run_folder`). ``--resume``
+continues from the newest intact checkpoint in ``--run-dir`` (a torn newest one is skipped with a warning).
+
+Arguments are checked before anything is started (:mod:`dqwarp.cli`): a refusal is one line
+``dqwarp.train: error: ...`` with exit status 2, and leaves the run folder as it was.
 """
 
 from __future__ import annotations
@@ -13,12 +18,29 @@ import argparse
 import dataclasses
 import json
 import math
-import re
 import sys
 import time
 from pathlib import Path
 
-from dqwarp.physics import add_physics_argument, resolve_physics
+from dqwarp.cli import (
+    ArgumentParser,
+    UsageError,
+    at_least,
+    checked_physics,
+    cli_main,
+    device_name,
+    json_file,
+    require_device,
+    warn,
+)
+from dqwarp.physics import add_physics_argument
+from dqwarp.run_folder import (
+    RetentionConfig,
+    close_writer,
+    list_checkpoints,
+    manage_checkpoints,
+    newest_intact_checkpoint,
+)
 
 __all__ = ["PRESETS", "SYMMETRY", "llp_train_cfg", "main", "parse_overrides", "reweighted"]
 
@@ -258,8 +280,41 @@ def ppo_overrides(items: list[str] | None) -> dict:
 
 
 def _latest_checkpoint(run_dir: Path) -> Path | None:
-    ckpts = sorted(run_dir.glob("model_*.pt"), key=lambda p: int(re.findall(r"\d+", p.stem)[-1]))
+    ckpts = list_checkpoints(run_dir)
     return ckpts[-1] if ckpts else None
+
+
+def _check_run_folder(args: argparse.Namespace) -> None:
+    """Refuse a run folder that the command cannot use, before anything starts; on ``--resume`` pick the
+    checkpoint (``args.resume_from``: the newest intact one, a torn newer one skipped with a one-line warning) and
+    check that the run's ``config.json`` is readable.
+
+    Raises:
+        UsageError: ``--resume`` without ``--run-dir`` or without an intact checkpoint there, a ``config.json``
+            that is not valid JSON (named), or checkpoints in the folder of a run that is not resumed.
+    """
+    args.resume_from = None
+    run_dir = Path(args.run_dir) if args.run_dir else None
+    if not args.resume:
+        if run_dir is not None and list_checkpoints(run_dir):
+            raise UsageError(f"{run_dir} already holds checkpoints: pass --resume to continue, or another --run-dir")
+        return
+    if run_dir is None:
+        raise UsageError("--resume needs --run-dir, the run folder to continue")
+    if not run_dir.is_dir():
+        raise UsageError(f"--resume: the run folder {run_dir} does not exist")
+    if (run_dir / "config.json").exists():
+        json_file(run_dir / "config.json", "the run's config")
+    found, torn = newest_intact_checkpoint(run_dir)
+    if found is None:
+        if not torn:
+            raise UsageError(f"--resume: {run_dir} holds no checkpoint (model_<iteration>.pt) to continue from")
+        listed = "; ".join(f"{p.name}: {why}" for p, why in torn)
+        raise UsageError(f"--resume: no intact checkpoint in {run_dir} ({listed})")
+    if torn:
+        listed = "; ".join(f"{p.name} ({why})" for p, why in torn)
+        warn("train", f"skipping the torn checkpoint {listed}; resuming from {found.name}")
+    args.resume_from = found
 
 
 def train_llp(args: argparse.Namespace) -> Path:
@@ -275,15 +330,12 @@ def train_llp(args: argparse.Namespace) -> Path:
     workers = resolve_workers(args.workers)
     # without --run-dir every run gets a fresh folder, so that the quickstart can be run again
     run_dir = Path(args.run_dir or f"runs/llp_{args.preset or 'smoke'}_{time.strftime('%Y%m%d-%H%M%S')}").resolve()
-    if run_dir.exists() and any(run_dir.glob("model_*.pt")) and not args.resume:
-        raise SystemExit(f"{run_dir} already holds checkpoints: pass --resume to continue, or another --run-dir")
     args, task_fields, previous = _resumed_settings(args, run_dir)
     preset = dict(PRESETS[args.preset])
     if args.num_envs:
         preset["num_envs"] = args.num_envs
     if args.iterations:
         preset["iterations"] = args.iterations
-    run_dir.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(args.seed)
     task_fields = {k: v for k, v in task_fields.items() if k not in ("physics", "physics_threads")}
     task_cfg = make_locomotion_cfg(
@@ -313,7 +365,6 @@ def train_llp(args: argparse.Namespace) -> Path:
             " ".join(sys.argv),
         ],
     }
-    (run_dir / "config.json").write_text(json.dumps(resolved, indent=1, default=str))
     print(f"[dqwarp.train] llp: {preset['num_envs']} envs on {args.device}, run dir {run_dir}", flush=True)
     t0 = time.time()
     if workers > 1:
@@ -325,18 +376,25 @@ def train_llp(args: argparse.Namespace) -> Path:
         env = LocomotionTask(task_cfg)
     print(f"[dqwarp.train] task ready in {time.time() - t0:.1f} s", flush=True)
     runner = OnPolicyRunner(env, train_cfg, log_dir=str(run_dir), device="cpu" if args.device == "cpu" else args.device)
+    manage_checkpoints(runner, RetentionConfig(keep_last=args.keep_last, keep_every=args.keep_every))
     start = 0
-    if args.resume:
-        ckpt = _latest_checkpoint(run_dir)
-        if ckpt is not None:
+    ckpt = getattr(args, "resume_from", None)
+    if ckpt is not None:
+        try:
             runner.load(str(ckpt))
-            if "learning_rate" in args.ppo_given:  # the checkpoint's optimizer carries the rate it had reached
-                runner.alg.learning_rate = args.ppo_given["learning_rate"]
-                for group in runner.alg.optimizer.param_groups:
-                    group["lr"] = args.ppo_given["learning_rate"]
-            start = runner.current_learning_iteration + 1
-            runner.current_learning_iteration = start
-            print(f"[dqwarp.train] resumed from {ckpt} (iteration {start})", flush=True)
+        except Exception as e:  # a complete archive that is not this policy's checkpoint
+            raise UsageError(f"cannot load the checkpoint {ckpt}: {type(e).__name__}: {e}") from None
+        if "learning_rate" in args.ppo_given:  # the checkpoint's optimizer carries the rate it had reached
+            runner.alg.learning_rate = args.ppo_given["learning_rate"]
+            for group in runner.alg.optimizer.param_groups:
+                group["lr"] = args.ppo_given["learning_rate"]
+        start = runner.current_learning_iteration + 1
+        runner.current_learning_iteration = start
+        print(f"[dqwarp.train] resumed from {ckpt} (iteration {start})", flush=True)
+    # the run folder and its config are written once the task is built and the checkpoint has loaded: a failed
+    # start leaves no empty folder and does not add its command to the run's config.json
+    run_dir.mkdir(parents=True, exist_ok=True)
+    (run_dir / "config.json").write_text(json.dumps(resolved, indent=1, default=str))
     total = preset["iterations"]
     chunk = max(1, preset["save_interval"])
     bar = tqdm(total=total, initial=min(start, total), desc="llp", unit="it", disable=args.no_progress)
@@ -354,6 +412,7 @@ def train_llp(args: argparse.Namespace) -> Path:
         runner.current_learning_iteration = it
         bar.update(n)
     bar.close()
+    close_writer(runner)
     if workers > 1:
         env.close()  # (on an error the task's finalizer stops the workers at exit)
     last = _latest_checkpoint(run_dir)
@@ -368,22 +427,21 @@ def train_llp(args: argparse.Namespace) -> Path:
 
 
 def _parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(
-        prog="python -m dqwarp.train",
-        description=__doc__.splitlines()[0],
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
-    )
+    ap = ArgumentParser("train", description=__doc__.splitlines()[0])
     ap.add_argument("--stage", choices=STAGES, default="all", help="stage to train")
     ap.add_argument(
         "--preset", choices=tuple(PRESETS), default=None, help="scale of the run (default: smoke, or the resumed run's)"
     )
-    ap.add_argument("--device", default="cpu", help="'cpu' or a CUDA device such as 'cuda:0'")
+    ap.add_argument("--device", type=device_name, default="cpu", help="'cpu' or a CUDA device such as 'cuda:0'")
     ap.add_argument("--run-dir", default=None, help="run folder (default: a new runs/<stage>_<preset>_<time>)")
     ap.add_argument("--resume", action="store_true", help="continue from the newest checkpoint in --run-dir")
     ap.add_argument(
-        "--num-envs", type=int, default=None, help="override the preset's number of worlds (or the resumed run's)"
+        "--num-envs",
+        type=at_least(1),
+        default=None,
+        help="override the preset's number of worlds (or the resumed run's)",
     )
-    ap.add_argument("--iterations", type=int, default=None, help="override the preset's PPO iterations")
+    ap.add_argument("--iterations", type=at_least(1), default=None, help="override the preset's PPO iterations")
     ap.add_argument(
         "--terrain",
         choices=("rough", "flat"),
@@ -422,24 +480,37 @@ def _parser() -> argparse.ArgumentParser:
     )
     ap.add_argument(
         "--workers",
-        type=int,
+        type=at_least(0),
         default=1,
         help="processes that step the worlds (0: one per CPU core); more than 1 shards them (dqwarp.sharded)",
     )
+    ap.add_argument(
+        "--keep-last",
+        type=at_least(1),
+        default=RetentionConfig.keep_last,
+        help="newest checkpoints the run folder keeps",
+    )
+    ap.add_argument(
+        "--keep-every",
+        type=at_least(0),
+        default=RetentionConfig.keep_every,
+        help="also keep the checkpoint of every N-th iteration (0: none)",
+    )
     add_physics_argument(ap)
     ap.add_argument("--no-progress", action="store_true", help="no progress bar")
+    ap.add_argument("--verbose", action="store_true", help="Warp's start-up and module-load log")
     return ap
 
 
+@cli_main("train")
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
-    if args.device != "cpu" and not args.device.startswith("cuda"):
-        raise SystemExit(f"unknown device {args.device!r}: valid are 'cpu' or 'cuda[:N]'")
-    try:
-        args.physics = resolve_physics(args.physics, args.device)
-    except ValueError as e:
-        print(f"dqwarp.train: error: {e}", file=sys.stderr)
-        raise SystemExit(2) from None
+    args.physics = checked_physics(args.physics, args.device)
+    require_device(args.device)
+    _check_run_folder(args)
+    from dqwarp.warp_setup import init_warp
+
+    init_warp(verbose=args.verbose)
     stages = ("llp", "teacher", "student") if args.stage == "all" else (args.stage,)
     for stage in stages:
         if stage == "llp":

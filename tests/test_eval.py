@@ -41,6 +41,16 @@ def _eval_cli(*args: str) -> subprocess.CompletedProcess:
     return subprocess.run(cmd, capture_output=True, text=True, timeout=600)
 
 
+def _refusal(capsys, argv: list[str]) -> str:
+    """``dqwarp.eval.main(argv)`` in this process: it must exit with status 2; returns what it wrote to stderr."""
+    from dqwarp.eval import main
+
+    with pytest.raises(SystemExit) as exc:
+        main(argv)
+    assert exc.value.code == 2
+    return capsys.readouterr().err
+
+
 @pytest.mark.skipif(not DEFAULT_LLP_CHECKPOINT.is_file(), reason="no committed LLP checkpoint")
 def test_llp_eval_of_the_default_checkpoint(tmp_path):
     out = tmp_path / "eval.json"
@@ -69,7 +79,7 @@ def test_llp_eval_of_the_default_checkpoint(tmp_path):
 
 
 @pytest.mark.skipif(not DEFAULT_LLP_CHECKPOINT.is_file(), reason="no committed LLP checkpoint")
-def test_llp_eval_set_changes_the_task_and_is_reported(tmp_path):
+def test_llp_eval_set_changes_the_task_and_is_reported(tmp_path, capsys):
     """``--set`` evaluates under other conditions (a diagnostic): the task the report lists has the value, and the
     report names the override; an unknown field is refused with the list of fields."""
     out = tmp_path / "eval.json"
@@ -79,10 +89,8 @@ def test_llp_eval_set_changes_the_task_and_is_reported(tmp_path):
     rep = json.loads(out.read_text())
     assert rep["overrides"] == {"motor_strength": [1.3, 1.3], "added_mass_kg": [0, 0]}
     assert rep["task"]["motor_strength"] == [1.3, 1.3] and rep["task"]["added_mass_kg"] == [0, 0]
-    from dqwarp.eval import main
-
-    with pytest.raises(SystemExit, match="--set 'strength=1': expected key=value with key one of"):
-        main(["--stage", "llp", "--set", "strength=1"])
+    err = _refusal(capsys, ["--stage", "llp", "--set", "strength=1"])
+    assert err.startswith("dqwarp.eval: error: --set 'strength=1': expected key=value with key one of")
 
 
 def test_rms_standard_error_over_episodes():
@@ -226,11 +234,11 @@ def test_trained_overrides_keep_the_dynamics_not_the_protocol(tmp_path):
         (["--task", "levels=[1]"], r"--task \['levels'\]: set by the evaluator's own options"),
     ],
 )
-def test_bench_diagnostic_options_refuse_bad_values(tmp_path, extra, message):
-    from dqwarp.eval import main
-
-    with pytest.raises(SystemExit, match=message):
-        main(["--levels", "0", "--episodes-per-object", "1", "--num-envs", "1", "--out", str(tmp_path), *extra])
+def test_bench_diagnostic_options_refuse_bad_values(tmp_path, capsys, extra, message):
+    argv = ["--levels", "0", "--episodes-per-object", "1", "--num-envs", "1", "--out", str(tmp_path), *extra]
+    err = _refusal(capsys, argv)
+    assert re.match("dqwarp.eval: error: " + message, err), err
+    assert list(tmp_path.iterdir()) == []  # the --out folder stays empty
 
 
 @pytest.mark.skipif(not DEFAULT_LLP_CHECKPOINT.is_file(), reason="no committed LLP checkpoint")

@@ -1,6 +1,9 @@
 """Run folders (dqwarp.run_folder): which checkpoints are kept, atomic saves, one TensorBoard writer, and the
 checkpoint a resume takes when the newest one is torn."""
 
+import json
+import subprocess
+import sys
 
 import pytest
 import torch
@@ -139,3 +142,32 @@ def test_one_tensorboard_writer_per_runner():
     for _ in range(3):  # learn() opens the writer on every call
         runner.logger.init_logging_writer()
     assert runner.logger.opened == 1
+
+
+@pytest.mark.slow
+def test_training_resumes_past_a_torn_newest_checkpoint(tmp_path):
+    """A smoke run, its newest checkpoint then cut in half (a kill during a save before saves were atomic): the
+    resume warns once, takes the one before and trains on; the folder keeps --keep-last checkpoints and one
+    TensorBoard event file per start."""
+    run = tmp_path / "run"
+    cmd = [sys.executable, "-m", "dqwarp.train", "--stage", "llp", "--preset", "smoke", "--run-dir", str(run)]
+    cmd += ["--num-envs", "2", "--no-progress", "--keep-last", "2"]
+    r = subprocess.run([*cmd, "--iterations", "4"], capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
+    assert [p.name for p in list_checkpoints(run)] == ["model_2.pt", "model_3.pt"]
+    assert len(list(run.glob("events.out.tfevents.*"))) == 1
+    data = (run / "model_3.pt").read_bytes()
+    (run / "model_3.pt").write_bytes(data[: len(data) // 2])
+    r = subprocess.run([*cmd, "--iterations", "6", "--resume"], capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
+    warnings = [line for line in r.stderr.splitlines() if line.startswith("dqwarp.train: warning:")]
+    assert warnings == [
+        "dqwarp.train: warning: skipping the torn checkpoint model_3.pt (truncated, or not a PyTorch checkpoint "
+        "(not a complete zip archive)); resuming from model_2.pt"
+    ]
+    assert f"resumed from {run / 'model_2.pt'} (iteration 3)" in r.stdout
+    assert [p.name for p in list_checkpoints(run)] == ["model_4.pt", "model_5.pt"]
+    assert checkpoint_problem(run / "model_5.pt") is None
+    assert torch.load(run / "model_5.pt", weights_only=False)["iter"] == 5
+    assert len(list(run.glob("events.out.tfevents.*"))) == 2
+    assert len(json.loads((run / "config.json").read_text())["commands"]) == 2
