@@ -93,11 +93,14 @@ class ArgumentParser(argparse.ArgumentParser):
 
     Args:
         cli: The command's name after ``dqwarp.``, e.g. ``"train"``.
-        **kwargs: Passed on to argparse (``formatter_class`` defaults to :class:`HelpFormatter`).
+        **kwargs: Passed on to argparse (``formatter_class`` defaults to :class:`HelpFormatter`; the
+            ``description`` loses its reST double backquotes).
     """
 
     def __init__(self, cli: str, **kwargs):
         kwargs.setdefault("formatter_class", HelpFormatter)
+        if kwargs.get("description"):  # module docstrings are reST: no ``literal`` quotes in the terminal
+            kwargs["description"] = kwargs["description"].replace("``", "")
         super().__init__(prog=f"python -m dqwarp.{cli}", **kwargs)
         self.cli = cli
 

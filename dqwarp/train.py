@@ -434,7 +434,11 @@ def _parser() -> argparse.ArgumentParser:
     )
     ap.add_argument("--device", type=device_name, default="cpu", help="'cpu' or a CUDA device such as 'cuda:0'")
     ap.add_argument("--run-dir", default=None, help="run folder (default: a new runs/<stage>_<preset>_<time>)")
-    ap.add_argument("--resume", action="store_true", help="continue from the newest checkpoint in --run-dir")
+    ap.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue from the newest intact checkpoint in --run-dir (a torn newer one is skipped with a warning)",
+    )
     ap.add_argument(
         "--num-envs",
         type=at_least(1),

@@ -199,3 +199,12 @@ def test_require_device_names_the_devices_there_are(monkeypatch):
     monkeypatch.setattr(cli, "cuda_device_count", lambda: 0)
     with pytest.raises(cli.UsageError, match="no CUDA device"):
         cli.require_device("cuda")
+
+
+@pytest.mark.parametrize("cli", ["train", "eval", "render", "export_usd"])
+def test_help_shows_set_defaults_only_and_no_rest_quotes(cli):
+    r = subprocess.run([sys.executable, "-m", f"dqwarp.{cli}", "--help"], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0 and r.stdout.startswith(f"usage: python -m dqwarp.{cli}"), r.stderr[-1000:]
+    text = " ".join(r.stdout.split())
+    assert "``" not in text and "(default: None)" not in text and "(default: False)" not in text
+    assert "--verbose" in text and "(default: " in text
