@@ -208,3 +208,27 @@ def test_help_shows_set_defaults_only_and_no_rest_quotes(cli):
     text = " ".join(r.stdout.split())
     assert "``" not in text and "(default: None)" not in text and "(default: False)" not in text
     assert "--verbose" in text and "(default: " in text
+
+
+@pytest.mark.slow
+def test_train_resume_from_a_foreign_checkpoint_is_one_line_and_keeps_the_config(work):
+    """A complete PyTorch file that is not a policy checkpoint passes the checks before start-up and fails to load
+    once the task is built (about 20 s): still one error line, exit status 2, and config.json as it was (the
+    command is added to it only after the checkpoint has loaded)."""
+    run = work / "run"
+    _checkpoint(run / "model_2.pt")
+    config = '{"stage": "llp", "preset": "smoke", "task": {"num_envs": 2}, "commands": ["first"]}\n'
+    (run / "config.json").write_text(config)
+    before = _tree(work)
+    r = subprocess.run(
+        [sys.executable, "-m", "dqwarp.train", "--run-dir", str(run), "--resume", "--no-progress"],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        cwd=work,
+    )
+    assert r.returncode == 2, r.stdout[-2000:] + r.stderr[-2000:]
+    last = r.stderr.strip().splitlines()[-1]
+    assert last.startswith(f"dqwarp.train: error: cannot load the checkpoint {run / 'model_2.pt'}: "), r.stderr
+    assert "Traceback" not in r.stderr
+    assert _tree(work) == before
