@@ -43,25 +43,20 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
-import warp as wp
+from dqwarp.render_args import LEVELS, OBJECT_GEOMETRIES, checked_render_args
 
-from dqwarp import b1z1_constants as rc
-from dqwarp.cli import (
-    ArgumentParser,
-    UsageError,
-    at_least,
-    checked_physics,
-    cli_main,
-    device_name,
-    object_ids,
-    require_device,
-)
-from dqwarp.kernels import render as kr
-from dqwarp.physics import add_physics_argument
+if __name__ == "__main__":  # python -m dqwarp.render: a bad argument is refused before Warp is imported
+    checked_render_args(sys.argv[1:])
+
+import numpy as np  # noqa: E402
+import warp as wp  # noqa: E402
+
+from dqwarp import b1z1_constants as rc  # noqa: E402
+from dqwarp.kernels import render as kr  # noqa: E402
 
 __all__ = [
     "CAMERA_PRIMS",
@@ -76,18 +71,6 @@ __all__ = [
 
 CAMERA_PRIMS = (("base", "/b1z1/trunk/base_camera"), ("wrist", "/b1z1/link06/wrist_camera"))
 """(view name, camera prim in the robot USD), in view order."""
-
-OBJECT_GEOMETRIES = {"visual": "/Object/visual", "collision": "/Object/collision"}
-"""Object geometry choices and the prim of the object USD whose meshes are rendered."""
-
-LEVELS = {
-    0: "static platform",
-    1: "slow fixed line or arc",
-    2: "fast fixed line or arc",
-    3: "random 2-D",
-    4: "random 3-D",
-}
-"""Platform-motion levels the CLI can simulate (``dqwarp.platform``)."""
 
 CLASS_NONE, CLASS_ROBOT, CLASS_PLATFORM, CLASS_GROUND, CLASS_OBJECT = 0, 1, 2, 3, 4
 """Values of :attr:`DepthMaskRenderer.label`."""
@@ -654,11 +637,6 @@ class DepthMaskRenderer:
 
 
 # ---------------------------------------------------------------------------------------------------------- CLI
-def _check_level(level: int) -> None:
-    if level not in LEVELS:
-        raise ValueError(f"level {level} does not exist; valid: " + ", ".join(f"{k} ({v})" for k, v in LEVELS.items()))
-
-
 def save_previews(depth: np.ndarray, mask: np.ndarray, path: Path, title: str = "") -> None:
     """Write one PNG of a view: raw depth (0 = nothing hit, black) beside the object mask over it.
 
@@ -771,35 +749,11 @@ def save_scene_preview(renderer: DepthMaskRenderer, world_index: int, path: Path
     plt.close(fig)
 
 
-@cli_main("render")
 def main(argv: list[str] | None = None) -> int:
-    """``python -m dqwarp.render``: simulate a few steps and write depth, masks, previews and cameras.json."""
-    parser = ArgumentParser("render", description=__doc__.split("\n\n")[0])
-    parser.add_argument("--worlds", type=at_least(1), default=2, help="number of worlds")
-    parser.add_argument("--seed", type=int, default=0, help="seed of objects and terrain")
-    parser.add_argument("--level", type=int, default=0, help="platform-motion level (0 static, 1-4 DQ-Bench's)")
-    parser.add_argument("--out", type=Path, required=True, help="output folder")
-    parser.add_argument(
-        "--steps", type=at_least(0), default=25, help="control steps (20 ms) simulated before rendering"
-    )
-    parser.add_argument("--objects", default="seen", help="split (seen, unseen, all) or comma-separated YCB ids")
-    parser.add_argument("--terrain", default="rough", choices=("rough", "flat"), help="terrain mode")
-    parser.add_argument("--object-geometry", default="visual", choices=tuple(OBJECT_GEOMETRIES), help="object mesh")
-    parser.add_argument("--device", type=device_name, default="cpu", help="Warp device")
-    parser.add_argument("--preview", type=Path, default=None, help="also write both views of world 0 into this PNG")
-    parser.add_argument("--no-previews", action="store_true", help="skip the per-image PNG previews")
-    parser.add_argument("--verbose", action="store_true", help="Warp's start-up and module-load log")
-    add_physics_argument(parser)
-    args = parser.parse_args(argv)
-    args.physics = checked_physics(args.physics, args.device)
-    try:
-        _check_level(args.level)
-    except ValueError as e:
-        raise UsageError(str(e)) from None
-    require_device(args.device)
-    if args.out.exists() and not args.out.is_dir():
-        raise UsageError(f"--out {args.out} is a file, not a folder")
-    objects = args.objects if args.objects in ("seen", "unseen", "all") else object_ids(args.objects.split(","))
+    """``python -m dqwarp.render``: simulate a few steps and write depth, masks, previews and cameras.json (the
+    arguments: :func:`dqwarp.render_args.checked_render_args`)."""
+    args = checked_render_args(argv)
+    objects = args.objects
     from dqwarp.warp_setup import init_warp
 
     init_warp(verbose=args.verbose)
