@@ -43,14 +43,20 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
-import warp as wp
+from dqwarp.render_args import LEVELS, OBJECT_GEOMETRIES, checked_render_args
 
-from dqwarp import b1z1_constants as rc
-from dqwarp.kernels import render as kr
+if __name__ == "__main__":  # python -m dqwarp.render: a bad argument is refused before Warp is imported
+    checked_render_args(sys.argv[1:])
+
+import numpy as np  # noqa: E402
+import warp as wp  # noqa: E402
+
+from dqwarp import b1z1_constants as rc  # noqa: E402
+from dqwarp.kernels import render as kr  # noqa: E402
 
 __all__ = [
     "CAMERA_PRIMS",
@@ -65,18 +71,6 @@ __all__ = [
 
 CAMERA_PRIMS = (("base", "/b1z1/trunk/base_camera"), ("wrist", "/b1z1/link06/wrist_camera"))
 """(view name, camera prim in the robot USD), in view order."""
-
-OBJECT_GEOMETRIES = {"visual": "/Object/visual", "collision": "/Object/collision"}
-"""Object geometry choices and the prim of the object USD whose meshes are rendered."""
-
-LEVELS = {
-    0: "static platform",
-    1: "slow fixed line or arc",
-    2: "fast fixed line or arc",
-    3: "random 2-D",
-    4: "random 3-D",
-}
-"""Platform-motion levels the CLI can simulate (``dqwarp.platform``)."""
 
 CLASS_NONE, CLASS_ROBOT, CLASS_PLATFORM, CLASS_GROUND, CLASS_OBJECT = 0, 1, 2, 3, 4
 """Values of :attr:`DepthMaskRenderer.label`."""
@@ -643,11 +637,6 @@ class DepthMaskRenderer:
 
 
 # ---------------------------------------------------------------------------------------------------------- CLI
-def _check_level(level: int) -> None:
-    if level not in LEVELS:
-        raise ValueError(f"level {level} does not exist; valid: " + ", ".join(f"{k} ({v})" for k, v in LEVELS.items()))
-
-
 def save_previews(depth: np.ndarray, mask: np.ndarray, path: Path, title: str = "") -> None:
     """Write one PNG of a view: raw depth (0 = nothing hit, black) beside the object mask over it.
 
@@ -761,45 +750,17 @@ def save_scene_preview(renderer: DepthMaskRenderer, world_index: int, path: Path
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m dqwarp.render``: simulate a few steps and write depth, masks, previews and cameras.json."""
-    import argparse
+    """``python -m dqwarp.render``: simulate a few steps and write depth, masks, previews and cameras.json (the
+    arguments: :func:`dqwarp.render_args.checked_render_args`)."""
+    args = checked_render_args(argv)
+    objects = args.objects
+    from dqwarp.warp_setup import init_warp
 
-    parser = argparse.ArgumentParser(
-        prog="python -m dqwarp.render",
-        description=__doc__.split("\n\n")[0],
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
-    )
-    parser.add_argument("--worlds", type=int, default=2, help="number of worlds")
-    parser.add_argument("--seed", type=int, default=0, help="seed of objects and terrain")
-    parser.add_argument("--level", type=int, default=0, help="platform-motion level (0 static, 1-4 DQ-Bench's)")
-    parser.add_argument("--out", type=Path, required=True, help="output folder")
-    parser.add_argument("--steps", type=int, default=25, help="control steps (20 ms) simulated before rendering")
-    parser.add_argument("--objects", default="seen", help="split (seen, unseen, all) or comma-separated YCB ids")
-    parser.add_argument("--terrain", default="rough", choices=("rough", "flat"), help="terrain mode")
-    parser.add_argument("--object-geometry", default="visual", choices=tuple(OBJECT_GEOMETRIES), help="object mesh")
-    parser.add_argument("--device", default="cpu", help="Warp device")
-    parser.add_argument("--preview", type=Path, default=None, help="also write both views of world 0 into this PNG")
-    parser.add_argument("--no-previews", action="store_true", help="skip the per-image PNG previews")
-    from dqwarp.physics import add_physics_argument, resolve_physics
-
-    add_physics_argument(parser)
-    args = parser.parse_args(argv)
-    try:
-        args.physics = resolve_physics(args.physics, args.device)
-    except ValueError as e:
-        parser.error(str(e))
-    try:
-        _check_level(args.level)
-    except ValueError as e:
-        parser.error(str(e))
-    if args.worlds < 1 or args.steps < 0:
-        parser.error("--worlds must be >= 1 and --steps >= 0")
-
+    init_warp(verbose=args.verbose)
     from dqwarp.platform import PlatformTrajectory, make_platform_cfg
     from dqwarp.terrain import make_terrain_cfg
     from dqwarp.world import World, make_world_cfg
 
-    objects = args.objects if args.objects in ("seen", "unseen", "all") else tuple(args.objects.split(","))
     holder = []  # the platform is built on the world: its substep kernel joins once it exists (eager stepping)
     world = World(
         make_world_cfg(

@@ -8,6 +8,12 @@ DIR`` each stage runs in ``DIR/<stage>``). Presets: ``smoke`` (seconds to a minu
 (this machine, hours), ``paper`` (GPU scale, thousands of worlds); each stage has its own (:data:`PRESETS`,
 :data:`TEACHER_PRESETS`). A run folder holds the resolved config (``config.json``), TensorBoard logs and
 checkpoints ``model_<it>.pt``; ``--resume`` continues from the newest checkpoint in ``--run-dir``.
+per start; checkpoints ``model_<it>.pt`` are written to a temporary name and renamed, and the newest
+``--keep-last`` and those of every ``--keep-every`` iterations are kept (:mod:`dqwarp.run_folder`); ``--resume``
+continues from the newest intact checkpoint (a torn newest one is skipped with a warning).
+
+Arguments are checked before anything is started (:mod:`dqwarp.cli`): a refusal is one line
+``dqwarp.train: error: ...`` with exit status 2, and leaves the run folder as it was.
 """
 
 from __future__ import annotations
@@ -16,12 +22,29 @@ import argparse
 import dataclasses
 import json
 import math
-import re
 import sys
 import time
 from pathlib import Path
 
-from dqwarp.physics import add_physics_argument, resolve_physics
+from dqwarp.cli import (
+    ArgumentParser,
+    UsageError,
+    at_least,
+    checked_physics,
+    cli_main,
+    device_name,
+    json_file,
+    require_device,
+    warn,
+)
+from dqwarp.physics import add_physics_argument
+from dqwarp.run_folder import (
+    RetentionConfig,
+    close_writer,
+    list_checkpoints,
+    manage_checkpoints,
+    newest_intact_checkpoint,
+)
 
 __all__ = [
     "PRESETS",
@@ -308,7 +331,7 @@ def ppo_overrides(items: list[str] | None) -> dict:
 
 
 def _latest_checkpoint(run_dir: Path) -> Path | None:
-    ckpts = sorted(run_dir.glob("model_*.pt"), key=lambda p: int(re.findall(r"\d+", p.stem)[-1]))
+    ckpts = list_checkpoints(run_dir)
     return ckpts[-1] if ckpts else None
 
 
@@ -346,25 +369,43 @@ def _write_config(run_dir: Path, previous: dict, resolved: dict) -> None:
     (run_dir / "config.json").write_text(json.dumps(resolved, indent=1, default=str))
 
 
-def _learn(args: argparse.Namespace, stage: str, env, train_cfg: dict, run_dir: Path, preset: dict, t0: float) -> Path:
+def _learn(
+    args: argparse.Namespace,
+    stage: str,
+    env,
+    train_cfg: dict,
+    run_dir: Path,
+    preset: dict,
+    t0: float,
+    previous: dict,
+    resolved: dict,
+) -> Path:
     """Run (or resume) rsl-rl's ``OnPolicyRunner`` on ``env`` up to ``preset["iterations"]``, checkpointing every
-    ``save_interval`` iterations; returns the last checkpoint."""
+    ``save_interval`` iterations (kept by ``--keep-last`` / ``--keep-every``, saved atomically); returns the last
+    checkpoint. The run folder and its ``config.json`` (``resolved``, :func:`_write_config`) are written once the
+    checkpoint to resume from has loaded: a failed start leaves no empty folder and adds no command to the config."""
     from rsl_rl.runners import OnPolicyRunner
     from tqdm import tqdm
 
     runner = OnPolicyRunner(env, train_cfg, log_dir=str(run_dir), device="cpu" if args.device == "cpu" else args.device)
+    manage_checkpoints(runner, RetentionConfig(keep_last=args.keep_last, keep_every=args.keep_every))
     start = 0
-    if args.resume:
-        ckpt = _latest_checkpoint(run_dir)
-        if ckpt is not None:
+    ckpt = getattr(args, "resume_from", None)
+    if args.resume and (ckpt is None or Path(ckpt).parent.resolve() != run_dir):  # a stage's own folder (--stage all)
+        ckpt = newest_intact_checkpoint(run_dir)[0]
+    if args.resume and ckpt is not None:
+        try:
             runner.load(str(ckpt))
-            if "learning_rate" in args.ppo_given:  # the checkpoint's optimizer carries the rate it had reached
-                runner.alg.learning_rate = args.ppo_given["learning_rate"]
-                for group in runner.alg.optimizer.param_groups:
-                    group["lr"] = args.ppo_given["learning_rate"]
-            start = runner.current_learning_iteration + 1
-            runner.current_learning_iteration = start
-            print(f"[dqwarp.train] resumed from {ckpt} (iteration {start})", flush=True)
+        except Exception as e:  # a complete archive that is not this policy's checkpoint
+            raise UsageError(f"cannot load the checkpoint {ckpt}: {type(e).__name__}: {e}") from None
+        if "learning_rate" in args.ppo_given:  # the checkpoint's optimizer carries the rate it had reached
+            runner.alg.learning_rate = args.ppo_given["learning_rate"]
+            for group in runner.alg.optimizer.param_groups:
+                group["lr"] = args.ppo_given["learning_rate"]
+        start = runner.current_learning_iteration + 1
+        runner.current_learning_iteration = start
+        print(f"[dqwarp.train] resumed from {ckpt} (iteration {start})", flush=True)
+    _write_config(run_dir, previous, resolved)
     total = preset["iterations"]
     chunk = max(1, preset["save_interval"])
     bar = tqdm(total=total, initial=min(start, total), desc=stage, unit="it", disable=args.no_progress)
@@ -382,6 +423,7 @@ def _learn(args: argparse.Namespace, stage: str, env, train_cfg: dict, run_dir: 
         runner.current_learning_iteration = it
         bar.update(n)
     bar.close()
+    close_writer(runner)
     last = _latest_checkpoint(run_dir)
     steps = (total - start) * preset["num_steps_per_env"] * preset["num_envs"]
     wall = time.time() - t0
@@ -391,6 +433,39 @@ def _learn(args: argparse.Namespace, stage: str, env, train_cfg: dict, run_dir: 
         flush=True,
     )
     return last
+
+
+def _check_run_folder(args: argparse.Namespace) -> None:
+    """Refuse a run folder that the command cannot use, before anything starts; on ``--resume`` pick the
+    checkpoint (``args.resume_from``: the newest intact one, a torn newer one skipped with a one-line warning) and
+    check that the run's ``config.json`` is readable.
+
+    Raises:
+        UsageError: ``--resume`` without ``--run-dir`` or without an intact checkpoint there, a ``config.json``
+            that is not valid JSON (named), or checkpoints in the folder of a run that is not resumed.
+    """
+    args.resume_from = None
+    run_dir = Path(args.run_dir) if args.run_dir else None
+    if not args.resume:
+        if run_dir is not None and list_checkpoints(run_dir):
+            raise UsageError(f"{run_dir} already holds checkpoints: pass --resume to continue, or another --run-dir")
+        return
+    if run_dir is None:
+        raise UsageError("--resume needs --run-dir, the run folder to continue")
+    if not run_dir.is_dir():
+        raise UsageError(f"--resume: the run folder {run_dir} does not exist")
+    if (run_dir / "config.json").exists():
+        json_file(run_dir / "config.json", "the run's config")
+    found, torn = newest_intact_checkpoint(run_dir)
+    if found is None:
+        if not torn:
+            raise UsageError(f"--resume: {run_dir} holds no checkpoint (model_<iteration>.pt) to continue from")
+        listed = "; ".join(f"{p.name}: {why}" for p, why in torn)
+        raise UsageError(f"--resume: no intact checkpoint in {run_dir} ({listed})")
+    if torn:
+        listed = "; ".join(f"{p.name} ({why})" for p, why in torn)
+        warn("train", f"skipping the torn checkpoint {listed}; resuming from {found.name}")
+    args.resume_from = found
 
 
 def train_llp(args: argparse.Namespace) -> Path:
@@ -429,7 +504,6 @@ def train_llp(args: argparse.Namespace) -> Path:
         "task": dataclasses.asdict(task_cfg),
         "train": train_cfg,
     }
-    _write_config(run_dir, previous, resolved)
     print(
         f"[dqwarp.train] llp: {preset['num_envs']} envs on {args.device} ({args.physics}, {workers} worker(s), "
         f"{args.physics_threads} physics thread(s)), run dir {run_dir}",
@@ -444,7 +518,7 @@ def train_llp(args: argparse.Namespace) -> Path:
     else:
         env = LocomotionTask(task_cfg)
     print(f"[dqwarp.train] task ready in {time.time() - t0:.1f} s", flush=True)
-    last = _learn(args, "llp", env, train_cfg, run_dir, preset, t0)
+    last = _learn(args, "llp", env, train_cfg, run_dir, preset, t0, previous, resolved)
     if workers > 1:
         env.close()  # (on an error the task's finalizer stops the workers at exit)
     return last
@@ -506,33 +580,35 @@ def train_teacher(args: argparse.Namespace) -> Path:
         "task": dataclasses.asdict(task_cfg),
         "train": train_cfg,
     }
-    _write_config(run_dir, previous, resolved)
     print(
         f"[dqwarp.train] teacher ({variant}): {preset['num_envs']} envs on {args.device}, run dir {run_dir}", flush=True
     )
     t0 = time.time()
     env = BenchTask(task_cfg)
     print(f"[dqwarp.train] task ready in {time.time() - t0:.1f} s", flush=True)
-    return _learn(args, "teacher", env, train_cfg, run_dir, preset, t0)
+    return _learn(args, "teacher", env, train_cfg, run_dir, preset, t0, previous, resolved)
 
 
 def _parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(
-        prog="python -m dqwarp.train",
-        description=__doc__.splitlines()[0],
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
-    )
+    ap = ArgumentParser("train", description=__doc__.splitlines()[0])
     ap.add_argument("--stage", choices=STAGES, default="all", help="stage to train")
     ap.add_argument(
         "--preset", choices=tuple(PRESETS), default=None, help="scale of the run (default: smoke, or the resumed run's)"
     )
-    ap.add_argument("--device", default="cpu", help="'cpu' or a CUDA device such as 'cuda:0'")
+    ap.add_argument("--device", type=device_name, default="cpu", help="'cpu' or a CUDA device such as 'cuda:0'")
     ap.add_argument("--run-dir", default=None, help="run folder (default: a new runs/<stage>_<preset>_<time>)")
-    ap.add_argument("--resume", action="store_true", help="continue from the newest checkpoint in --run-dir")
     ap.add_argument(
-        "--num-envs", type=int, default=None, help="override the preset's number of worlds (or the resumed run's)"
+        "--resume",
+        action="store_true",
+        help="continue from the newest intact checkpoint in --run-dir (a torn newer one is skipped with a warning)",
     )
-    ap.add_argument("--iterations", type=int, default=None, help="override the preset's PPO iterations")
+    ap.add_argument(
+        "--num-envs",
+        type=at_least(1),
+        default=None,
+        help="override the preset's number of worlds (or the resumed run's)",
+    )
+    ap.add_argument("--iterations", type=at_least(1), default=None, help="override the preset's PPO iterations")
     ap.add_argument(
         "--terrain",
         choices=("rough", "flat"),
@@ -578,9 +654,21 @@ def _parser() -> argparse.ArgumentParser:
     )
     ap.add_argument(
         "--workers",
-        type=int,
+        type=at_least(0),
         default=1,
         help="processes that step the worlds (0: one per CPU core); more than 1 shards them (dqwarp.sharded)",
+    )
+    ap.add_argument(
+        "--keep-last",
+        type=at_least(1),
+        default=RetentionConfig.keep_last,
+        help="newest checkpoints the run folder keeps",
+    )
+    ap.add_argument(
+        "--keep-every",
+        type=at_least(0),
+        default=RetentionConfig.keep_every,
+        help="also keep the checkpoint of every N-th iteration (0: none)",
     )
     add_physics_argument(ap)
     ap.add_argument(
@@ -590,21 +678,21 @@ def _parser() -> argparse.ArgumentParser:
         help="threads of each process's MuJoCo C batch (mujoco_c); with --workers 1, 2 uses both cores of a 2-core CPU",
     )
     ap.add_argument("--no-progress", action="store_true", help="no progress bar")
+    ap.add_argument("--verbose", action="store_true", help="Warp's start-up and module-load log")
     return ap
 
 
+@cli_main("train")
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
-    if args.device != "cpu" and not args.device.startswith("cuda"):
-        raise SystemExit(f"unknown device {args.device!r}: valid are 'cpu' or 'cuda[:N]'")
     if args.physics_threads < 1:
-        print(f"dqwarp.train: error: --physics-threads must be >= 1, got {args.physics_threads}", file=sys.stderr)
-        raise SystemExit(2)
-    try:
-        args.physics = resolve_physics(args.physics, args.device)
-    except ValueError as e:
-        print(f"dqwarp.train: error: {e}", file=sys.stderr)
-        raise SystemExit(2) from None
+        raise UsageError(f"--physics-threads must be >= 1, got {args.physics_threads}")
+    args.physics = checked_physics(args.physics, args.device)
+    require_device(args.device)
+    _check_run_folder(args)
+    from dqwarp.warp_setup import init_warp
+
+    init_warp(verbose=args.verbose)
     stages = ("llp", "teacher", "student") if args.stage == "all" else (args.stage,)
     trainers = {"llp": train_llp, "teacher": train_teacher}
     for stage in stages:
