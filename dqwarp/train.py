@@ -438,13 +438,23 @@ def _learn(
 def _check_run_folder(args: argparse.Namespace) -> None:
     """Refuse a run folder that the command cannot use, before anything starts; on ``--resume`` pick the
     checkpoint (``args.resume_from``: the newest intact one, a torn newer one skipped with a one-line warning) and
-    check that the run's ``config.json`` is readable.
+    check that the run's ``config.json`` is readable. With ``--stage all`` every stage runs in ``DIR/<stage>``,
+    and each existing stage folder is checked the same way; a resume continues the stages that have checkpoints
+    and starts the others.
 
     Raises:
         UsageError: ``--resume`` without ``--run-dir`` or without an intact checkpoint there, a ``config.json``
             that is not valid JSON (named), or checkpoints in the folder of a run that is not resumed.
     """
     args.resume_from = None
+    if args.stage == "all" and args.run_dir:
+        if args.resume and not Path(args.run_dir).is_dir():
+            raise UsageError(f"--resume: the run folder {args.run_dir} does not exist")
+        for stage in ("llp", "teacher", "student"):
+            folder = Path(args.run_dir) / stage
+            if folder.is_dir() and (list_checkpoints(folder) or not args.resume):
+                _check_run_folder(argparse.Namespace(**{**vars(args), "stage": stage, "run_dir": str(folder)}))
+        return
     run_dir = Path(args.run_dir) if args.run_dir else None
     if not args.resume:
         if run_dir is not None and list_checkpoints(run_dir):

@@ -119,7 +119,7 @@ def test_train_resume_with_a_half_written_config_names_it(work):
     run = work / "run"
     _checkpoint(run / "model_2.pt")
     (run / "config.json").write_text('{"stage": "llp", "preset": "sm')
-    line = _refused("train", "--run-dir", run, "--resume", cwd=work)
+    line = _refused("train", "--stage", "llp", "--run-dir", run, "--resume", cwd=work)
     assert f"{run / 'config.json'} (the run's config) is not valid JSON" in line
 
 
@@ -131,7 +131,7 @@ def test_zero_num_envs(work, cli):
 
 def test_train_resume_on_an_empty_folder(work):
     (work / "run").mkdir()
-    line = _refused("train", "--run-dir", work / "run", "--resume", cwd=work)
+    line = _refused("train", "--stage", "llp", "--run-dir", work / "run", "--resume", cwd=work)
     assert "holds no checkpoint" in line
     line = _refused("train", "--resume", cwd=work)
     assert "--resume needs --run-dir" in line
@@ -152,7 +152,7 @@ def test_failed_resume_leaves_the_config_as_it_was(work):
     run = work / "run"
     _truncated(run / "model_6.pt")
     (run / "config.json").write_text('{"stage": "llp", "preset": "smoke", "task": {}, "commands": ["first"]}\n')
-    _refused("train", "--run-dir", run, "--resume", "--iterations", "10", cwd=work)
+    _refused("train", "--stage", "llp", "--run-dir", run, "--resume", "--iterations", "10", cwd=work)
 
 
 def test_eval_zero_episodes_is_refused_at_once_with_one_reason(work):
@@ -184,7 +184,7 @@ def test_other_refusals(work, cli, args, message):
 def test_train_refuses_a_run_folder_with_checkpoints_without_resume(work):
     run = work / "run"
     _checkpoint(run / "model_2.pt")
-    assert "already holds checkpoints: pass --resume" in _refused("train", "--run-dir", run, cwd=work)
+    assert "already holds checkpoints: pass --resume" in _refused("train", "--stage", "llp", "--run-dir", run, cwd=work)
 
 
 def test_require_device_names_the_devices_there_are(monkeypatch):
@@ -221,7 +221,7 @@ def test_train_resume_from_a_foreign_checkpoint_is_one_line_and_keeps_the_config
     (run / "config.json").write_text(config)
     before = _tree(work)
     r = subprocess.run(
-        [sys.executable, "-m", "dqwarp.train", "--run-dir", str(run), "--resume", "--no-progress"],
+        [sys.executable, "-m", "dqwarp.train", "--stage", "llp", "--run-dir", str(run), "--resume", "--no-progress"],
         capture_output=True,
         text=True,
         timeout=600,
@@ -232,3 +232,13 @@ def test_train_resume_from_a_foreign_checkpoint_is_one_line_and_keeps_the_config
     assert last.startswith(f"dqwarp.train: error: cannot load the checkpoint {run / 'model_2.pt'}: "), r.stderr
     assert "Traceback" not in r.stderr
     assert _tree(work) == before
+
+
+def test_train_all_stages_checks_each_stage_folder(work):
+    """With --stage all each stage runs in DIR/<stage>: checkpoints of the llp stage there refuse a run without
+    --resume, and a torn one alone refuses a resume, as for --stage llp."""
+    run = work / "run"
+    _checkpoint(run / "llp" / "model_2.pt")
+    assert "already holds checkpoints: pass --resume" in _refused("train", "--run-dir", run, cwd=work)
+    (run / "llp" / "model_2.pt").write_bytes(b"PK\x03\x04 torn")
+    assert "no intact checkpoint" in _refused("train", "--run-dir", run, "--resume", cwd=work)
