@@ -13,6 +13,17 @@ from dqwarp.policies.teacher import TeacherPolicy
 from dqwarp.train import TEACHER_PRESETS, teacher_run_cfg
 
 
+
+def _refused(main, argv, pattern, capsys):
+    """``main(argv)`` refuses: exit status 2 and one ``dqwarp.<cli>: error:`` line matching ``pattern``."""
+    import re
+
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as e:
+        main(argv)
+    err = capsys.readouterr().err.strip().splitlines()
+    assert e.value.code == 2 and err and re.search(pattern, err[-1]), (e.value.code, err)
+
 def _obs(n: int) -> TensorDict:
     g = torch.Generator().manual_seed(0)
     state = torch.randn(n, kb.TEACHER_DIM, generator=g)
@@ -53,7 +64,7 @@ def test_teacher_policy_refuses_a_run_of_another_stage(teacher_run):
         TeacherPolicy(ckpt, _obs(1))
 
 
-def test_bench_eval_of_a_teacher_writes_the_results_files(teacher_run, tmp_path):
+def test_bench_eval_of_a_teacher_writes_the_results_files(teacher_run, tmp_path, capsys):
     from dqwarp.eval import main
 
     ckpt, _ = teacher_run
@@ -69,7 +80,6 @@ def test_bench_eval_of_a_teacher_writes_the_results_files(teacher_run, tmp_path)
     assert meta["policy_checkpoint_sha256"] == hashlib.sha256(ckpt.read_bytes()).hexdigest()
     (ep,) = rep["episodes"]
     assert ep["object"] == "055_baseball" and ep["level"] == 1 and 1 <= ep["steps"] <= 6
-    with pytest.raises(SystemExit, match="needs --checkpoint"):
-        main(["--policy", "teacher", "--levels", "1", "--out", str(out)])
-    with pytest.raises(SystemExit, match="does not apply to --policy teacher"):
-        main([*args, "--expert", "lead_s=0.1", "--out", str(out)])
+    fresh = str(tmp_path / "fresh")  # an empty --out: the refusals below are about the policy's options
+    _refused(main, ["--policy", "teacher", "--levels", "1", "--out", fresh], "needs --checkpoint", capsys)
+    _refused(main, [*args, "--expert", "lead_s=0.1", "--out", fresh], "does not apply to --policy teacher", capsys)

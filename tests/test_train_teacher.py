@@ -10,6 +10,17 @@ from dqwarp import train
 from dqwarp.tasks.dqbench import HL_REWARD_TERMS
 
 
+
+def _refused(main, argv, pattern, capsys):
+    """``main(argv)`` refuses: exit status 2 and one ``dqwarp.<cli>: error:`` line matching ``pattern``."""
+    import re
+
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as e:
+        main(argv)
+    err = capsys.readouterr().err.strip().splitlines()
+    assert e.value.code == 2 and err and re.search(pattern, err[-1]), (e.value.code, err)
+
 def test_teacher_smoke_training_through_the_runner_and_resume(tmp_path, capsys):
     run = tmp_path / "teacher"
     cmd = ["--stage", "teacher", "--preset", "smoke", "--run-dir", str(run), "--no-progress"]
@@ -28,8 +39,7 @@ def test_teacher_smoke_training_through_the_runner_and_resume(tmp_path, capsys):
     ckpt = torch.load(run / "model_0.pt", weights_only=False)
     std = ckpt["actor_state_dict"]["distribution.log_std_param"].exp()
     assert (std < 0.5).all()  # the small initial std (PPO moved it a little)
-    with pytest.raises(SystemExit, match="--resume"):
-        train.main(cmd)
+    _refused(train.main, cmd, "--resume", capsys)
     # a bare --resume continues with the run's own task config, weights, seed and PPO changes
     assert train.main([*cmd, "--resume"]) == 0  # to the smoke preset's 2 iterations
     out = capsys.readouterr().out
@@ -42,13 +52,9 @@ def test_teacher_smoke_training_through_the_runner_and_resume(tmp_path, capsys):
     assert len(saved["commands"]) == 2
 
 
-def test_teacher_stage_refuses_options_it_cannot_honour(tmp_path):
+def test_teacher_stage_refuses_options_it_cannot_honour(tmp_path, capsys):
     base = ["--stage", "teacher", "--run-dir", str(tmp_path / "t"), "--no-progress"]
-    with pytest.raises(SystemExit, match="--workers"):
-        train.main([*base, "--workers", "2"])
-    with pytest.raises(SystemExit, match="--variant"):
-        train.main([*base, "--variant", "nope"])
-    with pytest.raises(SystemExit, match="expected name=weight"):
-        train.main([*base, "--weight", "track_yaw=1"])  # an LLP term
-    with pytest.raises(SystemExit, match="levels"):
-        train.main([*base, "--set", "levels=[7]"])
+    _refused(train.main, [*base, "--workers", "2"], "--workers", capsys)
+    _refused(train.main, [*base, "--variant", "nope"], "--variant", capsys)
+    _refused(train.main, [*base, "--weight", "track_yaw=1"], "expected name=weight", capsys)  # an LLP term
+    _refused(train.main, [*base, "--set", "levels=[7]"], "levels", capsys)
