@@ -4,8 +4,8 @@
 teacher --checkpoint PATH``) at the given levels, splits and seeds and writes ``results.json``, ``results.md``,
 ``results.csv`` and plots (``dqwarp.metrics``). ``--stage llp`` evaluates the low-level policy's tracking on fixed
 seeds: base forward velocity and yaw rate against their commands, the end-effector against its goal (standing and
-walking), falls. Writes a JSON report. ``--set KEY=VALUE`` evaluates under changed task fields (a diagnostic, e.g. the domain
-randomisation fixed; the report lists them under ``"overrides"``).
+walking), falls. Writes a JSON report. ``--set KEY=VALUE`` evaluates under changed task fields (a diagnostic,
+e.g. the domain randomisation fixed; the report lists them under ``"overrides"``).
 
 Metrics (all over control steps before each world's first termination in an episode):
 

@@ -115,7 +115,8 @@ def _compile_c_model(spec, model):
             raise RuntimeError(f"the MuJoCo model lacks a body for the contact roles {CONTACT_ROLES}: {roles}")
     full = spec.compile()
     ng = model.ngeom
-    same = (full.nq, full.nv, full.nu, full.nbody, full.nmesh) == (model.nq, model.nv, model.nu, model.nbody, model.nmesh)
+    sizes = ("nq", "nv", "nu", "nbody", "nmesh")
+    same = all(getattr(full, k) == getattr(model, k) for k in sizes)
     if not same or full.ngeom != ng + len(unused) or not np.array_equal(full.geom_bodyid[:ng], model.geom_bodyid):
         raise RuntimeError("recompiling the MuJoCo model with all meshes changed its layout")
     full.geom_contype[ng:] = 0

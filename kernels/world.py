@@ -224,9 +224,9 @@ def pull_state_from_batch_kernel(
     """Copy one world's integrated MuJoCo C state (float64) back into mujoco_warp's ``Data`` layout (float32).
 
     MuJoCo C answers a diverging simulation (warnings ``mjWARN_BADQPOS``, ``BADQVEL``, ``BADQACC``: rows 3-5 of
-    ``warning[w]``, ``mujoco.mjtWarning``, whose counts in column 1 rise) by resetting it to the model's ``qpos0`` in place. Such a world is
-    written back as NaN instead, so that :class:`~dqwarp.world.World` flags it non-finite and the task resets it as
-    it does on mujoco_warp.
+    ``warning[w]`` in ``mujoco.mjtWarning`` order, whose counts in column 1 rise) by resetting it to the model's
+    ``qpos0`` in place. Such a world is marked in ``diverged`` (cleared by its next reset) and written back as NaN,
+    so that :class:`~dqwarp.world.World` flags it non-finite and the task resets it as it does on mujoco_warp.
     """
     w = wp.tid()
     bad = False

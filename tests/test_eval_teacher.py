@@ -13,7 +13,6 @@ from dqwarp.policies.teacher import TeacherPolicy
 from dqwarp.train import TEACHER_PRESETS, teacher_run_cfg
 
 
-
 def _refused(main, argv, pattern, capsys):
     """``main(argv)`` refuses: exit status 2 and one ``dqwarp.<cli>: error:`` line matching ``pattern``."""
     import re

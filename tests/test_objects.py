@@ -222,7 +222,7 @@ def _assert_same_asset(built: Path, committed: Path) -> None:
             va, vb = pa.GetAttribute(name).Get(), pb.GetAttribute(name).Get()
             if name in ("faceVertexIndices", "physics:principalAxes"):
                 continue
-            if isinstance(va, (str, bool)) or va is None or not np.asarray(va).dtype.kind in "fiu":
+            if isinstance(va, (str, bool)) or va is None or np.asarray(va).dtype.kind not in "fiu":
                 assert va == vb, (pa.GetPath(), name)
             else:
                 np.testing.assert_allclose(np.asarray(va, float), np.asarray(vb, float), rtol=1e-6, atol=1e-9,

@@ -10,7 +10,6 @@ from dqwarp import train
 from dqwarp.tasks.dqbench import HL_REWARD_TERMS
 
 
-
 def _refused(main, argv, pattern, capsys):
     """``main(argv)`` refuses: exit status 2 and one ``dqwarp.<cli>: error:`` line matching ``pattern``."""
     import re

@@ -691,7 +691,7 @@ def markdown_table(result: dict) -> str:
                 f"| {_fmt(_get(b, 'high_level', 'hl_steps_per_s'), 1)} "
                 f"| {_fmt(_get(b, 'high_level', 'env_steps_per_s'))} | {_fmt(_get(tr, 'env_steps_per_s'))} | {split} |"
             )
-        for key, p in (r.get("mujoco_c_plain") or {}).items():
+        for p in (r.get("mujoco_c_plain") or {}).values():
             lines.append(f"| {n} | plain MuJoCo C (`mujoco.batch`) | {p['nthread']} | – | – "
                          f"| {_fmt(p['env_steps_per_s'])} | – | – | – | – |")
     lines += ["", "| worlds | HL mujoco_c / mujoco_warp (target ≥ 4) | physics mujoco_c / plain 2 threads "

@@ -49,7 +49,7 @@ class ObjectContacts:
 
     def __init__(self, world, max_dist: float = 0.002):
         if world.physics is not None:
-            raise ValueError("ObjectContacts reads mujoco_warp's contact list: build the world with physics='mujoco_warp'")
+            raise ValueError("ObjectContacts reads mujoco_warp's contact list: build its world on mujoco_warp")
         self.solver, self.max_dist = world.solver, max_dist
         self.geom_shape = world.solver.mjc_geom_to_newton_shape.numpy()
         body = world.model.shape_body.numpy()
