@@ -683,7 +683,7 @@ def _parser() -> argparse.ArgumentParser:
     add_physics_argument(ap)
     ap.add_argument(
         "--physics-threads",
-        type=int,
+        type=at_least(1),
         default=1,
         help="threads of each process's MuJoCo C batch (mujoco_c); with --workers 1, 2 uses both cores of a 2-core CPU",
     )
@@ -695,8 +695,6 @@ def _parser() -> argparse.ArgumentParser:
 @cli_main("train")
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
-    if args.physics_threads < 1:
-        raise UsageError(f"--physics-threads must be >= 1, got {args.physics_threads}")
     args.physics = checked_physics(args.physics, args.device)
     require_device(args.device)
     _check_run_folder(args)
