@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import functools
 import json
 import math
 import sys
@@ -64,13 +65,25 @@ PRESETS = {
 }
 """Presets of the LLP stage."""
 TEACHER_PRESETS = {
-    "smoke": {"num_envs": 2, "iterations": 2, "num_steps_per_env": 4, "save_interval": 1},
-    "cpu": {"num_envs": 128, "iterations": 1000, "num_steps_per_env": 24, "save_interval": 25},
+    "smoke": {
+        "num_envs": 2, "iterations": 2, "num_steps_per_env": 4, "save_interval": 1,
+        "dagger_rounds": 2, "dagger_steps": 3, "critic_warmup": 1,
+    },
+    "cpu": {
+        "num_envs": 128, "iterations": 1000, "num_steps_per_env": 24, "save_interval": 25,
+        "dagger_rounds": 8, "dagger_steps": 100, "critic_warmup": 20,
+    },
     # the paper's 6,000 worlds x 24 steps x 3,334 updates (its 80,000 vectorised steps, 4.8e8 samples)
-    "paper": {"num_envs": 6000, "iterations": 3334, "num_steps_per_env": 24, "save_interval": 200},
+    "paper": {
+        "num_envs": 6000, "iterations": 3334, "num_steps_per_env": 24, "save_interval": 200,
+        "dagger_rounds": 4, "dagger_steps": 100, "critic_warmup": 20,
+    },
 }
 """Presets of the teacher stage. ``smoke``: 37 s for the whole command on this project's two cores under a load of
-4.5 (imports, 4.5 s to build the task, 4-14 s per iteration)."""
+4.5 (imports, 4.5 s to build the task, 4-14 s per iteration). ``dagger_rounds`` x ``dagger_steps``: the DAgger
+warm start from the scripted expert (:mod:`dqwarp.imitation`, ``--warm-start scripted``); ``critic_warmup``: the
+first PPO iterations after it train the critic only (the actor frozen), so that a random critic's advantages do
+not undo the clone. Both count within ``iterations`` only for the critic warm-up."""
 TEACHER_LEVELS = (4,)
 """Platform levels the teacher trains on (the paper: level 4 only; ``--set levels=[1,2,3,4]`` mixes them)."""
 TEACHER_YAW_LIMIT_DEG = 70.0
@@ -379,11 +392,14 @@ def _learn(
     t0: float,
     previous: dict,
     resolved: dict,
+    warm_start=None,
 ) -> Path:
     """Run (or resume) rsl-rl's ``OnPolicyRunner`` on ``env`` up to ``preset["iterations"]``, checkpointing every
     ``save_interval`` iterations (kept by ``--keep-last`` / ``--keep-every``, saved atomically); returns the last
     checkpoint. The run folder and its ``config.json`` (``resolved``, :func:`_write_config`) are written once the
-    checkpoint to resume from has loaded: a failed start leaves no empty folder and adds no command to the config."""
+    checkpoint to resume from has loaded: a failed start leaves no empty folder and adds no command to the config.
+    ``warm_start(runner) -> iterations`` runs on a fresh start (not on a resume) before PPO, and returns the PPO
+    iterations it already ran."""
     from rsl_rl.runners import OnPolicyRunner
     from tqdm import tqdm
 
@@ -406,11 +422,15 @@ def _learn(
         runner.current_learning_iteration = start
         print(f"[dqwarp.train] resumed from {ckpt} (iteration {start})", flush=True)
     _write_config(run_dir, previous, resolved)
+    first = True
+    if warm_start is not None and not args.resume:
+        start = warm_start(runner)
+        runner.current_learning_iteration = start
+        first = False  # the warm start's episodes have already spread the worlds apart
     total = preset["iterations"]
     chunk = max(1, preset["save_interval"])
     bar = tqdm(total=total, initial=min(start, total), desc=stage, unit="it", disable=args.no_progress)
     it = start
-    first = True
     while it < total:
         n = min(chunk, total - it)
         # every start, resumes too: the task's worlds all begin their episodes at once, and without random
@@ -554,6 +574,7 @@ def train_teacher(args: argparse.Namespace) -> Path:
     """Train (or resume) the privileged teacher with PPO on the benchmark task; returns the last checkpoint."""
     import torch
 
+    from dqwarp.imitation import DaggerConfig
     from dqwarp.models.teacher import TEACHER_VARIANTS
     from dqwarp.tasks.dqbench import HL_REWARD_TERMS, BenchConfig, BenchTask, make_bench_cfg
     from dqwarp.terrain import make_terrain_cfg
@@ -581,11 +602,18 @@ def train_teacher(args: argparse.Namespace) -> Path:
     except ValueError as e:
         raise SystemExit(f"--set: {e}") from None
     train_cfg = teacher_run_cfg(variant, preset, args.ppo_all)
+    warm_start = args.warm_start or previous.get("warm_start", {}).get("policy", "scripted")
+    dagger_cfg = DaggerConfig(rounds=preset["dagger_rounds"], steps=preset["dagger_steps"])
     resolved = {
         "stage": "teacher",
         "preset": args.preset,
         "iterations": preset["iterations"],
         "variant": variant,
+        "warm_start": {
+            "policy": warm_start,
+            "dagger": dataclasses.asdict(dagger_cfg),
+            "critic_warmup": preset["critic_warmup"],
+        },
         "ppo": args.ppo_all,
         "task": dataclasses.asdict(task_cfg),
         "train": train_cfg,
@@ -596,7 +624,40 @@ def train_teacher(args: argparse.Namespace) -> Path:
     t0 = time.time()
     env = BenchTask(task_cfg)
     print(f"[dqwarp.train] task ready in {time.time() - t0:.1f} s", flush=True)
-    return _learn(args, "teacher", env, train_cfg, run_dir, preset, t0, previous, resolved)
+    warm = None
+    if warm_start == "scripted":
+        warm = functools.partial(_teacher_warm_start, args, env, run_dir, preset, dagger_cfg)
+    return _learn(args, "teacher", env, train_cfg, run_dir, preset, t0, previous, resolved, warm_start=warm)
+
+
+def _teacher_warm_start(args, env, run_dir: Path, preset: dict, dagger_cfg, runner) -> int:
+    """The teacher's warm start: DAgger from the scripted expert (:func:`dqwarp.imitation.dagger_warm_start`; the
+    clone saved as ``dagger.pt`` with its summary ``dagger.json``), then ``critic_warmup`` PPO iterations with the
+    actor frozen. Returns the PPO iterations run."""
+    import torch
+
+    from dqwarp.imitation import dagger_warm_start
+
+    actor = runner.alg.actor
+    summary = dagger_warm_start(env, actor, dagger_cfg, progress=not args.no_progress)
+    torch.save({"actor_state_dict": actor.state_dict(), "iter": -1, "dagger": summary}, run_dir / "dagger.pt")
+    (run_dir / "dagger.json").write_text(json.dumps(summary, indent=1) + "\n")
+    warmup = min(preset["critic_warmup"], preset["iterations"])
+    if warmup <= 0:
+        return 0
+    params = list(actor.parameters())
+    grads = [p.requires_grad for p in params]
+    for p in params:
+        p.requires_grad_(False)
+    lr = runner.alg.learning_rate
+    print(f"[dqwarp.train] critic warm-up: {warmup} PPO iterations with the actor frozen", flush=True)
+    runner.learn(warmup, init_at_random_ep_len=False)
+    for p, g in zip(params, grads, strict=True):
+        p.requires_grad_(g)
+    runner.alg.learning_rate = lr  # the adaptive schedule saw no KL while the actor was frozen
+    for group in runner.alg.optimizer.param_groups:
+        group["lr"] = lr
+    return warmup
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -651,8 +712,16 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument(
         "--variant",
         default=None,
-        help="teacher: the model variant (dqwarp.models.teacher.TEACHER_VARIANTS: dq, no_gfm, no_vel; default dq, "
-        "or the resumed run's)",
+        help="teacher: the model variant (dqwarp.models.teacher.TEACHER_VARIANTS: dq, no_gfm, no_vel, vbc_d; "
+        "default dq, or the resumed run's)",
+    )
+    ap.add_argument(
+        "--warm-start",
+        choices=("scripted", "none"),
+        default=None,
+        help="teacher: 'scripted' clones the scripted expert by DAgger before PPO (dqwarp.imitation; the preset's "
+        "rounds and critic warm-up), 'none' starts PPO from a random actor as the paper (default: scripted, or the "
+        "resumed run's)",
     )
     ap.add_argument(
         "--ppo",

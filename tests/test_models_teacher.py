@@ -15,6 +15,7 @@ from dqwarp.models.gfm import GRASP_FEATURES
 from dqwarp.models.teacher import (
     CLASS_NAME,
     OBJECT_VELOCITY,
+    PLATFORM_POSITION,
     TEACHER_STATE_DIM,
     TEACHER_VARIANTS,
     GFMTeacher,
@@ -50,6 +51,10 @@ def build(variant: str, role: str, obs: TensorDict | None = None, **overrides) -
     return GFMTeacher(obs, teacher_obs_groups(variant), role, ACTIONS if role == "actor" else 1, **cfg)
 
 
+def uses_gfm(variant: str) -> bool:
+    return TEACHER_VARIANTS[variant].get("use_gfm", True)
+
+
 def count(module: torch.nn.Module) -> int:
     return sum(p.numel() for p in module.parameters())
 
@@ -68,7 +73,12 @@ def head(n_in: int, n_out: int) -> int:
 
 @pytest.mark.parametrize(
     ("variant", "mlp_in", "gfm"),
-    [("dq", 86 + 128 + 6, GFM), ("no_gfm", 86 + 128, 0), ("no_vel", 86 - 6 + 128 + 6, GFM)],
+    [
+        ("dq", 86 + 128 + 6, GFM),
+        ("no_gfm", 86 + 128, 0),
+        ("no_vel", 86 - 6 + 128 + 6, GFM),
+        ("vbc_d", 86 - 6 - 3 + 128, 0),
+    ],
 )
 def test_parameter_counts_against_hand_counts(variant, mlp_in, gfm):
     actor, critic = build(variant, "actor"), build(variant, "critic")
@@ -125,6 +135,21 @@ def test_no_vel_ignores_the_object_velocity_and_dq_does_not():
         _update_norm(actor)
         assert torch.allclose(actor(moved), actor(obs)) is same
     assert build("no_vel", "actor").input.state_columns.tolist() == [c for c in range(86) if not 7 <= c < 13]
+
+
+def test_vbc_d_ignores_grasps_object_velocity_and_platform_position():
+    obs = random_obs(5)
+    groups = teacher_obs_groups("vbc_d")
+    assert groups["actor"] == ["teacher", "object_feature"]
+    actor = GFMTeacher(obs.exclude("grasps"), groups, "actor", ACTIONS, **_kw("actor", "vbc_d"))
+    _update_norm(actor)
+    moved = obs.clone()
+    moved["teacher"][:, OBJECT_VELOCITY] += 3.0
+    moved["teacher"][:, PLATFORM_POSITION] -= 2.0
+    torch.testing.assert_close(actor(moved), actor(obs))
+    moved["teacher"][:, 0:3] += 0.5  # the object position is VBC's too
+    assert not torch.allclose(actor(moved), actor(obs))
+    assert actor.input.state_columns.tolist() == [c for c in range(86) if not 7 <= c < 16]
 
 
 def test_no_gfm_ignores_grasps_and_dq_does_not():
@@ -234,7 +259,7 @@ def test_ppo_construction_and_one_update(variant):
     after = alg.actor.state_dict()
     assert not torch.equal(before["mlp.0.weight"], after["mlp.0.weight"])
     assert not torch.equal(before["input.feature_encoder.0.weight"], after["input.feature_encoder.0.weight"])
-    if variant != "no_gfm":
+    if uses_gfm(variant):
         assert not torch.equal(before["input.gfm.query.weight"], after["input.gfm.query.weight"])
         assert not torch.equal(before["input.gfm.key.weight"], after["input.gfm.key.weight"])
     assert int(alg.actor.input.state_normalizer.count) == 4 * env.num_envs  # PPO updated the normalisers
@@ -279,7 +304,7 @@ def test_torchscript_export_gives_the_same_outputs(variant, role, tmp_path):
     scripted = torch.jit.script(model.as_jit())
     scripted.save(str(tmp_path / "m.pt"))
     loaded = torch.jit.load(str(tmp_path / "m.pt"))
-    grasps = obs["grasps"] if variant != "no_gfm" else torch.zeros(16, 0)
+    grasps = obs["grasps"] if uses_gfm(variant) else torch.zeros(16, 0)
     with torch.no_grad():
         ref = model(obs)
         for exported in (scripted, loaded):

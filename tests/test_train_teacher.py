@@ -37,7 +37,14 @@ def test_teacher_smoke_training_through_the_runner_and_resume(tmp_path, capsys):
     assert saved["train"]["actor"]["distribution_cfg"]["init_std"] == train.TEACHER_INIT_STD
     ckpt = torch.load(run / "model_0.pt", weights_only=False)
     std = ckpt["actor_state_dict"]["distribution.log_std_param"].exp()
-    assert (std < 0.5).all()  # the small initial std (PPO moved it a little)
+    # the DAgger warm start ran, and set the std per action dimension (the critic warm-up left it alone)
+    dagger = json.loads((run / "dagger.json").read_text())
+    assert saved["warm_start"]["policy"] == "scripted" and len(dagger["rounds"]) == 2
+    assert dagger["rounds"][-1]["samples"] == 2 * 3 * train.TEACHER_PRESETS["smoke"]["num_envs"]
+    torch.testing.assert_close(std, torch.tensor(dagger["std"]))
+    assert "critic warm-up" in out
+    clone = torch.load(run / "dagger.pt", weights_only=False)["actor_state_dict"]
+    torch.testing.assert_close(clone["mlp.0.weight"], ckpt["actor_state_dict"]["mlp.0.weight"])  # actor frozen
     _refused(train.main, cmd, "--resume", capsys)
     # a bare --resume continues with the run's own task config, weights, seed and PPO changes
     assert train.main([*cmd, "--resume"]) == 0  # to the smoke preset's 2 iterations
@@ -49,6 +56,17 @@ def test_teacher_smoke_training_through_the_runner_and_resume(tmp_path, capsys):
     assert saved["task"]["num_envs"] == train.TEACHER_PRESETS["smoke"]["num_envs"]
     assert saved["train"]["algorithm"]["desired_kl"] == 0.02
     assert len(saved["commands"]) == 2
+
+
+def test_teacher_without_warm_start_starts_ppo_at_once(tmp_path, capsys):
+    run = tmp_path / "t"
+    argv = ["--stage", "teacher", "--preset", "smoke", "--run-dir", str(run), "--no-progress", "--iterations", "1"]
+    assert train.main([*argv, "--warm-start", "none"]) == 0
+    assert not (run / "dagger.json").exists() and (run / "model_0.pt").is_file()
+    saved = json.loads((run / "config.json").read_text())
+    assert saved["warm_start"]["policy"] == "none"
+    std = torch.load(run / "model_0.pt", weights_only=False)["actor_state_dict"]["distribution.log_std_param"].exp()
+    assert (std - train.TEACHER_INIT_STD).abs().max() < 0.05  # one PPO update from the scalar initial std
 
 
 def test_teacher_stage_refuses_options_it_cannot_honour(tmp_path, capsys):

@@ -36,6 +36,10 @@ Variants are configurations of this one model (:data:`TEACHER_VARIANTS`, :func:`
   (``teacher`` 7:13, the 6-DoF velocity the paper names) are dropped from the state before normalisation, in actor
   and critic alike. The task is unchanged (the columns are still observed and stored); only the model's input
   selection differs. MLP input 80 + 128 + 6 = 214.
+* ``vbc_d`` (the VBC-D baseline teacher, ``reference/TEACHER_STUDENT.md`` 1.8): VBC's observation, trained with DQ's
+  rewards and yaw limit: no GFM and no grasp candidates, no object velocity, and no platform position
+  (``use_platform_position=False``: ``teacher`` 13:16, which VBC's static table did not have). MLP input
+  86 - 6 - 3 + 128 = 205.
 
 The task fills the ``object_feature`` group with each world's row of
 ``dqwarp.models.pointnet.load_object_features(task.object_ids)`` (once, at construction: a world keeps its object).
@@ -64,6 +68,7 @@ __all__ = [
     "CLASS_NAME",
     "OBJECT_POSE",
     "OBJECT_VELOCITY",
+    "PLATFORM_POSITION",
     "TEACHER_STATE_DIM",
     "TEACHER_VARIANTS",
     "GFMTeacher",
@@ -82,6 +87,8 @@ OBJECT_POSE = slice(0, 7)
 """Columns of the object's pose in the ``teacher`` group: position (3) [m], quaternion (4, x y z w)."""
 OBJECT_VELOCITY = slice(7, 13)
 """Columns of the object's velocity in the ``teacher`` group: linear (3) [m/s], angular (3) [rad/s]."""
+PLATFORM_POSITION = slice(13, 16)
+"""Columns of the platform's position [m] in the ``teacher`` group (robot frame)."""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -98,6 +105,7 @@ class TeacherModelConfig:
         feature_group: observation group of the object feature.
         use_gfm: with the GFM and the grasp candidates (``False``: the w/o GFM ablation).
         use_object_velocity: keep the object velocity columns (``False``: the w/o vel ablation).
+        use_platform_position: keep the platform position columns (``False``: VBC-D's observation).
         feature_hidden_dim: hidden width of the feature encoder (512).
         feature_dim: output width of the feature encoder (128).
         gfm_embed_dim: query / key / value width (64).
@@ -114,6 +122,7 @@ class TeacherModelConfig:
     feature_group: str = "object_feature"
     use_gfm: bool = True
     use_object_velocity: bool = True
+    use_platform_position: bool = True
     feature_hidden_dim: int = 512
     feature_dim: int = 128
     gfm_embed_dim: int = 64
@@ -125,8 +134,9 @@ TEACHER_VARIANTS: dict[str, dict] = {
     "dq": {},
     "no_gfm": {"use_gfm": False},
     "no_vel": {"use_object_velocity": False},
+    "vbc_d": {"use_gfm": False, "use_object_velocity": False, "use_platform_position": False},
 }
-"""Model overrides of the teacher variants (the paper's DQ-Net and its two ablations)."""
+"""Model overrides of the teacher variants (the paper's DQ-Net, its two ablations and the VBC-D baseline)."""
 
 ACTOR_DISTRIBUTION = {"class_name": "GaussianDistribution", "init_std": 1.0, "std_type": "log"}
 """The actor's output distribution: the authors' log-std parameter initialised at 0 (std 1)."""
@@ -304,6 +314,8 @@ class GFMTeacher(MLPModel):
         self.obs_dim = sum(obs[name].shape[-1] for name in groups)
         self.obs_normalization = cfg.obs_normalization
         dropped = set(range(OBJECT_VELOCITY.start, OBJECT_VELOCITY.stop)) if not cfg.use_object_velocity else set()
+        if not cfg.use_platform_position:
+            dropped |= set(range(PLATFORM_POSITION.start, PLATFORM_POSITION.stop))
         columns = [c for c in range(TEACHER_STATE_DIM) if c not in dropped]
         self.input = TeacherInput(columns, obs[cfg.feature_group].shape[-1], num_grasps, cfg)
         if cfg.distribution_cfg is not None:

@@ -1,0 +1,208 @@
+"""DAgger warm start of the teacher from the scripted privileged expert, before PPO fine-tunes it.
+
+The paper trains its teacher with PPO alone for 4.8e8 high-level steps on a GPU; this project's CPU budget is
+about 10^6 per day. The honest shortcut the teacher issue names: clone the scripted expert
+(:class:`~dqwarp.policies.scripted.ScriptedExpert`, the oracle row) into the teacher's actor with DAgger (Ross et
+al. 2011), then let PPO improve on it. The expert only labels; the benchmark rules and rewards are unchanged.
+
+Rounds ``r = 0 .. rounds - 1``: for ``steps`` high-level steps the worlds act with the expert's action where a
+per-world, per-step coin with probability ``beta_r`` says so, else with the actor's mean action; every visited
+observation is stored with the expert's action as its label (DAgger's aggregated data set); then the actor's mean is
+fitted to all labels so far. ``beta_0 = 1`` (the expert drives: behaviour cloning), then ``beta_r = beta_decay ** r``,
+and the last round is driven by the actor alone (``beta = 0``), so that its success rate measures the clone.
+
+The labels are the expert's actions as the task applies them (:func:`applied_actions`: the EE increments and base
+commands clipped to the task's ranges, the gripper as +-1), and the loss is the mean squared error of each action
+dimension divided by its range (:func:`action_scale`), so that a 0.05 m EE step weighs as much as a 0.45 m/s
+command. After the rounds the actor's standard deviation is set per dimension to ``std_fraction`` of that range
+(PPO's exploration: one scalar std for every dimension would be as wide on a 5 cm EE step as on a 0.45 m/s command).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import asdict, dataclass
+
+import torch
+from tensordict import TensorDict
+
+__all__ = ["DaggerConfig", "action_scale", "applied_actions", "dagger_warm_start", "set_action_std"]
+
+
+@dataclass(frozen=True, kw_only=True)
+class DaggerConfig:
+    """Settings of the DAgger warm start (:func:`dagger_warm_start`).
+
+    Attributes:
+        rounds: data-collection rounds (at least 1).
+        steps: high-level steps per world per round.
+        beta_decay: the expert's share in round ``r >= 1`` is ``beta_decay ** r``; the last round has none.
+        epochs: passes over the aggregated data after each round.
+        batch_size: samples per gradient step.
+        learning_rate: Adam's rate for the actor.
+        std_fraction: the actor's std per dimension afterwards, as a fraction of the dimension's range.
+    """
+
+    rounds: int = 8
+    steps: int = 100
+    beta_decay: float = 0.5
+    epochs: int = 5
+    batch_size: int = 1024
+    learning_rate: float = 1e-3
+    std_fraction: float = 0.2
+
+    def __post_init__(self):
+        if self.rounds < 1 or self.steps < 1 or self.epochs < 1 or self.batch_size < 1:
+            raise ValueError(f"rounds, steps, epochs and batch_size must be at least 1: {self}")
+        if not 0.0 <= self.beta_decay <= 1.0 or not self.std_fraction > 0.0 or not self.learning_rate > 0.0:
+            raise ValueError(f"beta_decay in [0, 1], std_fraction and learning_rate above 0: {self}")
+
+    def beta(self, r: int) -> float:
+        """The expert's share of the actions in round ``r``."""
+        if r == 0:
+            return 1.0
+        return 0.0 if r == self.rounds - 1 else self.beta_decay**r
+
+
+def action_scale(task_cfg) -> torch.Tensor:
+    """The range of each high-level action dimension (9,), from a :class:`~dqwarp.tasks.dqbench.BenchConfig`:
+    EE position steps ``pos_clip`` [m] (3), EE rpy steps ``rot_clip`` [rad] (3), gripper 1 (its sign is the
+    command), ``vx_max`` [m/s], ``yaw_max`` [rad/s]."""
+    c = task_cfg
+    return torch.tensor([c.pos_clip] * 3 + [c.rot_clip] * 3 + [1.0, c.vx_max, c.yaw_max])
+
+
+def applied_actions(actions: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
+    """The actions (N, 9) as the task applies them: each dimension clipped to +-its ``scale`` (9,), the gripper
+    (dimension 6) as -1 (close, a negative action) or +1 (open)."""
+    out = torch.maximum(torch.minimum(actions, scale), -scale)
+    out[:, 6] = torch.where(actions[:, 6] < 0.0, -1.0, 1.0)
+    return out
+
+
+def set_action_std(actor, std: torch.Tensor) -> None:
+    """Set a Gaussian actor's standard deviation per dimension (``std`` (9,)), for either of rsl-rl's
+    parameterisations."""
+    dist = actor.distribution
+    with torch.no_grad():
+        if dist.std_type == "log":
+            dist.log_std_param.copy_(std.log())
+        else:
+            dist.std_param.copy_(std)
+
+
+def dagger_warm_start(task, actor, cfg: DaggerConfig, *, expert=None, progress: bool = True, log=print) -> dict:
+    """Fit ``actor`` (an rsl-rl model whose ``actor(obs)`` is its mean action) to the scripted expert by DAgger on
+    ``task`` (a :class:`~dqwarp.tasks.dqbench.BenchTask`, whose worlds keep their objects). The worlds' episodes
+    continue across rounds; the task is left wherever the last round ended.
+
+    Args:
+        task: The benchmark task the teacher trains on.
+        actor: The teacher's actor (``GFMTeacher``), trained in place; its normalisers are updated from the data.
+        cfg: Rounds, schedule of the expert's share, optimiser.
+        expert: The labelling policy (default: a :class:`~dqwarp.policies.scripted.ScriptedExpert` over the task).
+        progress: Show a progress bar.
+        log: Where the per-round summary lines go.
+
+    Returns:
+        A summary: ``cfg``, per round ``beta``, ``samples`` (aggregated), ``episodes`` and ``successes`` finished in
+        the round, ``loss`` (the last epoch's mean normalised MSE), per-dimension ``rmse`` of the last epoch in the
+        actions' units, ``seconds``; and ``std`` (9,), the actor's std afterwards.
+    """
+    from tqdm import tqdm
+
+    from dqwarp.policies.scripted import ScriptedExpert
+
+    scale = action_scale(task.cfg)
+    if expert is None:
+        expert = ScriptedExpert(task.num_envs, task.num_grasps)
+    obs = task.get_observations()
+    groups = [g for g in actor.obs_groups if g != "object_feature"]
+    features = obs["object_feature"].clone() if "object_feature" in actor.obs_groups else None
+    n = task.num_envs
+    data: dict[str, list[torch.Tensor]] = {g: [] for g in groups}
+    worlds: list[torch.Tensor] = []
+    labels: list[torch.Tensor] = []
+    optimizer = torch.optim.Adam(actor.parameters(), lr=cfg.learning_rate)
+    gen = torch.Generator().manual_seed(int(task.cfg.seed))
+    summary = {"cfg": asdict(cfg), "rounds": []}
+    bar = tqdm(total=cfg.rounds * cfg.steps, desc="dagger", unit="step", disable=not progress)
+    for r in range(cfg.rounds):
+        t0 = time.time()
+        beta = cfg.beta(r)
+        episodes = successes = 0
+        actor.eval()
+        for _ in range(cfg.steps):
+            with torch.inference_mode():
+                label = applied_actions(expert(obs), scale)
+                act = label
+                if beta < 1.0:
+                    own = actor(obs)
+                    pick = torch.rand(n, generator=gen) < beta
+                    act = torch.where(pick[:, None], label, own)
+            for g in groups:
+                data[g].append(obs[g].clone())
+            worlds.append(torch.arange(n))
+            labels.append(label.clone())
+            obs, _, dones, _ = task.step(act)
+            expert.reset(dones)
+            episodes += int(dones.sum())
+            successes += int((task.last_episode[:, 0] > 0.5)[dones].sum())
+            bar.update(1)
+        # the new data updates the normalisers (once per round, as PPO does once per iteration; rsl-rl's
+        # normalisers update only in training mode)
+        actor.train()
+        new = {g: torch.cat(data[g][-cfg.steps :]) for g in groups}
+        new_w = torch.cat(worlds[-cfg.steps :])
+        if features is not None:
+            new["object_feature"] = features[new_w]
+        actor.update_normalization(TensorDict(new, batch_size=[new_w.shape[0]]))
+        full = {g: torch.cat(data[g]) for g in groups}
+        full_w = torch.cat(worlds)
+        y = torch.cat(labels)
+        m = y.shape[0]
+        for _ in range(cfg.epochs):
+            perm = torch.randperm(m, generator=gen)
+            total, sq = 0.0, torch.zeros(y.shape[1])
+            for i in range(0, m, cfg.batch_size):
+                idx = perm[i : i + cfg.batch_size]
+                batch = {g: full[g][idx] for g in groups}
+                if features is not None:
+                    batch["object_feature"] = features[full_w[idx]]
+                pred = actor(TensorDict(batch, batch_size=[idx.shape[0]]))
+                err = pred - y[idx]
+                loss = ((err / scale) ** 2).mean()
+                optimizer.zero_grad()
+                loss.backward()
+                torch.nn.utils.clip_grad_norm_(actor.parameters(), 1.0)
+                optimizer.step()
+                total += float(loss.detach()) * idx.shape[0]
+                sq += (err.detach() ** 2).sum(0)
+        rnd = {
+            "round": r,
+            "beta": beta,
+            "samples": m,
+            "episodes": episodes,
+            "successes": successes,
+            "loss": total / m,
+            "rmse": (sq / m).sqrt().tolist(),
+            "seconds": time.time() - t0,
+        }
+        summary["rounds"].append(rnd)
+        rate = f"{successes}/{episodes}" if episodes else "0/0"
+        log(
+            f"[dqwarp.train] dagger round {r + 1}/{cfg.rounds}: expert share {beta:.3f}, successes {rate}, "
+            f"{m} samples, loss {rnd['loss']:.4f}, {rnd['seconds']:.0f} s"
+        )
+    bar.close()
+    actor.eval()
+    std = cfg.std_fraction * scale
+    set_action_std(actor, std)
+    summary["std"] = std.tolist()
+    summary["final_success_rate"] = (
+        summary["rounds"][-1]["successes"] / summary["rounds"][-1]["episodes"]
+        if summary["rounds"][-1]["episodes"]
+        else math.nan
+    )
+    return summary

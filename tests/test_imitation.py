@@ -1,0 +1,111 @@
+"""The DAgger warm start (dqwarp.imitation): its schedule, its labels, and that it fits an expert it can fit."""
+
+import math
+
+import pytest
+import torch
+from tensordict import TensorDict
+from test_models_teacher import random_obs
+
+from dqwarp.imitation import DaggerConfig, action_scale, applied_actions, dagger_warm_start, set_action_std
+from dqwarp.models.teacher import GFMTeacher, make_teacher_model_cfg, teacher_obs_groups
+from dqwarp.tasks.dqbench import BenchConfig
+
+
+def test_beta_schedule_starts_with_the_expert_and_ends_with_the_actor():
+    cfg = DaggerConfig(rounds=4, beta_decay=0.5)
+    assert [cfg.beta(r) for r in range(4)] == [1.0, 0.5, 0.25, 0.0]
+    assert DaggerConfig(rounds=1).beta(0) == 1.0  # one round: behaviour cloning only
+    for bad in ({"rounds": 0}, {"steps": 0}, {"beta_decay": 1.5}, {"std_fraction": 0.0}, {"learning_rate": -1.0}):
+        with pytest.raises(ValueError):
+            DaggerConfig(**bad)
+
+
+def test_labels_are_the_actions_as_the_task_applies_them():
+    scale = action_scale(BenchConfig())
+    assert scale.tolist() == pytest.approx([0.05] * 3 + [0.1] * 3 + [1.0, 0.45, 0.6])
+    a = torch.tensor([[0.2, -0.01, -0.3, 0.05, 0.5, -0.5, -0.3, 1.0, -0.1], [0.0] * 6 + [0.7, -2.0, 2.0]])
+    out = applied_actions(a, scale)
+    assert out[0].tolist() == pytest.approx([0.05, -0.01, -0.05, 0.05, 0.1, -0.1, -1.0, 0.45, -0.1])
+    assert out[1].tolist() == pytest.approx([0.0] * 6 + [1.0, -0.45, 0.6])
+
+
+class LinearExpertTask:
+    """A stand-in task whose observations are random and whose expert is a fixed function of them, so that the
+    actor can fit it: what DAgger is tested on here is the loop and the fit, not the physics (the real task runs in
+    tests/test_train_teacher.py)."""
+
+    def __init__(self, n: int = 16):
+        self.num_envs, self.num_grasps, self.cfg = n, 30, BenchConfig(seed=3)
+        self.t = 0
+        self.last_episode = torch.zeros(n, 11)
+        self.obs = random_obs(n, seed=0)
+
+    def get_observations(self) -> TensorDict:
+        return self.obs
+
+    def step(self, actions):
+        assert actions.shape == (self.num_envs, 9) and torch.isfinite(actions).all()
+        self.t += 1
+        fresh = random_obs(self.num_envs, seed=self.t)
+        fresh["object_feature"] = self.obs["object_feature"]  # a world keeps its object
+        self.obs = fresh
+        dones = torch.zeros(self.num_envs, dtype=torch.bool)
+        dones[self.t % self.num_envs] = True
+        self.last_episode[dones, 0] = 1.0
+        return self.obs, torch.zeros(self.num_envs), dones, {}
+
+
+class Expert:
+    def __init__(self):
+        self.resets = 0
+
+    def __call__(self, obs):
+        t = obs["teacher"]
+        a = torch.zeros(t.shape[0], 9)
+        a[:, 0:3] = 0.04 * torch.tanh(t[:, 0:3])
+        a[:, 6] = torch.where(t[:, 40] > 0, 1.0, -1.0)
+        a[:, 7] = 0.3 * torch.tanh(t[:, 16])
+        return a
+
+    def reset(self, mask):
+        self.resets += int(mask.sum())
+
+
+def test_dagger_fits_an_expert_and_sets_the_std_per_dimension():
+    torch.manual_seed(0)
+    task, expert = LinearExpertTask(), Expert()
+    groups = teacher_obs_groups("dq")
+    cfg = make_teacher_model_cfg("actor", "dq")
+    cfg.pop("class_name")
+    actor = GFMTeacher(task.get_observations(), groups, "actor", 9, **cfg)
+    dagger = DaggerConfig(rounds=3, steps=20, epochs=15, batch_size=64, std_fraction=0.25)
+    summary = dagger_warm_start(task, actor, dagger, expert=expert, progress=False, log=lambda _: None)
+    rounds = summary["rounds"]
+    assert [r["beta"] for r in rounds] == [1.0, 0.5, 0.0]
+    assert [r["samples"] for r in rounds] == [320, 640, 960]  # aggregated
+    assert expert.resets == 60 and sum(r["episodes"] for r in rounds) == 60
+    assert rounds[-1]["loss"] < 0.3 * rounds[0]["loss"] or rounds[-1]["loss"] < 0.02
+    assert int(actor.input.state_normalizer.count) == 960  # the normalisers saw every round's data
+    expected = 0.25 * action_scale(task.cfg)
+    torch.testing.assert_close(actor.distribution.log_std_param.exp(), expected)
+    assert summary["std"] == pytest.approx(expected.tolist())
+    # the fitted actor follows the expert on observations it has not seen
+    test = random_obs(64, seed=999)
+    test["object_feature"] = task.obs["object_feature"][torch.arange(64) % 16]
+    with torch.no_grad():
+        err = (actor(test) - applied_actions(expert(test), action_scale(task.cfg))) / action_scale(task.cfg)
+    assert err[:, 0:3].pow(2).mean() < 0.25 and math.isfinite(summary["final_success_rate"])
+
+
+def test_set_action_std_for_both_parameterisations():
+    obs = random_obs(4)
+    for std_type in ("log", "scalar"):
+        cfg = make_teacher_model_cfg("actor", "dq")
+        cfg.pop("class_name")
+        cfg["distribution_cfg"] = {**cfg["distribution_cfg"], "std_type": std_type}
+        actor = GFMTeacher(obs, teacher_obs_groups("dq"), "actor", 9, **cfg)
+        std = torch.linspace(0.01, 0.5, 9)
+        set_action_std(actor, std)
+        actor(obs, stochastic_output=True)
+        torch.testing.assert_close(actor.output_std[0], std)
