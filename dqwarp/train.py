@@ -93,7 +93,6 @@ TEACHER_INIT_STD = 0.1
 theirs was 0.02), so early exploration saturates the clips; 0.1 lies between the EE increments' clips (0.05 m,
 0.1 rad) and the base commands' (0.45 m/s, 0.6 rad/s), and leaves a warm-started policy recognisable."""
 STAGES = ("llp", "teacher", "student", "all")
-_NOT_BUILT = {"student": "the vision student"}
 
 
 SYMMETRY = ("off", "augment", "loss", "both")
@@ -393,17 +392,20 @@ def _learn(
     previous: dict,
     resolved: dict,
     warm_start=None,
+    runner_cls=None,
 ) -> Path:
     """Run (or resume) rsl-rl's ``OnPolicyRunner`` on ``env`` up to ``preset["iterations"]``, checkpointing every
     ``save_interval`` iterations (kept by ``--keep-last`` / ``--keep-every``, saved atomically); returns the last
     checkpoint. The run folder and its ``config.json`` (``resolved``, :func:`_write_config`) are written once the
     checkpoint to resume from has loaded: a failed start leaves no empty folder and adds no command to the config.
     ``warm_start(runner) -> iterations`` runs on a fresh start (not on a resume) before PPO, and returns the PPO
-    iterations it already ran."""
+    iterations it already ran. ``runner_cls``: rsl-rl's runner class (default ``OnPolicyRunner``; the student's
+    ``DistillationRunner``)."""
     from rsl_rl.runners import OnPolicyRunner
     from tqdm import tqdm
 
-    runner = OnPolicyRunner(env, train_cfg, log_dir=str(run_dir), device="cpu" if args.device == "cpu" else args.device)
+    device = "cpu" if args.device == "cpu" else args.device
+    runner = (runner_cls or OnPolicyRunner)(env, train_cfg, log_dir=str(run_dir), device=device)
     manage_checkpoints(runner, RetentionConfig(keep_last=args.keep_last, keep_every=args.keep_every))
     start = 0
     ckpt = getattr(args, "resume_from", None)
@@ -660,6 +662,74 @@ def _teacher_warm_start(args, env, run_dir: Path, preset: dict, dagger_cfg, runn
     return warmup
 
 
+def train_student(args: argparse.Namespace) -> Path:
+    """Distil (or resume distilling) the teacher ``--teacher`` into a vision student on rsl-rl's
+    ``DistillationRunner`` (:mod:`dqwarp.distill`), rendering the cameras in the loop; returns the last checkpoint."""
+    import torch
+    from rsl_rl.runners import DistillationRunner
+
+    from dqwarp.distill import STUDENT_MODELS, STUDENT_PRESETS, student_train_cfg
+    from dqwarp.policies.teacher import teacher_run_config
+    from dqwarp.tasks.dqbench import HL_REWARD_TERMS, BenchConfig, BenchTask, make_bench_cfg
+    from dqwarp.terrain import make_terrain_cfg
+
+    if args.stage == "student":  # options of the other stages: refused here, ignored under --stage all
+        for flag, value in (("--workers", args.workers != 1), ("--symmetry", args.symmetry not in (None, "off")),
+                            ("--ppo", bool(args.ppo)), ("--weight", bool(args.weight)),
+                            ("--warm-start", args.warm_start is not None), ("--variant", args.variant is not None)):
+            if value:
+                raise UsageError(f"{flag} is not an option of the student stage")
+    args = argparse.Namespace(**{**vars(args), "symmetry": None, "workers": 1, "ppo": None, "weight": None})
+    run_dir = _run_dir(args, "student")
+    args, task_fields, previous = _resumed_settings(args, run_dir, BenchConfig, HL_REWARD_TERMS)
+    teacher = args.teacher or previous.get("teacher_checkpoint")
+    if teacher is None:
+        raise UsageError("--teacher CHECKPOINT: the student stage distils a trained teacher (its run's model_*.pt)")
+    try:
+        teacher_cfg = teacher_run_config(teacher)
+    except (FileNotFoundError, ValueError) as e:
+        raise UsageError(f"--teacher: {e}") from None
+    student = args.student or previous.get("student", "dsm")
+    if student not in STUDENT_MODELS:
+        raise UsageError(f"--student {student!r}: expected one of {list(STUDENT_MODELS)}")
+    preset = _preset(args, STUDENT_PRESETS)
+    torch.manual_seed(args.seed)
+    exclude = ("num_envs", "device", "seed", "world_offset", "render")
+    teacher_task = saved_task_fields(Path(teacher).parent / "config.json", exclude=exclude, cfg_cls=BenchConfig)
+    low = dataclasses.replace(BenchConfig().low, terrain=make_terrain_cfg(mode=args.terrain), physics=args.physics,
+                              physics_threads=args.physics_threads)
+    fields = {**teacher_task, **task_fields, "render": True}
+    try:
+        task_cfg = make_bench_cfg(num_envs=preset["num_envs"], device=args.device, seed=args.seed, low=low, **fields)
+    except ValueError as e:
+        raise UsageError(f"--set: {e}") from None
+    train_cfg = student_train_cfg(student, teacher_cfg["train"], preset)
+    resolved = {
+        "stage": "student",
+        "preset": args.preset,
+        "iterations": preset["iterations"],
+        "student": student,
+        "teacher_checkpoint": str(Path(teacher).resolve()),
+        "task": dataclasses.asdict(task_cfg),
+        "train": train_cfg,
+    }
+    print(
+        f"[dqwarp.train] student ({student}) from {teacher}: {preset['num_envs']} envs on {args.device}, "
+        f"run dir {run_dir}",
+        flush=True,
+    )
+    t0 = time.time()
+    env = BenchTask(task_cfg)
+    print(f"[dqwarp.train] task ready in {time.time() - t0:.1f} s (rendering the cameras)", flush=True)
+
+    def load_teacher(runner) -> int:
+        runner.load(str(teacher))  # a PPO checkpoint: rsl-rl loads the teacher from actor_state_dict only
+        return 0
+
+    return _learn(args, "student", env, train_cfg, run_dir, preset, t0, previous, resolved,
+                  warm_start=load_teacher, runner_cls=DistillationRunner)
+
+
 def _parser() -> argparse.ArgumentParser:
     ap = ArgumentParser("train", description=__doc__.splitlines()[0])
     ap.add_argument("--stage", choices=STAGES, default="all", help="stage to train")
@@ -714,6 +784,18 @@ def _parser() -> argparse.ArgumentParser:
         default=None,
         help="teacher: the model variant (dqwarp.models.teacher.TEACHER_VARIANTS: dq, no_gfm, no_vel, vbc_d; "
         "default dq, or the resumed run's)",
+    )
+    ap.add_argument(
+        "--teacher",
+        default=None,
+        help="student: the teacher checkpoint to distil (a teacher run's model_<it>.pt beside its config.json; "
+        "default: the resumed run's, or under --stage all the teacher just trained)",
+    )
+    ap.add_argument(
+        "--student",
+        default=None,
+        help="student: the vision student (dqwarp.distill.STUDENT_MODELS: dsm, cnn_gru; default dsm, or the "
+        "resumed run's)",
     )
     ap.add_argument(
         "--warm-start",
@@ -771,15 +853,15 @@ def main(argv: list[str] | None = None) -> int:
 
     init_warp(verbose=args.verbose)
     stages = ("llp", "teacher", "student") if args.stage == "all" else (args.stage,)
-    trainers = {"llp": train_llp, "teacher": train_teacher}
+    trainers = {"llp": train_llp, "teacher": train_teacher, "student": train_student}
+    last = {}
     for stage in stages:
-        if stage not in trainers:
-            print(f"[dqwarp.train] stage {stage!r} ({_NOT_BUILT[stage]}) is not built yet: skipped", flush=True)
-            continue
         stage_args = args
         if args.stage == "all" and args.run_dir:  # one folder per stage
             stage_args = argparse.Namespace(**{**vars(args), "run_dir": str(Path(args.run_dir) / stage)})
-        trainers[stage](stage_args)
+        if stage == "student" and args.stage == "all" and not args.teacher:  # the teacher just trained
+            stage_args = argparse.Namespace(**{**vars(stage_args), "teacher": str(last["teacher"])})
+        last[stage] = trainers[stage](stage_args)
     return 0
 
 

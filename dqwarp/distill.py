@@ -1,0 +1,124 @@
+"""The student stage: DAgger distillation of a trained teacher into a vision student, on rsl-rl's distillation runner.
+
+``python -m dqwarp.train --stage student --teacher CHECKPOINT [--student dsm|cnn_gru] --preset smoke|cpu|paper``
+(``dqwarp.train``) distils the teacher of ``CHECKPOINT`` (a teacher run's ``model_<it>.pt`` beside its
+``config.json``) into a student that sees only ``proprio`` and the rendered ``images`` (:mod:`dqwarp.render`, in
+the loop, on the CPU too), on the benchmark task the teacher trained on. rsl-rl's ``Distillation``
+(``reference/TEACHER_STUDENT.md`` 3.4) labels every visited state with the teacher's mean action and fits the
+student's deterministic output by MSE; :class:`WarmupDistillation` adds the original's teacher-driven warm-up: for
+the first ``warmup_steps`` vectorised steps the **teacher's** action steps the worlds (the original: 4,000 of
+80,000; here :data:`STUDENT_PRESETS`' ``warmup_iterations`` x ``num_steps_per_env``), afterwards the student's
+(DAgger with beta 1 then 0, as the original; no mixing).
+
+Students (:data:`STUDENT_MODELS`): ``dsm`` (:class:`~dqwarp.models.dsm.DSMStudent`, 5.37 M) and ``cnn_gru`` (VBC's
+:class:`~dqwarp.models.cnn_gru.CNNGRUStudent`, 8.43 M), each with a fixed tiny output std (the loss gives the std
+no gradient).
+"""
+
+from __future__ import annotations
+
+import torch
+from rsl_rl.algorithms import Distillation
+from tensordict import TensorDict
+
+__all__ = [
+    "STUDENT_MODELS",
+    "STUDENT_PRESETS",
+    "WarmupDistillation",
+    "student_train_cfg",
+]
+
+STUDENT_MODELS = {"dsm": "dqwarp.models.dsm:DSMStudent", "cnn_gru": "dqwarp.models.cnn_gru:CNNGRUStudent"}
+"""``--student`` choices: rsl-rl ``class_name`` of each vision student."""
+STUDENT_PRESETS = {
+    "smoke": {"num_envs": 2, "iterations": 2, "num_steps_per_env": 4, "save_interval": 1, "warmup_iterations": 1},
+    "cpu": {"num_envs": 32, "iterations": 300, "num_steps_per_env": 24, "save_interval": 10, "warmup_iterations": 15},
+    # the paper's 200 worlds x 80,000 vectorised steps (1.6e7 samples), 4,000 of them teacher-driven
+    "paper": {
+        "num_envs": 200, "iterations": 3334, "num_steps_per_env": 24, "save_interval": 100, "warmup_iterations": 167,
+    },
+}
+"""Presets of the student stage (``warmup_iterations``: teacher-driven iterations at the start, 5 % as the
+original's 4,000 of 80,000 steps). ``cpu``: about 2 min per iteration for the DSM on two cores
+(``tools/bench_student.py``: about 0.1 CPU-s per sample forward + backward, 0.026 s forward)."""
+STUDENT_ALGORITHM = {
+    "class_name": "dqwarp.distill:WarmupDistillation",
+    "num_learning_epochs": 1,
+    "gradient_length": 6,
+    "learning_rate": 1e-4,
+    "max_grad_norm": 1.0,
+    "loss_type": "mse",
+}
+"""rsl-rl ``Distillation`` settings: one pass over each rollout in time order, an optimizer step every 6 steps (4
+per 24-step rollout), lr 1e-4 (the original's 5e-5 was for about 10^5 optimizer steps; a CPU run has about 10^3),
+grad-norm clip 1.0, MSE over the 9 action dimensions (the original's)."""
+
+
+class WarmupDistillation(Distillation):
+    """rsl-rl's ``Distillation`` with a teacher-driven warm-up: for the first ``warmup_steps`` calls of
+    :meth:`act` (vectorised env steps) the returned action, which steps the worlds, is the teacher's; the stored
+    transition is the same as afterwards (the student's output and the teacher's label), so the updates do not
+    change. The step count is saved with the checkpoint and restored on resume.
+
+    Args:
+        warmup_steps: teacher-driven vectorised steps (0: rsl-rl's pure DAgger).
+        *args, **kwargs: ``Distillation``'s.
+    """
+
+    def __init__(self, *args, warmup_steps: int = 0, **kwargs):
+        if warmup_steps < 0:
+            raise ValueError(f"warmup_steps must be >= 0, got {warmup_steps}")
+        super().__init__(*args, **kwargs)
+        self.warmup_steps = warmup_steps
+        self.act_steps = 0
+
+    @property
+    def teacher_drives(self) -> bool:
+        """Whether the next :meth:`act` steps the worlds with the teacher's action."""
+        return self.act_steps < self.warmup_steps
+
+    def act(self, obs: TensorDict) -> torch.Tensor:
+        drives = self.teacher_drives
+        student = super().act(obs)
+        self.act_steps += 1
+        return self.transition.privileged_actions if drives else student
+
+    def save(self) -> dict:
+        return {**super().save(), "act_steps": self.act_steps}
+
+    def load(self, loaded_dict: dict, load_cfg: dict | None, strict: bool) -> bool:
+        resumed = super().load(loaded_dict, load_cfg, strict)
+        if "student_state_dict" in loaded_dict and (load_cfg is None or load_cfg.get("student")):
+            self.act_steps = int(loaded_dict.get("act_steps", 0))
+        return resumed
+
+
+def student_train_cfg(student: str, teacher_train: dict, preset: dict, algorithm: dict | None = None) -> dict:
+    """The ``DistillationRunner`` config of a student distilled from a teacher run.
+
+    Args:
+        student: a key of :data:`STUDENT_MODELS`.
+        teacher_train: the teacher run's runner config (its ``config.json`` ``"train"``): the ``teacher`` model is
+            an exact copy of its PPO ``actor`` (rsl-rl loads the teacher from ``actor_state_dict`` strictly), on the
+            actor's observation groups.
+        preset: a :data:`STUDENT_PRESETS` entry (or one with ``--num-envs`` / ``--iterations`` applied).
+        algorithm: changes to :data:`STUDENT_ALGORITHM`.
+
+    Raises:
+        ValueError: for an unknown student.
+    """
+    if student not in STUDENT_MODELS:
+        raise ValueError(f"unknown student {student!r}; valid: {', '.join(STUDENT_MODELS)}")
+    return {
+        "num_steps_per_env": preset["num_steps_per_env"],
+        "save_interval": preset["save_interval"],
+        "logger": "tensorboard",
+        "obs_groups": {"student": ["proprio", "images"], "teacher": list(teacher_train["obs_groups"]["actor"])},
+        "student": {"class_name": STUDENT_MODELS[student]},
+        "teacher": dict(teacher_train["actor"]),
+        "algorithm": {
+            **STUDENT_ALGORITHM,
+            "warmup_steps": preset["warmup_iterations"] * preset["num_steps_per_env"],
+            **(algorithm or {}),
+        },
+    }

@@ -1,0 +1,95 @@
+"""The student stage: the teacher-driven warm-up hands over at its step, and a smoke distillation through rsl-rl's
+DistillationRunner on the rendered benchmark task, with its resume."""
+
+import json
+
+import pytest
+import torch
+from tensordict import TensorDict
+
+from dqwarp import train
+from dqwarp.distill import STUDENT_PRESETS, WarmupDistillation, student_train_cfg
+
+
+class _Const(torch.nn.Module):
+    """A stand-in model whose action is a constant, so that who drives is visible in the returned action."""
+
+    def __init__(self, value: float):
+        super().__init__()
+        self.value = value
+        self.weight = torch.nn.Parameter(torch.zeros(1))
+
+    def forward(self, obs, stochastic_output: bool = False, **_):
+        return torch.full((obs.batch_size[0], 9), self.value) + 0.0 * self.weight
+
+    def reset(self, *_, **__):
+        pass
+
+
+class _Storage:
+    num_transitions_per_env = 4
+
+
+def test_warmup_hands_over_from_teacher_to_student_at_its_step():
+    alg = WarmupDistillation(_Const(1.0), _Const(-1.0), _Storage(), gradient_length=4, warmup_steps=3)
+    obs = TensorDict({"x": torch.zeros(2, 1)}, batch_size=[2])
+    driven = []
+    for _ in range(5):
+        driven.append(float(alg.act(obs)[0, 0]))
+        assert torch.equal(alg.transition.actions, torch.full((2, 9), 1.0))  # the student's output is stored
+        assert torch.equal(alg.transition.privileged_actions, torch.full((2, 9), -1.0))
+        alg.transition.clear()
+    assert driven == [-1.0, -1.0, -1.0, 1.0, 1.0]
+    saved = alg.save()
+    assert saved["act_steps"] == 5
+    other = WarmupDistillation(_Const(1.0), _Const(-1.0), _Storage(), gradient_length=4, warmup_steps=3)
+    other.load(saved, None, strict=True)
+    assert other.act_steps == 5 and not other.teacher_drives
+    with pytest.raises(ValueError, match="warmup_steps"):
+        WarmupDistillation(_Const(1.0), _Const(-1.0), _Storage(), gradient_length=4, warmup_steps=-1)
+
+
+def test_student_cfg_copies_the_teacher_actor():
+    teacher = {"obs_groups": {"actor": ["teacher", "object_feature"]}, "actor": {"class_name": "x", "a": 1}}
+    cfg = student_train_cfg("cnn_gru", teacher, STUDENT_PRESETS["cpu"])
+    assert cfg["teacher"] == teacher["actor"] and cfg["obs_groups"]["teacher"] == ["teacher", "object_feature"]
+    assert cfg["obs_groups"]["student"] == ["proprio", "images"]
+    assert cfg["student"]["class_name"] == "dqwarp.models.cnn_gru:CNNGRUStudent"
+    assert cfg["algorithm"]["warmup_steps"] == 15 * 24
+    with pytest.raises(ValueError, match="student"):
+        student_train_cfg("vit", teacher, STUDENT_PRESETS["cpu"])
+
+
+def test_student_smoke_distillation_through_the_runner_and_resume(tmp_path, capsys):
+    teacher_run = tmp_path / "teacher"
+    base = ["--preset", "smoke", "--no-progress"]
+    teacher_argv = ["--stage", "teacher", "--run-dir", str(teacher_run), "--iterations", "1", "--warm-start", "none"]
+    assert train.main([*teacher_argv, *base]) == 0
+    teacher = teacher_run / "model_0.pt"
+    run = tmp_path / "student"
+    cmd = ["--stage", "student", "--run-dir", str(run), *base]
+    assert train.main([*cmd, "--teacher", str(teacher), "--iterations", "1"]) == 0
+    out = capsys.readouterr().out
+    assert "Mean behavior loss" in out and (run / "model_0.pt").is_file()
+    saved = json.loads((run / "config.json").read_text())
+    assert saved["stage"] == "student" and saved["student"] == "dsm" and saved["task"]["render"] is True
+    assert saved["teacher_checkpoint"] == str(teacher.resolve())
+    assert saved["task"]["levels"] == [4]  # the teacher's task
+    ckpt = torch.load(run / "model_0.pt", weights_only=False)
+    warm = STUDENT_PRESETS["smoke"]["warmup_iterations"] * STUDENT_PRESETS["smoke"]["num_steps_per_env"]
+    assert ckpt["act_steps"] == warm  # iteration 0 was the teacher-driven warm-up
+    actor = torch.load(teacher, weights_only=False)["actor_state_dict"]
+    torch.testing.assert_close(ckpt["teacher_state_dict"]["mlp.0.weight"], actor["mlp.0.weight"])
+    # a bare --resume continues the student (the teacher from the checkpoint), to the preset's 2 iterations
+    assert train.main([*cmd, "--resume"]) == 0
+    out = capsys.readouterr().out
+    assert "resumed from" in out and (run / "model_1.pt").is_file()
+    ckpt = torch.load(run / "model_1.pt", weights_only=False)
+    assert ckpt["act_steps"] == 2 * STUDENT_PRESETS["smoke"]["num_steps_per_env"]
+    with pytest.raises(SystemExit) as e:
+        train.main(["--stage", "student", "--run-dir", str(tmp_path / "s2"), *base])  # no --teacher
+    assert e.value.code == 2
+    with pytest.raises(SystemExit) as e:
+        train.main(["--stage", "student", "--run-dir", str(tmp_path / "s3"), "--teacher", str(teacher), "--ppo",
+                    "desired_kl=0.1", *base])
+    assert e.value.code == 2
