@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from dqwarp.eval import DEFAULT_LLP_CHECKPOINT
+from dqwarp.policies.llp import DEFAULT_LLP_CHECKPOINT
 
 REPO = Path(__file__).resolve().parents[1]
 TOOLS = REPO / "tools"

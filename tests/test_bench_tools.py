@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-from dqwarp.eval import DEFAULT_LLP_CHECKPOINT
+from dqwarp.policies.llp import DEFAULT_LLP_CHECKPOINT
 
 REPO = Path(__file__).resolve().parents[1]
 REPORT_HEADER = ("benchmark", "command", "date", "machine", "load_avg_before", "load_avg_after", "versions", "settings")

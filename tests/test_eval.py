@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from dqwarp.eval import BENCH_LLP_CHECKPOINT, DEFAULT_LLP_CHECKPOINT
+from dqwarp.policies.llp import BENCH_LLP_CHECKPOINT, DEFAULT_LLP_CHECKPOINT
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -99,7 +99,7 @@ def test_rms_standard_error_over_episodes():
     (an error that ignored the counts is 14 % off); clusters: the error of the clusters' totals."""
     import numpy as np
 
-    from dqwarp.eval import rms_standard_error
+    from dqwarp.evaluation import rms_standard_error
 
     rng = np.random.default_rng(0)
     m = rng.uniform(0.01, 0.05, 40)  # per-episode mean squares
@@ -130,7 +130,7 @@ def test_paired_difference_error_and_the_compare_tool(tmp_path):
     prints the difference and refuses reports of other episodes."""
     import numpy as np
 
-    from dqwarp.eval import rms_difference_standard_error, rms_standard_error
+    from dqwarp.evaluation import rms_difference_standard_error, rms_standard_error
 
     rng = np.random.default_rng(1)
     k = 256
@@ -203,7 +203,7 @@ def test_missing_checkpoint_is_named(tmp_path):
 def test_trained_overrides_keep_the_dynamics_not_the_protocol(tmp_path):
     """A checkpoint's config.json sets the task's dynamics (gains, scales); the evaluation keeps its own worlds,
     seed, terrain and command ranges (a forward-only command curriculum is still evaluated over [-0.8, 0.8])."""
-    from dqwarp.eval import trained_task_overrides
+    from dqwarp.policies.llp import trained_task_overrides
 
     ckpt = tmp_path / "model_7.pt"
     ckpt.write_bytes(b"")

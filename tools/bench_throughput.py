@@ -11,7 +11,7 @@ Per variant (the low-level tasks are built with the trained LLP's task settings 
 
 * **low level, with policy, 1 process**: control steps of ``LocomotionTask.step`` (20 ms = 4 physics steps of
   5 ms, arm IK per physics step, reward / termination / reset / observation kernels) each preceded by one
-  inference of the committed LLP (``dqwarp.eval.load_llp_policy``, an rsl-rl MLP in torch). The share of
+  inference of the committed LLP (``dqwarp.policies.llp.load_llp_policy``, an rsl-rl MLP in torch). The share of
   ``task.world.step()`` inside these runs is ``physics_in_loop``;
 * **physics only**: ``task.world.step()`` alone (mujoco_warp: the captured Warp graph; mujoco_c: the graphs split
   at every ``mj_step`` with the batch's steps between them), from the reset state at rest with the default joint
@@ -205,7 +205,7 @@ def variants(physics: list[str], c_threads: list[int]) -> list[Variant]:
 
 def low_level_cfg(n: int, checkpoint: Path, terrain: str, seed: int, v: Variant):
     """The low-level task at N worlds with the checkpoint's trained task settings (as ``evaluate_llp``)."""
-    from dqwarp.eval import trained_task_overrides
+    from dqwarp.policies.llp import trained_task_overrides
     from dqwarp.tasks.locomotion import make_locomotion_cfg
     from dqwarp.terrain import make_terrain_cfg
 
@@ -324,7 +324,7 @@ def bench_low_level(n: int, vs: list[Variant], args, row: dict) -> None:
     Writes ``row["backends"][name]`` (``physics``, ``physics_threads``, ``low_level``, ``physics_in_loop``,
     ``sharded``, ``physics_only``), ``row["mujoco_c_plain"]`` and the tasks' build seconds into ``row``.
     """
-    from dqwarp.eval import load_llp_policy
+    from dqwarp.policies.llp import load_llp_policy
     from dqwarp.sharded import ShardedTask
     from dqwarp.tasks.locomotion import LocomotionTask
 

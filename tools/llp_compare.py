@@ -3,7 +3,7 @@
 ``python tools/llp_compare.py A.json B.json`` reads two reports of ``python -m dqwarp.eval --stage llp --json``
 written with the same seed, episodes, worlds and terrain (so episode ``i`` is the same commands, terrain and
 randomisation in both) and prints, for the forward speed and the yaw rate, ``A``, ``B``, ``A - B`` and the standard
-error of the difference paired world by world (:func:`dqwarp.eval.rms_difference_standard_error`; a world's
+error of the difference paired world by world (:func:`dqwarp.evaluation.rms_difference_standard_error`; a world's
 episodes share its randomised mass, COM offset and friction), next to each figure's own standard error. A
 difference of two or more paired standard errors is unlikely to be sampling. The pairing is exact until a robot
 falls: the reset after a fall draws from that world's random stream, so its later episodes differ between the two
@@ -20,7 +20,7 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from dqwarp.eval import rms_difference_standard_error  # noqa: E402
+from dqwarp.evaluation import rms_difference_standard_error  # noqa: E402
 
 METRICS = (("vx_rms_error", "vx_sq_sum", "m/s"), ("yaw_rate_rms_error", "yaw_rate_sq_sum", "rad/s"))
 """(report key, per-episode key, unit) of the compared errors."""

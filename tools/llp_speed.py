@@ -8,8 +8,8 @@ no pushes) it runs the checkpoint's policy in ``--worlds`` worlds for ``--settle
 the mean forward velocity of the trunk in its heading frame [m/s] and its mean yaw rate [rad/s] over the last
 ``--seconds``, with the worlds' spread and the falls. A direct look at what ``vx_rms_error`` summarises: a policy
 that stands still scores about 0 here whatever its command. The task fields the checkpoint was trained with come
-from its ``config.json`` (``dqwarp.eval``). ``--zero-policy`` replaces the policy by zero actions (what the task's
-gait prior alone does, with ``--set gait_prior_lift=0.2``); ``--set`` overrides task fields as in
+from its ``config.json`` (``dqwarp.policies.llp``). ``--zero-policy`` replaces the policy by zero actions (what the
+task's gait prior alone does, with ``--set gait_prior_lift=0.2``); ``--set`` overrides task fields as in
 ``dqwarp.train``.
 """
 
@@ -37,8 +37,8 @@ def _zero_policy(num_envs: int, num_actions: int):
 def measure(args: argparse.Namespace) -> dict:
     import torch
 
-    from dqwarp.eval import load_llp_policy, trained_task_overrides
     from dqwarp.platform import quat_yaw
+    from dqwarp.policies.llp import load_llp_policy, trained_task_overrides
     from dqwarp.tasks.locomotion import LocomotionConfig, LocomotionTask, make_locomotion_cfg
     from dqwarp.terrain import make_terrain_cfg
     from dqwarp.train import parse_overrides

@@ -193,7 +193,7 @@ def profile_low_level(args, us_per_call: float) -> dict:
     import torch
 
     import dqwarp.tasks.locomotion as loco
-    from dqwarp.eval import load_llp_policy
+    from dqwarp.policies.llp import load_llp_policy
 
     task = loco.LocomotionTask(low_level_cfg(args.worlds, args.checkpoint, args.terrain, args.seed, _variant(args)))
     with quiet():

@@ -37,6 +37,7 @@ from dqwarp.contacts import ObjectContacts
 from dqwarp.kernels import dqbench as kb
 from dqwarp.kernels import hl_rewards as kh
 from dqwarp.kernels import world as kw
+from dqwarp.policies.llp import BENCH_LLP_CHECKPOINT, load_llp_policy, trained_task_overrides
 from dqwarp.tasks.locomotion import LocomotionConfig, LocomotionTask, make_locomotion_cfg, reward_weights, step_log
 from dqwarp.tasks.obs_buffers import ObsSnapshots
 
@@ -164,7 +165,7 @@ class BenchConfig:
     """Render the ``"images"`` group (dqwarp.render) after every high-level step."""
     llp_checkpoint: str | None = None
     """Frozen low-level policy; ``None``: the benchmark's pinned one (``checkpoints/llp/bench/model.pt``,
-    :data:`dqwarp.eval.BENCH_LLP_CHECKPOINT`)."""
+    :data:`dqwarp.policies.llp.BENCH_LLP_CHECKPOINT`)."""
     low: LocomotionConfig = field(
         default_factory=lambda: make_locomotion_cfg(
             spawn_xy=0.0,
@@ -247,9 +248,8 @@ constraint-row budget are not learned."""
 
 def llp_task_fields(checkpoint) -> dict:
     """The fields of an LLP checkpoint's training config (its ``config.json``) that the benchmark's low-level task
-    takes: all but the evaluation's own (:func:`dqwarp.eval.trained_task_overrides`) and :data:`BENCH_OWN_FIELDS`."""
-    from dqwarp.eval import trained_task_overrides
-
+    takes: all but the evaluation's own (:func:`dqwarp.policies.llp.trained_task_overrides`) and
+    :data:`BENCH_OWN_FIELDS`."""
     return {k: v for k, v in trained_task_overrides(checkpoint).items() if not k.startswith(BENCH_OWN_FIELDS)}
 
 
@@ -271,7 +271,6 @@ class BenchTask:
         import torch
         from tensordict import TensorDict
 
-        from dqwarp.eval import BENCH_LLP_CHECKPOINT, load_llp_policy
         from dqwarp.grasps import stack_grasp_banks
         from dqwarp.models.pointnet import load_object_features
         from dqwarp.platform import PlatformTrajectory, make_platform_cfg
