@@ -5,13 +5,15 @@ to ``model_<iteration>.pt.tmp`` and rename it into place (a kill during a save l
 whole), then delete the ones that :class:`RetentionConfig` does not keep, and makes the runner open one TensorBoard
 event file per process (rsl-rl opens a new writer at every ``learn()`` call). :func:`newest_intact_checkpoint` is
 what ``--resume`` takes: the newest checkpoint that is a complete archive (:func:`checkpoint_problem`), skipping a
-torn one.
+torn one. :func:`saved_task_fields` reads back the task fields a run recorded in its ``config.json``.
 
 Standard library only at import (the CLIs check a checkpoint before they import torch).
 """
 
 from __future__ import annotations
 
+import dataclasses
+import json
 import os
 import re
 import zipfile
@@ -28,6 +30,7 @@ __all__ = [
     "newest_intact_checkpoint",
     "prune_checkpoints",
     "retained_iterations",
+    "saved_task_fields",
 ]
 
 _NAME = re.compile(r"model_(\d+)\.pt")
@@ -190,3 +193,33 @@ def close_writer(runner) -> None:
     if writer is not None and hasattr(writer, "close"):
         writer.close()
     runner.logger.writer = None
+
+
+def saved_task_fields(config_json: Path, exclude=(), cfg_cls=None) -> dict:
+    """Task fields recorded in a run folder's ``config.json`` (its ``"task"``), as config keyword overrides.
+
+    Args:
+        config_json: the file ``dqwarp.train`` wrote into the run folder.
+        exclude: field names to leave out (the nested ``terrain`` and ``low`` are always left out: they are built
+            from the command line).
+        cfg_cls: the task's config class (default :class:`~dqwarp.tasks.locomotion.LocomotionConfig`; the
+            teacher's :class:`~dqwarp.tasks.dqbench.BenchConfig`).
+
+    Returns:
+        ``{field: value}`` for the fields of ``cfg_cls`` the file holds, lists as tuples; empty when the file does
+        not exist.
+    """
+    from dqwarp.tasks.locomotion import LocomotionConfig
+
+    path = Path(config_json)
+    if not path.is_file():
+        return {}
+    task = json.loads(path.read_text()).get("task", {})
+    known = {f.name for f in dataclasses.fields(cfg_cls or LocomotionConfig)} - {"terrain", "low", *exclude}
+    out = {}
+    for key, val in task.items():
+        if key in known:
+            if isinstance(val, list):
+                val = tuple(tuple(v) if isinstance(v, list) else v for v in val)
+            out[key] = val
+    return out

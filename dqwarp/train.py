@@ -38,19 +38,19 @@ from dqwarp.cli import (
     warn,
 )
 from dqwarp.physics import add_physics_argument
+from dqwarp.policies.llp import SYMMETRY, llp_train_cfg
 from dqwarp.run_folder import (
     RetentionConfig,
     close_writer,
     list_checkpoints,
     manage_checkpoints,
     newest_intact_checkpoint,
+    saved_task_fields,
 )
 
 __all__ = [
     "PRESETS",
-    "SYMMETRY",
     "TEACHER_PRESETS",
-    "llp_train_cfg",
     "main",
     "parse_overrides",
     "reweighted",
@@ -83,73 +83,6 @@ STAGES = ("llp", "teacher", "student", "all")
 _NOT_BUILT = {"student": "the vision student"}
 
 
-SYMMETRY = ("off", "augment", "loss", "both")
-MIRROR_LOSS_COEFF = 1.0
-
-
-def llp_train_cfg(num_steps_per_env: int, save_interval: int, symmetry: str = "off") -> dict:
-    """rsl-rl ``OnPolicyRunner`` config of the LLP (PPO numbers from the original, ANCHORS.md section 2.6).
-
-    One change: the learning rate adapts to the KL divergence (rsl-rl's ``adaptive`` schedule, target 0.01) instead
-    of staying fixed at 2e-4. The original's batch was 6144 worlds x 24 steps; at 128 worlds the fixed rate moved the
-    policy too far per update and the episode length collapsed in two CPU runs (runs v1-v3). Those runs, and every
-    run up to v16, trained on observations shifted by one step (fixed in :mod:`dqwarp.tasks.obs_buffers`); under the
-    adaptive schedule that mismatch held the rate at its 1e-5 floor.
-
-    ``symmetry`` (one of :data:`SYMMETRY`) turns on rsl-rl's symmetry extension with the left-right mirror of
-    :mod:`dqwarp.symmetry`: ``augment`` appends the mirrored samples to every mini-batch, ``loss`` adds the mirror
-    loss (coefficient :data:`MIRROR_LOSS_COEFF`) instead, ``both`` does both. The augmentation alone does not make
-    an asymmetric policy symmetric: the mirrored samples reuse the originals' old log-probabilities, so their PPO
-    ratios are clipped while the policy disagrees with its mirror (resumed from iteration 4450 with ``augment``,
-    the logged mirror loss grew from 0.12 to 0.24 within 60 iterations, run v19, session 8)."""
-    if symmetry not in SYMMETRY:
-        raise ValueError(f"symmetry {symmetry!r}: expected one of {SYMMETRY}")
-    sym = None
-    if symmetry != "off":
-        loss = symmetry in ("loss", "both")
-        sym = {
-            "data_augmentation_func": "dqwarp.symmetry:mirror_llp",
-            "use_data_augmentation": symmetry in ("augment", "both"),
-            "use_mirror_loss": loss,
-            "mirror_loss_coeff": MIRROR_LOSS_COEFF if loss else 0.0,
-        }
-    return {
-        "num_steps_per_env": num_steps_per_env,
-        "save_interval": save_interval,
-        "obs_groups": {"actor": ["policy", "history"], "critic": ["policy", "history", "privileged"]},
-        "logger": "tensorboard",
-        "algorithm": {
-            "class_name": "PPO",
-            "learning_rate": 2.0e-4,
-            "num_learning_epochs": 5,
-            "num_mini_batches": 4,
-            "clip_param": 0.2,
-            "gamma": 0.99,
-            "lam": 0.95,
-            "entropy_coef": 0.0,
-            "desired_kl": 0.01,
-            "schedule": "adaptive",
-            "max_grad_norm": 1.0,
-            "value_loss_coef": 1.0,
-            "use_clipped_value_loss": True,
-            "symmetry_cfg": sym,
-        },
-        "actor": {
-            "class_name": "MLPModel",
-            "hidden_dims": [512, 256, 128],
-            "activation": "elu",
-            "obs_normalization": True,
-            "distribution_cfg": {"class_name": "GaussianDistribution", "init_std": 0.8},
-        },
-        "critic": {
-            "class_name": "MLPModel",
-            "hidden_dims": [512, 256, 128],
-            "activation": "elu",
-            "obs_normalization": True,
-        },
-    }
-
-
 def parse_overrides(items: list[str] | None, cfg_cls, flag: str = "--set") -> dict:
     """``["key=value", ...]`` -> keyword overrides of the frozen config dataclass ``cfg_cls``.
 
@@ -170,36 +103,6 @@ def parse_overrides(items: list[str] | None, cfg_cls, flag: str = "--set") -> di
         except json.JSONDecodeError:
             val = raw
         out[key] = tuple(val) if isinstance(val, list) else val
-    return out
-
-
-def saved_task_fields(config_json: Path, exclude=(), cfg_cls=None) -> dict:
-    """Task fields recorded in a run folder's ``config.json`` (its ``"task"``), as config keyword overrides.
-
-    Args:
-        config_json: the file ``dqwarp.train`` wrote into the run folder.
-        exclude: field names to leave out (the nested ``terrain`` and ``low`` are always left out: they are built
-            from the command line).
-        cfg_cls: the task's config class (default :class:`~dqwarp.tasks.locomotion.LocomotionConfig`; the
-            teacher's :class:`~dqwarp.tasks.dqbench.BenchConfig`).
-
-    Returns:
-        ``{field: value}`` for the fields of ``cfg_cls`` the file holds, lists as tuples; empty when the file does
-        not exist.
-    """
-    from dqwarp.tasks.locomotion import LocomotionConfig
-
-    path = Path(config_json)
-    if not path.is_file():
-        return {}
-    task = json.loads(path.read_text()).get("task", {})
-    known = {f.name for f in dataclasses.fields(cfg_cls or LocomotionConfig)} - {"terrain", "low", *exclude}
-    out = {}
-    for key, val in task.items():
-        if key in known:
-            if isinstance(val, list):
-                val = tuple(tuple(v) if isinstance(v, list) else v for v in val)
-            out[key] = val
     return out
 
 

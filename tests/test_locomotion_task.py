@@ -52,7 +52,7 @@ def test_ppo_stores_the_observations_its_actions_were_drawn_from(task):
     """Through rsl-rl's own PPO.act / process_env_step: storage slot t holds the observations of step t."""
     from rsl_rl.runners import OnPolicyRunner
 
-    from dqwarp.train import llp_train_cfg
+    from dqwarp.policies.llp import llp_train_cfg
 
     runner = OnPolicyRunner(task, llp_train_cfg(num_steps_per_env=3, save_interval=10), log_dir=None, device="cpu")
     alg = runner.alg
@@ -153,7 +153,8 @@ def test_smoke_training_through_the_runner_and_resume(tmp_path):
 
 
 def test_ppo_overrides_parse_and_refuse_bad_input():
-    from dqwarp.train import llp_train_cfg, ppo_overrides
+    from dqwarp.policies.llp import llp_train_cfg
+    from dqwarp.train import ppo_overrides
 
     out = ppo_overrides(["desired_kl=0.02", "schedule=fixed", "num_mini_batches=8", "entropy_coef=0"])
     assert out == {"desired_kl": 0.02, "schedule": "fixed", "num_mini_batches": 8, "entropy_coef": 0.0}
