@@ -126,7 +126,7 @@ def cost_lin_vel_overshoot(cmd_vx: float, v_body: wp.vec3, small: float) -> floa
     """Forward speed beyond the command as a fraction of it: ``max(sign(c) v_x - |c|, 0) / |c|`` for ``|c| >=
     small`` [m/s], else 0. :func:`reward_track_lin_vel` is capped at the command and pays overshooting as much as
     tracking: iteration 4850 walked 0.14-0.20 m/s faster than commanded in both directions (mean 0.84 m/s for
-    commands of 0.64, -0.86 for -0.66; settled steps, docs/llp_rewards.md, ninth session). With the weight of
+    commands of 0.64, -0.86 for -0.66; settled steps, docs/log/llp.md, 2026-12-16). With the weight of
     ``track_lin_vel`` negated the two make a tent that peaks at the command."""
     c = wp.abs(cmd_vx)
     if c < small:
@@ -140,7 +140,7 @@ def reward_track_lin_vel_early(track: float, overshoot: float, age: float, windo
     :func:`cost_lin_vel_overshoot`, both of this step) during the first ``window`` [s] of a base command (``age``
     [s] since it was sampled), else 0. The evaluation's commands jump by up to 1.6 m/s at once, and the first 0.2 s
     after a jump carried two thirds of the forward-speed error's mean square (iteration 7975: RMS 0.53 and 0.34 m/s
-    in the first two 0.1 s bins, 0.073 from 1 s on; docs/llp_rewards.md, twelfth session): a weight on this term
+    in the first two 0.1 s bins, 0.073 from 1 s on; docs/log/llp.md, 2026-12-17): a weight on this term
     pays a faster response more than the whole episode's tracking does."""
     if age >= window:
         return 0.0
@@ -198,7 +198,7 @@ def gait_prior(
     ``s = sin(pi (p - duration) / (1 - duration))``, which raises the foot about 10 cm at ``lift = 0.2``. The
     thigh does not take part in the lift: flexing it by ``+-lift * s`` as well made the robot walk backwards under
     zero actions (-0.22 / -0.25 m/s at +1 / -1 x lift of 0.2, against -0.06 m/s calf-only; flat, no
-    randomisation, ``tools/llp_speed.py --zero-policy``; docs/llp_rewards.md).
+    randomisation, ``tools/llp_speed.py --zero-policy``; docs/log/llp.md, 2026-12-13).
 
     Stride: the thigh swings by ``-A cos(2 pi p)`` with ``A = stride * (vx + s_f 0.2 yaw)`` [rad; stride in rad
     per m/s], ``s_f = +1`` for the right feet: with ``duration`` 0.5 (the default) the foot moves back during

@@ -212,7 +212,7 @@ def test_the_benchmark_takes_the_llps_leg_settings_but_keeps_its_own(tmp_path):
 def test_the_llp_sees_one_history_frame_per_control_step(task):
     """Each low-level step the LLP's history holds, one slot back, the frame it acted on the step before (the
     task refreshes the newest frame with its commands and goal, and pushes only on a control step). Pushing on
-    the refresh as well fed the LLP every frame twice, and it barely turned (session 8)."""
+    the refresh as well fed the LLP every frame twice, and it barely turned (docs/log/dqbench.md, 2026-12-14)."""
     from dqwarp.kernels import locomotion as kl
 
     seen = []

@@ -352,7 +352,7 @@ def world():
     from dqwarp.terrain import make_terrain_cfg
     from dqwarp.world import World, make_world_cfg
 
-    # the goldens were rendered on an 8 x 8 m terrain (the default until session 9): its heights follow its size
+    # the goldens were rendered on an 8 x 8 m terrain (the default until 2026-12-16): its heights follow its size
     terrain = make_terrain_cfg(size_m=(8.0, 8.0))
     return World(
         make_world_cfg(num_worlds=2, objects=("025_mug", "055_baseball"), seed=3, capture=False, terrain=terrain)

@@ -72,7 +72,7 @@ def llp_train_cfg(num_steps_per_env: int, save_interval: int, symmetry: str = "o
     loss (coefficient :data:`MIRROR_LOSS_COEFF`) instead, ``both`` does both. The augmentation alone does not make
     an asymmetric policy symmetric: the mirrored samples reuse the originals' old log-probabilities, so their PPO
     ratios are clipped while the policy disagrees with its mirror (resumed from iteration 4450 with ``augment``,
-    the logged mirror loss grew from 0.12 to 0.24 within 60 iterations, run v19, session 8).
+    the logged mirror loss grew from 0.12 to 0.24 within 60 iterations, run v19; docs/log/llp.md, 2026-12-14).
 
     Args:
         num_steps_per_env: Control steps per world per PPO iteration (the rollout's length).

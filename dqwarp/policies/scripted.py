@@ -8,6 +8,8 @@ then onto it, closes the gripper and lifts.
 
 Phases per world: 0 approach (walk, arm tucked), 1 pre-grasp, 2 grasp, 3 close, 4 lift. ``reset(mask)`` at
 episode starts (the evaluator calls it with the task's dones).
+
+A date in the settings' reasons ("log 2026-12-16") names the entry of ``docs/log/dqbench.md`` that measured it.
 """
 
 from __future__ import annotations
@@ -41,7 +43,7 @@ class ExpertConfig:
     """Lead the object by the platform's velocity relative to the robot times this time [s] (one high-level step:
     the goal is set from this step's observation and reached during the next). The platform's, not the object's:
     once the jaws touch the object, leading by its own velocity pushes it further (positive feedback, measured: the
-    EE overshot the grasp by 5 cm and knocked objects off). 0.3 s (until session 11) put the goal 4 cm ahead of a
+    EE overshot the grasp by 5 cm and knocked objects off). 0.3 s (until log 2026-12-17) put the goal 4 cm ahead of a
     platform at 0.13 m/s while the EE followed its goal (per-axis median 5 mm, distance 1 cm), so the EE sat past
     the object along the closing axis and the descent's gate held the descent for 7-16 steps at a time (level 1, 32
     worlds: 229 of 661 grasp-phase steps held). Level 1, seen, 64 episodes each (seeds 0 1): 0.0 28, 0.08 29, 0.15
@@ -59,13 +61,13 @@ class ExpertConfig:
     """Aim the fixed lower jaw this far [m] off the object along the closing axis while descending and closing, at
     most half the spare opening (``(max_opening - width) / 2``, :class:`dqwarp.grasps.GraspSamplerConfig`): within
     the arm's 1-2 cm tracking error the jaw landed on the object's near side and pushed it off the platform (level
-    0, 0.75 m start, 16 worlds, session 9: in each of the 6 episodes that ended off the platform the first robot
+    0, 0.75 m start, 16 worlds, log 2026-12-16: in each of the 6 episodes that ended off the platform the first robot
     contact with the object was ``link06``, which carries the fixed jaw, during the descent; in the successful ones
     the jaws touched it only when closing). The closing upper jaw pushes the object onto the lower one. 1.5 cm
-    until session 12; the descent's gate (session 10) keeps the fixed jaw off the object since. With 1.5 cm the
+    until log 2026-12-17; the descent's gate (log 2026-12-16) keeps the fixed jaw off the object since. With 1.5 cm the
     hinged jaw had to push the object 1.5 cm over the platform (friction 2); on the low objects (flat tools,
     sponge, dice, Lego; 10 of the 12 seen objects with no success at level 1, 0.75 m start) its tilted tip pad
-    seems to jam them there (on the fork it stalled 4-5 mm short of the fixed jaw, session 11) and the lift left
+    seems to jam them there (on the fork it stalled 4-5 mm short of the fixed jaw, log 2026-12-17) and the lift left
     them behind. The 12 low seen objects, 0.75 m start, 36 worlds: 12 successes of 39 episodes at 0.005, 3 of 37
     at 0.015. Level 1, seen, 64 episodes each (seeds 0 1): 0 35 (31 % off the platform), 0.005 40, 0.01 36, 0.015
     35 successes; seeds 2 3 (held out): 0.005 48, 0.015 42 (each within the +-6 spread of a difference)."""
@@ -80,7 +82,7 @@ class ExpertConfig:
     """Margin [m] of the descent's gate: while the EE sits more than the clearance less this (at least this) off
     its aim point (``clear`` from the grasp point, without the lead) toward the object along the closing axis, the
     descent holds its depth and corrects sideways (the fixed jaw landed on the object's top and pushed it off,
-    session 10); 0 turns the gate off. With a clearance of at least twice the margin it holds while the fixed
+    log 2026-12-16); 0 turns the gate off. With a clearance of at least twice the margin it holds while the fixed
     jaw's gap to the object is below the margin; at the default clearance (equal to the margin) the floor applies:
     it holds once the fixed jaw is more than the margin over the object's near side."""
     close_steps: int = 3
@@ -113,7 +115,7 @@ class ExpertConfig:
     """Grasp choice: a radian of the largest rpy step from the goal orientation counts as much as this much less
     alignment of the approach with the shoulder-grasp direction (a cosine). The task turns the goal by at most
     ``BenchConfig.rot_clip`` (0.1 rad) per component and step: at level 1 (2 m start, 16 worlds) the goal of the
-    chosen grasp started 2-2.9 rad away and turning it took up to 4 s of the 15 (session 10)."""
+    chosen grasp started 2-2.9 rad away and turning it took up to 4 s of the 15 (log 2026-12-16)."""
     orn_tol: float = 0.25
     """Pre-grasp orientation tolerance [rad] (approach and closing axes): the jaws close in the grasp's plane."""
     hover: float = 0.08
@@ -126,7 +128,7 @@ class ExpertConfig:
     walk_bearing: float = 0.5
     """On the way to the platform the forward command is scaled by ``1 - |bearing| / walk_bearing`` (at least 0):
     the robot turns toward the object before it walks (walking while the object was 0.5-1 rad to the side took the
-    robot past it: the LLP turns less while walking, session 8)."""
+    robot past it: the LLP turns less while walking, log 2026-12-14)."""
     reach_band: float = 0.2
     bearing_band: float = 0.6
     """While reaching (phases 1 and 4; in 2 and 3 it stands) the base corrects its distance only beyond
@@ -141,19 +143,19 @@ class ExpertConfig:
     yaw_step: float = 0.2
     """Largest change of the forward [m/s] and yaw-rate [rad/s] commands per high-level step (0.67 m/s^2, 1.3
     rad/s^2): the LLP was trained on commands held for 3 s, and commands that jumped between their limits from one
-    step to the next tipped it over (session 8)."""
+    step to the next tipped it over (log 2026-12-14)."""
     min_vx: float = 0.25
     min_yaw: float = 0.55
     """On the way to the platform, a base command that the task would zero (the LLP's standing zone, ``|vx| <=
     0.2`` and ``|yaw| <= 0.5``) becomes the slowest walking one when worth a step: a turn of at least ``min_yaw``
     [rad/s] while ``|yaw| > turn_tol``, else a walk of at least ``min_vx`` [m/s] while ``|vx| > walk_tol``. Without
     it a robot stopped 0.2 m short of the distance where a grasp became admissible and stood there to the end of
-    the episode (session 8)."""
+    the episode (log 2026-12-14)."""
     turn_tol: float = 0.2
     walk_tol: float = 0.06
     give_up_steps: int = 15
     """Give a grasp up (ban it for the episode, walk back to choosing) when the EE got no closer to its pre-grasp or
-    grasp point by ``progress_m`` in this many high-level steps (2.25 s) of phases 1-2 (in session 8 EEs stayed
+    grasp point by ``progress_m`` in this many high-level steps (2.25 s) of phases 1-2 (in log 2026-12-14 EEs stayed
     0.1-0.5 m from their goals for whole episodes: a point the arm cannot reach from where the robot stands)."""
     progress_m: float = 0.01
     orn_give_up_steps: int = 6
@@ -346,7 +348,7 @@ class ScriptedExpert:
         # while reaching, the platform's velocity relative to the robot's frame plus the robot's plus the frame's
         # rotation (omega x p, small near the object). The finite difference alone read turning toward an object
         # 2 m to the side as the platform moving at 1 m/s, and the rotation term amplifies the trunk's wobble
-        # (+-1 rad/s) by the object's lateral distance there (session 8). Matched while reaching only when it
+        # (+-1 rad/s) by the object's lateral distance there (log 2026-12-14). Matched while reaching only when it
         # really moves: at rest the estimate is the trunk's sway
         w_z = t[:, kb.T_BASE_ANG_VEL][:, 2]
         follow = self.plat_v[:, 0] + t[:, kb.T_BASE_VEL][:, 0] - w_z * pp[:, 1]
@@ -382,7 +384,7 @@ class ScriptedExpert:
         ph = self.phase
         # a phase ends on its tolerances (pre-grasp: position and orientation; grasp: position), or after
         # ``stall_steps`` within twice them (the IK's residual error). The grasp phase has the stall rule since
-        # session 8 (at level 1 half the episodes timed out in it; over 16 episodes the rule alone changed that
+        # log 2026-12-14 (at level 1 half the episodes timed out in it; over 16 episodes the rule alone changed that
         # little)
         err = torch.where(ph == 1, err_pre, err_t)
         tol = torch.where(ph == 1, c.pre_tol, c.grasp_tol)
@@ -398,7 +400,7 @@ class ScriptedExpert:
         self.best_err = torch.where(moving_in & ~advance, torch.where(better, err, self.best_err), float("inf"))
         self.no_progress = torch.where(moving_in & ~advance & ~better, self.no_progress + 1, 0)
         # the goal turned to the grasp's orientation but the arm stays far from it (the IK holds a joint at its
-        # limit; session 10, level 1: 1-2.7 rad off for 20-30 steps with the goal within 0.03 rad); a step in
+        # limit; log 2026-12-16, level 1: 1-2.7 rad off for 20-30 steps with the goal within 0.03 rad); a step in
         # which the EE turned closer by ``orn_progress`` does not count
         goal_turned = turn.abs().amax(-1) < c.orn_tol
         stuck = (ph == 1) & ~advance & goal_turned & (orn > 2.0 * c.orn_tol)
@@ -455,7 +457,7 @@ class ScriptedExpert:
         dp = torch.where((ph >= 1)[:, None], want - goal_p, torch.zeros_like(goal_p))
         # the last centimetres onto the grasp slowly along the approach, so that the EE follows its goal closely;
         # sideways the goal keeps up with the moving object (a step clipped as a whole went to following the
-        # platform, at 2 cm per step at level 1, and the descent stalled 8-10 cm short, session 10)
+        # platform, at 2 cm per step at level 1, and the descent stalled 8-10 cm short, log 2026-12-16)
         d_in = (dp * ax).sum(-1, keepdim=True)
         d_in_clipped = d_in.clamp(-c.descent_step, c.descent_step)
         dp = torch.where((ph == 2)[:, None], dp + (d_in_clipped - d_in) * ax, dp)
@@ -464,7 +466,7 @@ class ScriptedExpert:
         if c.pre_turn:
             # on the way (after the settling), turn the goal toward the orientation of the grasp the robot would
             # pick standing ``stand_off`` in front of the object, facing it: the task turns the goal by at most
-            # ``rot_clip`` per step, and turning only once reaching took up to 4 s of the 15 (session 10)
+            # ``rot_clip`` per step, and turning only once reaching took up to 4 s of the 15 (log 2026-12-16)
             way = (ph == 0) & (self.age > c.settle_steps)
             if way.any():
                 cb, sb = torch.cos(-bearing)[:, None], torch.sin(-bearing)[:, None]
@@ -485,7 +487,7 @@ class ScriptedExpert:
         # when the object crossed ``bearing_band`` and swung the jaws into it, and keeping the forward command
         # there (the distance beyond ``reach_band``, the platform's speed beyond ``follow_band``) pushed more
         # objects off (level 1, 64 episodes, LLP iteration 6925: 24 successes and 22 % off the platform against 25 and
-        # 16 % standing, session 10)
+        # 16 % standing, log 2026-12-16)
         want_base = act[:, 7:9] * torch.tensor([1.0, 1.0, 0.0, 0.0, 0.5])[ph][:, None]  # per phase 0-4
         step = torch.tensor([c.vx_step, c.yaw_step])
         self.base_cmd = self.base_cmd + torch.maximum(torch.minimum(want_base - self.base_cmd, step), -step)

@@ -127,8 +127,8 @@ class BenchConfig:
     """Joint target [rad] of the open gripper (``None``: the joint's lower limit, -pi/2, the upper jaw at right angles
     to the lower one). -1.2 rad (69 deg) still opens the 8.5 cm the grasp banks assume (reached at about 65 deg,
     :class:`dqwarp.grasps.GraspSamplerConfig`) and sweeps less: from 0.75 m before a static platform (level 0, 32
-    episodes, session 9) 19 successes against 15 fully open, 25 against 21 with the expert's jaw clearance. Must
-    lie in the joint's range."""
+    episodes, docs/log/dqbench.md, 2026-12-16) 19 successes against 15 fully open, 25 against 21 with the expert's
+    jaw clearance. Must lie in the joint's range."""
     closed_eps: float = 0.02
     """Held: the gripper joint stays this far [rad] from fully closed (the jaws are held apart)."""
     grip_settle_speed: float = 0.3
@@ -197,7 +197,7 @@ class BenchConfig:
     with an impedance ratio of 50 (the LLP trains at MuJoCo's defaults, pyramidal and 1): MuJoCo's soft friction
     let grasped objects creep out of the jaws; on the close-start diagnostic (level 0, 32 episodes) GSR went
     from 15.6 % (pyramidal, 1) to 28.1 % (elliptic, 10), 43.8 % (50) and 40.6 % (200), and the LLP walks as before
-    under it (``docs/dqbench.md``, "Session 6")."""
+    under it (``docs/log/dqbench.md``, 2026-12-13)."""
     platform_distance: float = 2.0
     """Platform start ahead of the robot [m] (the original: 2 m). Closer starts test grasping without walking."""
     capture: bool = True

@@ -65,18 +65,18 @@ carried no signal (measured, docs/llp_rewards.md); dqwarp uses the original code
 ``alive`` is the original code's survival term (VBC leg stream ``alive 1.0``), not in the paper's table: without
 it a 0.55 M-step CPU run learned to fall ever faster (episode length 45 -> 17 steps). ``roll`` (|roll| [rad]) and
 ``hip_pos`` (sum of the squared hip abduction offsets from the default pose [rad^2]) are the original code's leg-stream
-stabilisers with its weights (ANCHORS.md 2.4), not in the paper's table either: added in the sixth session against
-the walking policy's falls (forward dives with roll, docs/llp_rewards.md). ``lin_vel_y`` (squared lateral
+stabilisers with its weights (ANCHORS.md 2.4), not in the paper's table either: added on 2026-12-13 against the
+walking policy's falls (forward dives with roll; docs/log/llp.md). ``lin_vel_y`` (squared lateral
 velocity [m^2/s^2]) is in neither: the commands have no lateral component and ``track_lin_vel`` scores only the
 forward one, so a policy may walk crabwise unpunished (iteration 4000 drifted sideways at 0.4-0.8 m/s while walking
-forward in DQ-Bench, session 8). Its default weight is 0, as in the original; ``--weight lin_vel_y=-2`` turns it
-on (docs/llp_rewards.md). ``lin_vel_overshoot`` (forward speed beyond the command, as a fraction of it) is in neither
-either: ``track_lin_vel`` is capped at the command, so overshooting costs nothing (iteration 4850 walked about 30 %
-faster than commanded); ``--weight lin_vel_overshoot=-2`` (``track_lin_vel``'s weight negated) makes the two a tent
-peaked at the command. Default 0. ``track_lin_vel_early`` is that tent again during the first
-``LocomotionConfig.early_window_s`` of each base command (in neither either): the evaluation's step response put
-two thirds of the forward-speed error's mean square in the first 0.2 s after a command jump; a weight on it pays
-the response more than the episode's tracking does. Default 0."""
+forward in DQ-Bench, docs/log/llp.md, 2026-12-14). Its default weight is 0, as in the original; ``--weight
+lin_vel_y=-2`` turns it on (docs/llp_rewards.md). ``lin_vel_overshoot`` (forward speed beyond the command, as a
+fraction of it) is in neither either: ``track_lin_vel`` is capped at the command, so overshooting costs nothing
+(iteration 4850 walked about 30 % faster than commanded); ``--weight lin_vel_overshoot=-2`` (``track_lin_vel``'s
+weight negated) makes the two a tent peaked at the command. Default 0. ``track_lin_vel_early`` is that tent again
+during the first ``LocomotionConfig.early_window_s`` of each base command (in neither either): the evaluation's
+step response put two thirds of the forward-speed error's mean square in the first 0.2 s after a command jump; a
+weight on it pays the response more than the episode's tracking does. Default 0."""
 
 
 def reward_weights(terms, known=LOCO_REWARD_TERMS) -> tuple[tuple[str, ...], list[float]]:
@@ -135,7 +135,7 @@ class LocomotionConfig:
     200/5 it stands without randomisation (trunk 0.385 m, 16 cm below the 0.55 m target) but with the added base mass
     or the COM offset 30 of 32 worlds fall within 3 s; at 300/8 with all of it 2 of 32 (trunk 0.45 m). The same
     policy (iteration 1225, trained at 200/5) fell 3 instead of 23 times standing and 25 instead of 64 times walking
-    at 0.5 m/s (32 worlds, 4 s, rough) at 300/8 (docs/llp_rewards.md)."""
+    at 0.5 m/s (32 worlds, 4 s, rough) at 300/8 (docs/log/llp.md, 2026-12-13)."""
     leg_kd: float | None = 8.0
     """Leg PD damping [N m s/rad]; None: the robot spec's 2."""
     gripper_kp: float | None = None
@@ -235,7 +235,8 @@ class LocomotionConfig:
     njmax: int = 128
     """MuJoCo constraint rows per world (:attr:`dqwarp.world.WorldConfig.njmax`); rows beyond it are dropped. The
     LLP's worlds use at most about 55; a grasp adds the object's contacts with the jaws and the platform (the
-    benchmark task sets 256: a cup of several convex parts closing in the jaws used 153, session 10)."""
+    benchmark task sets 256: a cup of several convex parts closing in the jaws used 153; docs/log/dqbench.md,
+    2026-12-16)."""
     external_commands: bool = False
     """The owner writes the base commands (``commands_t``) and the world-frame EE goal (``set_ee_goal``) before each
     step; the task's own command sampling is off (the benchmark task, whose high level commands the LLP)."""
@@ -587,8 +588,8 @@ class LocomotionTask:
         w.reset(mask, resample_terrain=False)
         if not c.external_commands:
             # new commands for the reset worlds; no time passes for the others (advancing them here too ran
-            # every command timer at twice its rate: the base commands changed every 1.5 s, not every 3 s, up to
-            # session 8)
+            # every command timer at twice its rate: the base commands changed every 1.5 s, not every 3 s, until
+            # 2026-12-14, docs/log/llp.md)
             self._update_commands(mask, 0.0)
 
     def compute_obs(self, mask: wp.array, shift: bool = True) -> None:

@@ -3,7 +3,7 @@
 A task's kernels write its observations in place into fixed buffers (owners allocate, kernels only write). rsl-rl
 must not be handed those buffers themselves: ``PPO.act(obs)`` keeps the TensorDict by reference and
 ``PPO.process_env_step`` copies it into the rollout storage only after ``env.step()``, so an in-place write would
-pair each action with the *next* step's observations. (That happened to every LLP run of sessions 1-6: the
+pair each action with the *next* step's observations. (That happened to every LLP run before 2026-12-14, v1-v16: the
 adaptive learning rate sat at its floor of 1e-5 from iteration 126 on, because the stored observations no longer
 matched the stored action distributions.) :class:`ObsSnapshots` copies the working buffers into one of two
 snapshots per call and returns it, so the TensorDict returned by the previous call stays unchanged until the one
