@@ -7,7 +7,7 @@ import warp as wp
 from dqwarp.terrain import make_terrain_cfg
 from dqwarp.world import World, make_world_cfg
 
-# Standing band (documented in the README): trunk height [m] above the terrain under PD at Kp 250 / Kd 6
+# Standing band (documented in docs/simulation.md): trunk height [m] above the terrain under PD at Kp 250 / Kd 6
 # (the spec's Kp 80 is the policy's gain and squats), and trunk up-vector z.
 STAND_Z = (0.40, 0.62)
 UPRIGHT = 0.95
