@@ -37,6 +37,7 @@ from dqwarp.contacts import ObjectContacts
 from dqwarp.kernels import dqbench as kb
 from dqwarp.kernels import hl_rewards as kh
 from dqwarp.kernels import world as kw
+from dqwarp.policies.llp import BENCH_LLP_CHECKPOINT, load_llp_policy, trained_task_overrides
 from dqwarp.tasks.locomotion import LocomotionConfig, LocomotionTask, make_locomotion_cfg, reward_weights, step_log
 from dqwarp.tasks.obs_buffers import ObsSnapshots
 
@@ -126,8 +127,8 @@ class BenchConfig:
     """Joint target [rad] of the open gripper (``None``: the joint's lower limit, -pi/2, the upper jaw at right angles
     to the lower one). -1.2 rad (69 deg) still opens the 8.5 cm the grasp banks assume (reached at about 65 deg,
     :class:`dqwarp.grasps.GraspSamplerConfig`) and sweeps less: from 0.75 m before a static platform (level 0, 32
-    episodes, session 9) 19 successes against 15 fully open, 25 against 21 with the expert's jaw clearance. Must
-    lie in the joint's range."""
+    episodes, docs/log/dqbench.md, 2026-12-16) 19 successes against 15 fully open, 25 against 21 with the expert's
+    jaw clearance. Must lie in the joint's range."""
     closed_eps: float = 0.02
     """Held: the gripper joint stays this far [rad] from fully closed (the jaws are held apart)."""
     grip_settle_speed: float = 0.3
@@ -164,7 +165,7 @@ class BenchConfig:
     """Render the ``"images"`` group (dqwarp.render) after every high-level step."""
     llp_checkpoint: str | None = None
     """Frozen low-level policy; ``None``: the benchmark's pinned one (``checkpoints/llp/bench/model.pt``,
-    :data:`dqwarp.eval.BENCH_LLP_CHECKPOINT`)."""
+    :data:`dqwarp.policies.llp.BENCH_LLP_CHECKPOINT`)."""
     low: LocomotionConfig = field(
         default_factory=lambda: make_locomotion_cfg(
             spawn_xy=0.0,
@@ -196,7 +197,7 @@ class BenchConfig:
     with an impedance ratio of 50 (the LLP trains at MuJoCo's defaults, pyramidal and 1): MuJoCo's soft friction
     let grasped objects creep out of the jaws; on the close-start diagnostic (level 0, 32 episodes) GSR went
     from 15.6 % (pyramidal, 1) to 28.1 % (elliptic, 10), 43.8 % (50) and 40.6 % (200), and the LLP walks as before
-    under it (``docs/dqbench.md``, "Session 6")."""
+    under it (``docs/log/dqbench.md``, 2026-12-13)."""
     platform_distance: float = 2.0
     """Platform start ahead of the robot [m] (the original: 2 m). Closer starts test grasping without walking."""
     capture: bool = True
@@ -247,9 +248,8 @@ constraint-row budget are not learned."""
 
 def llp_task_fields(checkpoint) -> dict:
     """The fields of an LLP checkpoint's training config (its ``config.json``) that the benchmark's low-level task
-    takes: all but the evaluation's own (:func:`dqwarp.eval.trained_task_overrides`) and :data:`BENCH_OWN_FIELDS`."""
-    from dqwarp.eval import trained_task_overrides
-
+    takes: all but the evaluation's own (:func:`dqwarp.policies.llp.trained_task_overrides`) and
+    :data:`BENCH_OWN_FIELDS`."""
     return {k: v for k, v in trained_task_overrides(checkpoint).items() if not k.startswith(BENCH_OWN_FIELDS)}
 
 
@@ -271,7 +271,6 @@ class BenchTask:
         import torch
         from tensordict import TensorDict
 
-        from dqwarp.eval import BENCH_LLP_CHECKPOINT, load_llp_policy
         from dqwarp.grasps import stack_grasp_banks
         from dqwarp.models.pointnet import load_object_features
         from dqwarp.platform import PlatformTrajectory, make_platform_cfg
