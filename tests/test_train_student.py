@@ -86,6 +86,22 @@ def test_student_smoke_distillation_through_the_runner_and_resume(tmp_path, caps
     assert "resumed from" in out and (run / "model_1.pt").is_file()
     ckpt = torch.load(run / "model_1.pt", weights_only=False)
     assert ckpt["act_steps"] == 2 * STUDENT_PRESETS["smoke"]["num_steps_per_env"]
+    # both checkpoints export to TorchScript and ONNX with the module's actions on recorded observations
+    from dqwarp import export_policy
+
+    for stage, ckpt_path in (("teacher", teacher), ("student", run / "model_1.pt")):
+        out_dir = tmp_path / f"export_{stage}"
+        argv = ["--stage", stage, "--checkpoint", str(ckpt_path), "--out", str(out_dir), "--record-steps", "2",
+                "--num-envs", "2"]
+        assert export_policy.main(argv) == 0, stage
+        report = json.loads((out_dir / "export.json").read_text())
+        assert report["check"]["passed"] and max(report["check"]["max_abs_diff"].values()) < 1e-5
+        assert (out_dir / "policy.pt").is_file() and (out_dir / "policy.onnx").is_file()
+    names = [i["name"] for i in report["inputs"]]
+    assert names == ["proprio", "images"] and report["inputs"][1]["shape"] == [12, 54, 96]
+    with pytest.raises(SystemExit) as e:  # a student checkpoint is not a teacher's
+        export_policy.main(["--stage", "teacher", "--checkpoint", str(run / "model_1.pt"), "--out", str(tmp_path)])
+    assert e.value.code == 2
     with pytest.raises(SystemExit) as e:
         train.main(["--stage", "student", "--run-dir", str(tmp_path / "s2"), *base])  # no --teacher
     assert e.value.code == 2

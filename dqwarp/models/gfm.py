@@ -73,20 +73,25 @@ def _quat_multiply(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     )
 
 
-def matrix_to_rpy(m: torch.Tensor, lock_tol: float = 1e-6) -> torch.Tensor:
+def matrix_to_rpy(m: torch.Tensor, lock_tol: float = 0.05) -> torch.Tensor:
     """Rotation matrices (..., 3, 3) to (roll, pitch, yaw) (..., 3) [rad], ``R = Rz(yaw) Ry(pitch) Rx(roll)``.
 
     Args:
         m: rotation matrices.
-        lock_tol: within this of ``|R[2, 0]| = 1`` (pitch +-pi/2) the yaw is 0 and the roll takes the whole
-            rotation about the vertical.
+        lock_tol: where ``cos(pitch) = hypot(R[2, 1], R[2, 2])`` is below this (within about 2.9 deg of pitch
+            +-pi/2, the gimbal lock) the yaw is 0 and the roll takes the whole rotation about the vertical. Near the
+            lock roll and yaw are each ill-conditioned (only their sum or difference is defined by the frame): a
+            top-down grasp on an object tilted by 0.1 deg swung them by up to pi, and float32 rounding alone made
+            TorchScript and ONNX Runtime disagree on them (1.2e-6 off vertical: 6e-3 in the teacher's actions).
+            With a tolerance of 0.05 the angles are stable there; the frame is reproduced to within about
+            ``lock_tol`` (exactly at the lock).
 
     Returns:
         Angles: roll and yaw in (-pi, pi], pitch in [-pi/2, pi/2].
     """
     r20 = m[..., 2, 0]
     pitch = torch.asin((-r20).clamp(-1.0, 1.0))
-    lock = r20.abs() > 1.0 - lock_tol
+    lock = m[..., 2, 1].square() + m[..., 2, 2].square() < lock_tol**2  # hypot: no ONNX op
     roll_lock = torch.where(r20 < 0, torch.atan2(m[..., 0, 1], m[..., 1, 1]), torch.atan2(-m[..., 0, 1], m[..., 1, 1]))
     roll = torch.where(lock, roll_lock, torch.atan2(m[..., 2, 1], m[..., 2, 2]))
     yaw = torch.where(lock, torch.zeros_like(r20), torch.atan2(m[..., 1, 0], m[..., 0, 0]))

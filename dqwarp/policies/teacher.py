@@ -11,26 +11,31 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-__all__ = ["TeacherPolicy", "teacher_run_config"]
+__all__ = ["TeacherPolicy", "run_config", "teacher_run_config"]
 
 
-def teacher_run_config(checkpoint: str | Path) -> dict:
-    """The ``config.json`` of a teacher checkpoint's run folder.
+def run_config(checkpoint: str | Path, stage: str) -> dict:
+    """The ``config.json`` of a ``stage`` (``"teacher"`` or ``"student"``) checkpoint's run folder.
 
     Raises:
         FileNotFoundError: if the checkpoint or the config is missing.
-        ValueError: if the run is not a teacher run.
+        ValueError: if the run is not a run of that stage.
     """
     checkpoint = Path(checkpoint)
     if not checkpoint.is_file():
-        raise FileNotFoundError(f"teacher checkpoint not found: {checkpoint}")
+        raise FileNotFoundError(f"{stage} checkpoint not found: {checkpoint}")
     path = checkpoint.parent / "config.json"
     if not path.is_file():
-        raise FileNotFoundError(f"{path} not found: a teacher checkpoint sits in its run folder, beside config.json")
+        raise FileNotFoundError(f"{path} not found: a {stage} checkpoint sits in its run folder, beside config.json")
     cfg = json.loads(path.read_text())
-    if cfg.get("stage") != "teacher":
-        raise ValueError(f"{path} is a {cfg.get('stage')!r} run, not a teacher run")
+    if cfg.get("stage") != stage:
+        raise ValueError(f"{path} is a {cfg.get('stage')!r} run, not a {stage} run")
     return cfg
+
+
+def teacher_run_config(checkpoint: str | Path) -> dict:
+    """The ``config.json`` of a teacher checkpoint's run folder (:func:`run_config` of stage ``teacher``)."""
+    return run_config(checkpoint, "teacher")
 
 
 class TeacherPolicy:
