@@ -93,7 +93,7 @@ def main(argv: list[str] | None = None) -> int:
         type=Path,
         default=None,
         help=f"llp: the LLP checkpoint (default {DEFAULT_LLP_CHECKPOINT}); bench with --policy scripted: the LLP "
-        f"(default the pinned {BENCH_LLP_CHECKPOINT}); bench with --policy teacher: the teacher's model_<it>.pt (the "
+        f"(default the pinned {BENCH_LLP_CHECKPOINT}); bench with --policy teacher or student: its model_<it>.pt (the "
         "LLP is the one its run trained on, named in its config.json)",
     )
     ap.add_argument(
@@ -112,9 +112,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=0, help="llp: seed of terrain, commands and resets")
     ap.add_argument(
         "--policy",
-        choices=("scripted", "teacher"),
+        choices=("scripted", "teacher", "student"),
         default="scripted",
-        help="bench: 'scripted' (the privileged expert) or 'teacher' (a trained teacher, --checkpoint PATH)",
+        help="bench: 'scripted' (the privileged expert), 'teacher' (a trained teacher, --checkpoint PATH) or "
+        "'student' (a distilled vision student, --checkpoint PATH; the cameras are rendered)",
     )
     ap.add_argument("--levels", type=int, nargs="+", default=[1, 2, 3, 4], help="bench: platform levels (0-4)")
     ap.add_argument(
@@ -224,15 +225,15 @@ def _main_bench(args) -> int:
     )
     policy_checkpoint = None
     llp_arg = args.checkpoint
-    if args.policy == "teacher":
-        from dqwarp.policies.teacher import teacher_run_config
+    if args.policy in ("teacher", "student"):
+        from dqwarp.policies.teacher import run_config
 
         if args.checkpoint is None:
-            raise SystemExit("--policy teacher needs --checkpoint PATH (a model_<it>.pt of a teacher run)")
+            raise SystemExit(f"--policy {args.policy} needs --checkpoint PATH (a model_<it>.pt of a {args.policy} run)")
         if expert_overrides:
-            raise SystemExit("--expert changes the scripted expert; it does not apply to --policy teacher")
+            raise SystemExit(f"--expert changes the scripted expert; it does not apply to --policy {args.policy}")
         try:
-            run_cfg = teacher_run_config(args.checkpoint)
+            run_cfg = run_config(args.checkpoint, args.policy)
         except (FileNotFoundError, ValueError) as e:
             raise SystemExit(f"--checkpoint: {e}") from None
         policy_checkpoint = args.checkpoint

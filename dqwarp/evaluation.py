@@ -80,6 +80,7 @@ EVALUATOR_BENCH_FIELDS = (
     "platform_distance",
     "low",
     "harness",
+    "render",
 )
 """Fields of the benchmark's config that :func:`evaluate_bench` sets from its own arguments."""
 
@@ -386,7 +387,7 @@ def evaluate_llp(
     }
 
 
-BENCH_POLICIES = ("scripted", "teacher")
+BENCH_POLICIES = ("scripted", "teacher", "student")
 """High-level policies :func:`evaluate_bench` runs (``--policy``)."""
 REPORTING_SEEDS = (100,)
 """Default seeds of benchmark tables (``--seeds``): 100 and up are reporting seeds, which no setting of the task or
@@ -421,8 +422,9 @@ def evaluate_bench(
     physics and the batched policies make of the world count (tests/test_bench_schedule.py).
 
     Args:
-        policy: ``"scripted"`` (the privileged expert) or ``"teacher"`` (a trained teacher's mean action,
-            :class:`dqwarp.policies.teacher.TeacherPolicy`, from ``policy_checkpoint``).
+        policy: ``"scripted"`` (the privileged expert), ``"teacher"`` (a trained teacher's mean action,
+            :class:`dqwarp.policies.teacher.TeacherPolicy`, from ``policy_checkpoint``) or ``"student"`` (a distilled
+            vision student, :class:`dqwarp.policies.student.StudentPolicy`; the cameras are rendered).
         levels: Platform levels (0-4).
         objects: ``"seen"``, ``"unseen"`` or ``"all"`` (both splits, evaluated separately), or a tuple of YCB ids
             of one split.
@@ -441,7 +443,7 @@ def evaluate_bench(
             success thresholds; not those set by the arguments above: :data:`EVALUATOR_BENCH_FIELDS`).
         physics: Physics backend of the task (:data:`dqwarp.physics.PHYSICS_BACKENDS`); ``None``: the CPU's
             default.
-        policy_checkpoint: The teacher's checkpoint (``policy="teacher"``).
+        policy_checkpoint: The teacher's or student's checkpoint.
         progress: Show a progress bar.
 
     Returns:
@@ -460,6 +462,7 @@ def evaluate_bench(
     from dqwarp.metrics import EpisodeRecord
     from dqwarp.objects import get_object, select_objects
     from dqwarp.policies.scripted import ExpertConfig, ScriptedExpert
+    from dqwarp.policies.student import StudentPolicy
     from dqwarp.policies.teacher import TeacherPolicy
     from dqwarp.schedule import make_schedule, objects_config_for, plan_rounds
     from dqwarp.tasks.dqbench import EPISODE_FIELDS, BenchConfig, BenchTask, make_bench_cfg
@@ -467,8 +470,8 @@ def evaluate_bench(
 
     if policy not in BENCH_POLICIES:
         raise SystemExit(f"--policy {policy!r}: expected one of {list(BENCH_POLICIES)}")
-    if policy == "teacher" and policy_checkpoint is None:
-        raise SystemExit("--policy teacher needs --checkpoint PATH (a model_<it>.pt of a teacher run)")
+    if policy in ("teacher", "student") and policy_checkpoint is None:
+        raise SystemExit(f"--policy {policy} needs --checkpoint PATH (a model_<it>.pt of a {policy} run)")
     if episodes_per_object < 1 or num_envs < 1:
         raise SystemExit("--episodes-per-object and --num-envs must be >= 1")
     if platform_distance < 0.5:
@@ -510,6 +513,7 @@ def evaluate_bench(
                     platform_distance=platform_distance,
                     low=low,
                     harness=harness,
+                    render=policy == "student",  # the student sees the rendered cameras
                     **(bench_overrides or {}),
                 )
                 task = BenchTask(cfg, schedule=queues)
@@ -517,7 +521,10 @@ def evaluate_bench(
                 if policy == "scripted":
                     expert = ScriptedExpert(task.num_envs, task.num_grasps, ExpertConfig(**(expert_overrides or {})))
                 elif teacher is None:  # one model for every round: it does not depend on the worlds
-                    expert = teacher = TeacherPolicy(policy_checkpoint, obs)
+                    load = TeacherPolicy if policy == "teacher" else StudentPolicy
+                    expert = teacher = load(policy_checkpoint, obs)
+                else:  # a new round's worlds start their episodes: a recurrent student forgets the last round's
+                    expert.reset(torch.ones(task.num_envs, dtype=torch.bool))
                 left = int(queues.lengths.sum())
                 while left > 0:
                     with torch.inference_mode():

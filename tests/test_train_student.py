@@ -86,6 +86,17 @@ def test_student_smoke_distillation_through_the_runner_and_resume(tmp_path, caps
     assert "resumed from" in out and (run / "model_1.pt").is_file()
     ckpt = torch.load(run / "model_1.pt", weights_only=False)
     assert ckpt["act_steps"] == 2 * STUDENT_PRESETS["smoke"]["num_steps_per_env"]
+    # the student as a benchmark policy: the cameras rendered in the loop, the same results files
+    from dqwarp import eval as dq_eval
+
+    out = tmp_path / "bench"
+    argv = ["--policy", "student", "--checkpoint", str(run / "model_1.pt"), "--levels", "1", "--objects",
+            "003_cracker_box", "--episodes-per-object", "1", "--num-envs", "1", "--task", "max_steps=6", "--out",
+            str(out), "--no-progress"]
+    assert dq_eval.main(argv) == 0
+    results = json.loads((out / "results.json").read_text())
+    assert results["meta"]["policy"] == "student" and results["episode_count"] == 1
+    assert results["episodes"][0]["steps"] <= 6
     # both checkpoints export to TorchScript and ONNX with the module's actions on recorded observations
     from dqwarp import export_policy
 
