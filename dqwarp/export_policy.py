@@ -88,7 +88,7 @@ def export_policy(
     groups = model.obs_groups if stage == "teacher" else model.export_input_names
     # record observations with the module driving the task
     recorded, actions = [], []
-    if stage == "student":
+    with torch.inference_mode():
         model.reset(torch.ones(num_envs, dtype=torch.bool))
     for _ in range(record_steps):
         with torch.inference_mode():
@@ -96,7 +96,9 @@ def export_policy(
         recorded.append(obs.clone())
         actions.append(a.clone())
         obs, _, dones, _ = task.step(a)
-        if stage == "student":
+        if getattr(model, "is_recurrent", False) and bool(dones.any()):
+            break  # the exported recurrent policies reset all worlds at once: compare up to the first episode end
+        with torch.inference_mode():
             model.reset(dones)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -152,7 +154,7 @@ def export_policy(
         "recurrent": recurrent,
         "files": {"torchscript": "policy.pt", "onnx": "policy.onnx"},
         "check": {
-            "observations": f"{record_steps} high-level steps x {num_envs} worlds of the run's task, seed {seed}, "
+            "observations": f"{len(recorded)} high-level steps x {num_envs} worlds of the run's task, seed {seed}, "
             "driven by the module",
             "max_abs_diff": {"torchscript": jit_diff, "onnx": onnx_diff},
             "tolerance": tolerance,

@@ -48,4 +48,7 @@ class StudentPolicy:
 
     def reset(self, mask) -> None:
         """Episode starts: a recurrent student's hidden state is zeroed for the worlds in ``mask`` (N,) bool."""
-        self.model.reset(mask)
+        import torch
+
+        with torch.inference_mode():  # the hidden state was made in inference mode by __call__
+            self.model.reset(mask)
