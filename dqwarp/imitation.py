@@ -47,7 +47,7 @@ class DaggerConfig:
     rounds: int = 8
     steps: int = 100
     beta_decay: float = 0.5
-    epochs: int = 5
+    epochs: int = 10
     batch_size: int = 1024
     learning_rate: float = 1e-3
     std_fraction: float = 0.2
