@@ -151,3 +151,40 @@ def test_an_empty_close_next_to_the_cube_is_never_held(scenes):
     assert scenes[-1]["success"][1] == 0
     apart = [i for i, e in enumerate(scenes[4:]) if abs(e["grip_q"][1]) > 0.02]
     assert len(apart) >= 2, [round(float(e["grip_q"][1]), 3) for e in scenes]
+
+
+def test_a_real_grasp_from_above_passes():
+    """The whole stack (LLP standing, IK, soft gripper, MuJoCo C contacts, the outcome kernel): the scripted expert
+    reaches down onto a Rubik's cube on the static platform 0.75 m ahead (level 0, flat ground, seed 0) and lifts
+    it. Measured (2026-12-20): success at high-level step 26 with the chosen grasp's approach axis 61 deg below the
+    horizontal (z -0.88); at the first held step both jaws touch the cube and neither the platform nor the ground
+    does."""
+    import dataclasses
+
+    import torch
+
+    from dqwarp.policies.scripted import ScriptedExpert
+    from dqwarp.tasks.dqbench import BenchTask, make_bench_cfg
+    from dqwarp.terrain import make_terrain_cfg
+
+    low = dataclasses.replace(BenchConfig().low, terrain=make_terrain_cfg(mode="flat"), physics="mujoco_c")
+    cfg = make_bench_cfg(num_envs=1, seed=0, levels=(0,), objects=(CUBE,), platform_distance=0.75, low=low)
+    task = BenchTask(cfg)
+    expert = ScriptedExpert(1, task.num_grasps)
+    obs = task.get_observations()
+    steps = []
+    for _ in range(60):
+        with torch.inference_mode():
+            actions = expert(obs)
+        g = obs["grasps"].view(1, task.num_grasps, kb.GRASP_FEATURES)[0, max(int(expert.choice[0]), 0)]
+        obs, _, dones, _ = task.step(actions)
+        steps.append(dict(approach=g[3:6].clone(), contacts=task.contacts.flags.numpy()[0].copy()))
+        if bool(dones[0]):
+            break
+    result = dict(zip(("success", "one_shot"), task.last_episode[0, :2].tolist(), strict=True))
+    assert result["success"] == 1, task.last_episode[0].tolist()
+    first = int(task.last_episode[0, 7])  # C_SUCCESS_STEP: the first step of the successful hold
+    e = steps[first - 1]  # the list is 0-based, the step counter 1-based (as the cube scene above)
+    roles = dict(zip(CONTACT_ROLES, e["contacts"].tolist(), strict=True))
+    assert roles["fixed_jaw"] == 1 and roles["moving_jaw"] == 1 and roles["platform"] == 0 and roles["ground"] == 0
+    assert e["approach"][2] < -0.8, e["approach"]  # from above: within 37 deg of straight down
