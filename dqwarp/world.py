@@ -339,7 +339,11 @@ class World:
             plane = main.add_ground_plane(cfg=newton.ModelBuilder.ShapeConfig(mu=cfg.friction, gap=cfg.contact_gap))
             for shape in plane_filtered:
                 main.add_shape_collision_filter_pair(plane, shape)
-        self.model = model = main.finalize(device=self.device)
+        import warnings
+
+        with warnings.catch_warnings():  # the worlds' terrain heightfields never meet (one per world)
+            warnings.filterwarnings("ignore", message=r"Heightfield-vs-heightfield collision is not supported")
+            self.model = model = main.finalize(device=self.device)
         if model.world_count != n:
             raise RuntimeError(f"expected {n} worlds, model has {model.world_count}")
         self.bodies_per_world = model.body_count // n
@@ -354,8 +358,14 @@ class World:
 
         from dqwarp.physics_c import capture_compiled_specs
 
-        # the MuJoCo C backend recompiles the MjSpec Newton compiles (and does not keep)
-        with capture_compiled_specs() if use_c else contextlib.nullcontext([]) as compiled:
+        # the MuJoCo C backend recompiles the MjSpec Newton compiles (and does not keep). mujoco_warp raises the
+        # contact slots to the initial state's contact count (24 in the benchmark's scene) with a NewtonWarning on
+        # every start: recorded as ``nconmax_effective`` instead of printed
+        with (
+            capture_compiled_specs() if use_c else contextlib.nullcontext([]) as compiled,
+            warnings.catch_warnings(),
+        ):
+            warnings.filterwarnings("ignore", message=r".*Value for nconmax is changed")
             self.solver = newton.solvers.SolverMuJoCo(
                 model,
                 nconmax=cfg.nconmax,
@@ -367,6 +377,8 @@ class World:
                 impratio=cfg.contact_impratio,
             )
         mj_spec = next((sp for sp, m in compiled if m is self.solver.mj_model), None)
+        self.nconmax_effective = max(cfg.nconmax, int(self.solver.mj_data.ncon))
+        """Contact slots per world after mujoco_warp's adjustment (at least the initial state's contact count)."""
         self.state_0, self.state_1 = model.state(), model.state()
         self.control = model.control()
         self.terrain = None

@@ -174,7 +174,11 @@ def load_llp_policy(task, checkpoint: str | Path):
     checkpoint = Path(checkpoint)
     if not checkpoint.is_file():
         raise FileNotFoundError(f"checkpoint not found: {checkpoint}")
-    runner = OnPolicyRunner(task, llp_train_cfg(24, 50), log_dir=None, device="cpu")
+    import contextlib
+    import io
+
+    with contextlib.redirect_stdout(io.StringIO()):  # rsl-rl prints the observation sets and both networks
+        runner = OnPolicyRunner(task, llp_train_cfg(24, 50), log_dir=None, device="cpu")
     try:
         runner.load(str(checkpoint), map_location="cpu")
     except Exception as e:  # a corrupt or foreign file
