@@ -2,6 +2,8 @@
 wrench, joint targets and poses written directly), the outcome kernel evaluated every 8 control steps (one
 high-level step) on the world's state and its contacts (dqwarp.contacts.ObjectContacts)."""
 
+import math
+
 import numpy as np
 import pytest
 import warp as wp
@@ -17,14 +19,15 @@ HALF = 0.0285  # the cube's half edge [m]
 HL = 8  # control steps per high-level step
 
 
-@pytest.fixture(scope="module", params=["mujoco_warp", "mujoco_c"])
-def scenes(request):
-    """World 0: the cube resting on the open fixed jaw, lifted far above the platform; the gripper closes at
-    high-level step 4. World 1: an empty close next to the cube, which rests on its platform beside the jaws."""
+def run_scene(physics: str, object_id: str, layout, rest: list[float], n: int = 2, steps: int = 16) -> list[dict]:
+    """Two worlds with the trunk held by a PD wrench and the wrist turned so that the jaws lie one above the other;
+    ``layout(l6)`` (link06's world position once the arm settled) gives each world's platform position (n, 3),
+    object position (n, 3) and quaternion (n, 4, x y z w); the gripper closes at high-level step 4; the outcome
+    kernel runs after every high-level step (``rest``: each object's origin height above its platform's top at
+    rest). Returns one dict per high-level step."""
     from dqwarp.terrain import make_terrain_cfg
     from dqwarp.world import World, make_world_cfg
 
-    n = 2
     ref = (wp.array([[0.0, 0.0, 0.55]] * n, dtype=wp.vec3), wp.zeros(n, dtype=wp.vec3))
     ref_q = wp.array([[0.0, 0.0, 0.0, 1.0]] * n, dtype=wp.quat)
     holder = {}
@@ -43,7 +46,7 @@ def scenes(request):
     low = BenchConfig().low
     cfg = make_world_cfg(
         num_worlds=n,
-        objects=(CUBE,) * n,
+        objects=(object_id,) * n,
         terrain=make_terrain_cfg(mode="flat"),
         capture=False,
         gripper_kp=low.gripper_kp,
@@ -51,7 +54,7 @@ def scenes(request):
         contact_cone=low.contact_cone,
         contact_impratio=low.contact_impratio,
         njmax=256,
-        physics=request.param,
+        physics=physics,
     )
     w = World(cfg, substep_hook=harness)
     holder["w"] = w
@@ -62,11 +65,7 @@ def scenes(request):
     for _ in range(40):
         w.step()
     l6 = w.body_q[0, w.body_index["link06"]].numpy()
-    # the fixed jaw's top face is 1.8 cm below link06's axis; the cube 1 cm in from its tip
-    on_jaw = l6[:3] + np.array([0.15, 0.0, -0.018 + HALF + 0.001])
-    beside = on_jaw + np.array([0.0, -0.16, 0.0])
-    plat = np.array([on_jaw - [0.0, 0.0, 0.6], beside - [0.0, 0.0, HALF + 0.001 + 0.05]])
-    obj = np.array([on_jaw, beside])
+    plat, obj, obj_q = layout(l6[:3])
     q = wp.to_torch(w.state_0.joint_q).view(n, w.coords_per_world)
     qd = wp.to_torch(w.state_0.joint_qd).view(n, w.dofs_per_world)
     rc0 = w.robot_coords
@@ -74,7 +73,7 @@ def scenes(request):
         q[i, rc0 : rc0 + 3] = wp.to_torch(wp.array(plat[i], dtype=float))
         q[i, rc0 + 3 : rc0 + 7] = wp.to_torch(wp.array([0.0, 0.0, 0.0, 1.0], dtype=float))
         q[i, rc0 + 7 : rc0 + 10] = wp.to_torch(wp.array(obj[i], dtype=float))
-        q[i, rc0 + 10 : rc0 + 14] = wp.to_torch(wp.array([0.0, 0.0, 0.0, 1.0], dtype=float))
+        q[i, rc0 + 10 : rc0 + 14] = wp.to_torch(wp.array(obj_q[i], dtype=float))
     qd[:, w.robot_dofs :] = 0.0
     w.platform_ref_pos.assign(plat.astype(np.float32))
     w.platform_ref_vel.zero_()
@@ -83,7 +82,7 @@ def scenes(request):
     newton.eval_fk(w.model, w.state_0.joint_q, w.state_0.joint_qd, w.state_0)
     contacts = ObjectContacts(w)
     c = BenchConfig()
-    rest = wp.array([HALF + 0.001] * n, dtype=float)
+    rest = wp.array(rest, dtype=float)
     flags = wp.zeros((n, kb.N_FLAGS), dtype=wp.int32)
     counts = wp.zeros((n, kb.N_COUNTS), dtype=wp.int32)
     min_dist = wp.zeros(n, dtype=float)
@@ -96,7 +95,7 @@ def scenes(request):
         outputs=[g, g, wp.zeros((n, kb.N_HL_ACTIONS), dtype=float), flags, counts, min_dist],
     )
     log = []
-    for step in range(16):
+    for step in range(steps):
         close = step >= 4
         w.joint_target[:, gi] = 0.0 if close else -1.2
         for _ in range(HL):
@@ -123,9 +122,26 @@ def scenes(request):
                 grip_v=w.dof_vel[:, gi].numpy().copy(),
                 obj_z=w.object_pose[:, 2].numpy().copy(),
                 tsc=counts.numpy()[:, kb.C_SUCCESS_STEP].copy(),
+                plat_z=w.platform_pose[:, 2].numpy().copy(),
+                obj_pose=w.object_pose.numpy().copy(),
             )
         )
     return log
+
+
+def _cube_layout(l6):
+    # the fixed jaw's top face is 1.8 cm below link06's axis; the cube 1 cm in from its tip
+    on_jaw = l6 + np.array([0.15, 0.0, -0.018 + HALF + 0.001])
+    beside = on_jaw + np.array([0.0, -0.16, 0.0])
+    plat = np.array([on_jaw - [0.0, 0.0, 0.6], beside - [0.0, 0.0, HALF + 0.001 + 0.05]])
+    return plat, np.array([on_jaw, beside]), np.array([[0.0, 0.0, 0.0, 1.0]] * 2)
+
+
+@pytest.fixture(scope="module", params=["mujoco_warp", "mujoco_c"])
+def scenes(request):
+    """World 0: the cube resting on the open fixed jaw, lifted far above the platform; the gripper closes at
+    high-level step 4. World 1: an empty close next to the cube, which rests on its platform beside the jaws."""
+    return run_scene(request.param, CUBE, _cube_layout, [HALF + 0.001] * 2)
 
 
 def test_cube_on_the_open_fixed_jaw_is_not_held_until_both_jaws_clamp_it(scenes):
@@ -188,3 +204,58 @@ def test_a_real_grasp_from_above_passes():
     roles = dict(zip(CONTACT_ROLES, e["contacts"].tolist(), strict=True))
     assert roles["fixed_jaw"] == 1 and roles["moving_jaw"] == 1 and roles["platform"] == 0 and roles["ground"] == 0
     assert e["approach"][2] < -0.8, e["approach"]  # from above: within 37 deg of straight down
+
+
+KNIFE, KNIFE_L, KNIFE_T = "032_knife", 0.215, 0.012  # length and thickness [m] (ycb_objects.json)
+
+
+def _qmul(a, b):
+    x1, y1, z1, w1 = a
+    x2, y2, z2, w2 = b
+    return [
+        w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+        w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
+        w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
+        w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
+    ]
+
+
+def _knife_layout(l6, pitch_deg=55.0, inset=0.03):
+    """World 0: the knife's near end 3 cm deep on the open fixed jaw, the knife pitched 55 deg down so that its far
+    end rests on the platform (its origin 9 cm above its resting height). World 1: the same knife level on the
+    jaw, its platform far below."""
+    pitch = math.radians(pitch_deg)
+    qz = [0.0, 0.0, math.sin(-math.pi / 4), math.cos(-math.pi / 4)]  # the knife's long axis (y) along world x
+    qy = [0.0, math.sin(pitch / 2), 0.0, math.cos(pitch / 2)]
+    u = np.array([math.cos(pitch), 0.0, -math.sin(pitch)])
+    jaw = l6 + np.array([0.15 - inset, 0.0, -0.018 + KNIFE_T / 2 + 0.001])
+    center = jaw + (KNIFE_L / 2 - inset) * u
+    far = center + (KNIFE_L / 2) * u
+    plat0 = far - np.array([0.0, 0.0, 0.05 + KNIFE_T / 2 * math.cos(pitch) + 0.002])
+    level = jaw + np.array([KNIFE_L / 2 - inset, 0.0, 0.0])
+    plat = np.array([plat0, level - [0.0, 0.0, 0.6]])
+    return plat, np.array([center, level]), np.array([_qmul(qy, qz), qz])
+
+
+@pytest.fixture(scope="module")
+def knife_scenes():
+    return run_scene("mujoco_c", KNIFE, _knife_layout, [KNIFE_T / 2 + 0.001] * 2)
+
+
+def test_a_long_object_pivoted_on_the_platform_is_not_held(knife_scenes):
+    """The jaws clamp the knife's near end while its far end rests on the platform: both jaws touch it, the joint
+    is held apart and settles, and its origin is more than the lift margin above its resting height (the old rule,
+    origin 8 cm up, counted it as lifted), but it touches the platform: never held, no success. Measured
+    (2026-12-20, MuJoCo C): jaws and platform in contact from the step after the close on, origin 9.8 cm above the
+    platform's top."""
+    fixed, moving, platform = (CONTACT_ROLES.index(r) for r in ("fixed_jaw", "moving_jaw", "platform"))
+    margin = BenchConfig().lift_margin
+    clamped = knife_scenes[6:]
+    for e in clamped:
+        assert e["contacts"][0, fixed] == 1 and e["contacts"][0, moving] == 1 and e["contacts"][0, platform] == 1
+        assert e["obj_z"][0] - (e["plat_z"][0] + 0.05) > KNIFE_T / 2 + 0.001 + margin  # "lifted" by the old rule
+        assert e["grip_q"][0] < -0.02  # the jaws held apart by the knife
+    assert abs(clamped[-1]["grip_v"][0]) < BenchConfig().grip_settle_speed
+    assert all(e["held_steps"][0] == 0 for e in knife_scenes) and knife_scenes[-1]["success"][0] == 0
+    # world 1, level, is squeezed out of the closing jaws and falls (measured): never held either
+    assert all(e["held_steps"][1] == 0 for e in knife_scenes) and knife_scenes[-1]["success"][1] == 0
