@@ -357,7 +357,21 @@ def _learn(
         f"({steps / max(wall, 1e-9):.0f} env-steps/s incl. setup), last checkpoint {last}",
         flush=True,
     )
+    if last is not None:
+        print(f"[dqwarp.train] next: {next_command(stage, last)}", flush=True)
     return last
+
+
+def next_command(stage: str, checkpoint: Path) -> str:
+    """The command a user runs after a stage finished: evaluate the checkpoint (the LLP on its protocol, the
+    teacher and the student on the benchmark's reporting seeds)."""
+    if stage == "llp":
+        return f"python -m dqwarp.eval --stage llp --checkpoint {checkpoint} --episodes 256"
+    policy = "teacher" if stage == "teacher" else "student"
+    return (
+        f"python -m dqwarp.eval --policy {policy} --checkpoint {checkpoint} --levels 1 2 3 4 --objects all "
+        f"--episodes-per-object 8 --out results/{policy}"
+    )
 
 
 def _check_run_folder(args: argparse.Namespace) -> None:

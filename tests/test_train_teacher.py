@@ -50,6 +50,7 @@ def test_teacher_smoke_training_through_the_runner_and_resume(tmp_path, capsys):
     assert train.main([*cmd, "--resume"]) == 0  # to the smoke preset's 2 iterations
     out = capsys.readouterr().out
     assert "resumed from" in out and (run / "model_1.pt").is_file()
+    assert f"next: python -m dqwarp.eval --policy teacher --checkpoint {run / 'model_1.pt'}" in out
     assert torch.load(run / "model_1.pt", weights_only=False)["iter"] == 1
     saved = json.loads((run / "config.json").read_text())
     assert dict(saved["task"]["reward_terms"])["base_orn"] == 0.1 and saved["task"]["seed"] == 2
