@@ -676,12 +676,23 @@ def _quat_wxyz(q_xyzw) -> list[float]:
     return [float(q_xyzw[3]), float(q_xyzw[0]), float(q_xyzw[1]), float(q_xyzw[2])]
 
 
-def write_images(renderer: DepthMaskRenderer, world, out: Path, *, previews: bool = True) -> list[dict]:
+def write_images(
+    renderer: DepthMaskRenderer, world, out: Path, *, previews: bool = True, progress: bool = False
+) -> list[dict]:
     """Render the full frame and write raw depth, masks, previews and ``cameras.json`` into ``out``.
+
+    Args:
+        renderer: the renderer of ``world``.
+        world: the worlds rendered.
+        out: output folder (created).
+        previews: also write a PNG preview per image.
+        progress: show a progress bar over the worlds (the previews take most of the time).
 
     Returns:
         The entries of ``cameras.json``.
     """
+    from tqdm import tqdm
+
     out.mkdir(parents=True, exist_ok=True)
     renderer.render_full()
     depth = renderer.depth.cpu().numpy()
@@ -690,7 +701,7 @@ def write_images(renderer: DepthMaskRenderer, world, out: Path, *, previews: boo
     obj_pose = world.object_pose.cpu().numpy()
     prim = OBJECT_GEOMETRIES[renderer.cfg.object_geometry]
     entries = []
-    for w in range(renderer.num_worlds):
+    for w in tqdm(range(renderer.num_worlds), desc="images", unit="world", disable=not progress):
         spec = world.objects[w]
         for v, cam in enumerate(renderer.scene.cameras):
             stem = f"world{w:03d}_{cam.view}"
@@ -778,10 +789,12 @@ def main(argv: list[str] | None = None) -> int:
     holder.append(platform)
     platform.reset(world._all_mask)
     world.reset(world._all_mask)
-    for _ in range(args.steps):
+    from tqdm import tqdm
+
+    for _ in tqdm(range(args.steps), desc="physics", unit="step", disable=args.no_progress):
         world.step()
     renderer = DepthMaskRenderer(world, make_depth_mask_cfg(object_geometry=args.object_geometry))
-    entries = write_images(renderer, world, args.out, previews=not args.no_previews)
+    entries = write_images(renderer, world, args.out, previews=not args.no_previews, progress=not args.no_progress)
     if args.preview is not None:
         args.preview.parent.mkdir(parents=True, exist_ok=True)
         save_scene_preview(

@@ -64,6 +64,7 @@ def checked_render_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--device", type=device_name, default="cpu", help="Warp device")
     parser.add_argument("--preview", type=Path, default=None, help="also write both views of world 0 into this PNG")
     parser.add_argument("--no-previews", action="store_true", help="skip the per-image PNG previews")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bars")
     parser.add_argument("--verbose", action="store_true", help="Warp's start-up and module-load log")
     add_physics_argument(parser)
     args = parser.parse_args(argv)
