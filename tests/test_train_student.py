@@ -66,6 +66,11 @@ def test_student_smoke_distillation_through_the_runner_and_resume(tmp_path, caps
     teacher_argv = ["--stage", "teacher", "--run-dir", str(teacher_run), "--iterations", "1", "--warm-start", "none"]
     assert train.main([*teacher_argv, *base]) == 0
     teacher = teacher_run / "model_0.pt"
+    # without the warm start PPO starts at once, from the scalar initial std
+    assert not (teacher_run / "dagger.json").exists()
+    assert json.loads((teacher_run / "config.json").read_text())["warm_start"]["policy"] == "none"
+    std = torch.load(teacher, weights_only=False)["actor_state_dict"]["distribution.log_std_param"].exp()
+    assert (std - train.TEACHER_INIT_STD).abs().max() < 0.05  # one PPO update away
     run = tmp_path / "student"
     cmd = ["--stage", "student", "--run-dir", str(run), *base]
     assert train.main([*cmd, "--teacher", str(teacher), "--iterations", "1"]) == 0

@@ -59,17 +59,6 @@ def test_teacher_smoke_training_through_the_runner_and_resume(tmp_path, capsys):
     assert len(saved["commands"]) == 2
 
 
-def test_teacher_without_warm_start_starts_ppo_at_once(tmp_path, capsys):
-    run = tmp_path / "t"
-    argv = ["--stage", "teacher", "--preset", "smoke", "--run-dir", str(run), "--no-progress", "--iterations", "1"]
-    assert train.main([*argv, "--warm-start", "none"]) == 0
-    assert not (run / "dagger.json").exists() and (run / "model_0.pt").is_file()
-    saved = json.loads((run / "config.json").read_text())
-    assert saved["warm_start"]["policy"] == "none"
-    std = torch.load(run / "model_0.pt", weights_only=False)["actor_state_dict"]["distribution.log_std_param"].exp()
-    assert (std - train.TEACHER_INIT_STD).abs().max() < 0.05  # one PPO update from the scalar initial std
-
-
 def test_teacher_stage_refuses_options_it_cannot_honour(tmp_path, capsys):
     base = ["--stage", "teacher", "--run-dir", str(tmp_path / "t"), "--no-progress"]
     _refused(train.main, [*base, "--workers", "2"], "--workers", capsys)
