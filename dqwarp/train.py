@@ -333,9 +333,11 @@ def _learn(
         runner.current_learning_iteration = start
         first = False  # the warm start's episodes have already spread the worlds apart
     total = preset["iterations"]
+    it_start = start
     chunk = max(1, preset["save_interval"])
     bar = tqdm(total=total, initial=min(start, total), desc=stage, unit="it", disable=args.no_progress)
     it = start
+    t_learn = time.time()
     while it < total:
         n = min(chunk, total - it)
         # every start, resumes too: the task's worlds all begin their episodes at once, and without random
@@ -350,11 +352,13 @@ def _learn(
     bar.close()
     close_writer(runner)
     last = _latest_checkpoint(run_dir)
-    steps = (total - start) * preset["num_steps_per_env"] * preset["num_envs"]
+    steps = (total - it_start) * preset["num_steps_per_env"] * preset["num_envs"]
+    learn_s = time.time() - t_learn
     wall = time.time() - t0
     print(
-        f"[dqwarp.train] {stage} done: {total - start} iterations, {steps} env-steps in {wall:.0f} s "
-        f"({steps / max(wall, 1e-9):.0f} env-steps/s incl. setup), last checkpoint {last}",
+        f"[dqwarp.train] {stage} done: {total - it_start} PPO iterations, {steps} env-steps in {learn_s:.0f} s "
+        f"({steps / max(learn_s, 1e-9):.0f} env-steps/s; {wall:.0f} s with set-up and warm start), "
+        f"last checkpoint {last}",
         flush=True,
     )
     if last is not None:
