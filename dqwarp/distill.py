@@ -39,8 +39,10 @@ STUDENT_PRESETS = {
     },
 }
 """Presets of the student stage (``warmup_iterations``: teacher-driven iterations at the start, 5 % as the
-original's 4,000 of 80,000 steps). ``cpu``: about 2 min per iteration for the DSM on two cores
-(``tools/bench_student.py``: about 0.1 CPU-s per sample forward + backward, 0.026 s forward)."""
+original's 4,000 of 80,000 steps). Network cost of a ``cpu`` iteration (768 samples) for the DSM, from
+``docs/bench_student.json`` (batch 32, one thread, channels-last, measured under a load of 5: upper bounds): 4.9 ms
+of CPU per sample forward, 12.4 ms forward + backward + Adam, about 13 s per iteration besides the physics and
+the rendering."""
 STUDENT_ALGORITHM = {
     "class_name": "dqwarp.distill:WarmupDistillation",
     "num_learning_epochs": 1,
@@ -114,7 +116,8 @@ def student_train_cfg(student: str, teacher_train: dict, preset: dict, algorithm
         "save_interval": preset["save_interval"],
         "logger": "tensorboard",
         "obs_groups": {"student": ["proprio", "images"], "teacher": list(teacher_train["obs_groups"]["actor"])},
-        "student": {"class_name": STUDENT_MODELS[student]},
+        # channels-last convolutions: 1.4-2x less CPU per sample at batch 32 (docs/bench_student.json)
+        "student": {"class_name": STUDENT_MODELS[student], "channels_last": True},
         "teacher": dict(teacher_train["actor"]),
         "algorithm": {
             **STUDENT_ALGORITHM,
