@@ -80,22 +80,29 @@ def test_dagger_fits_an_expert_and_sets_the_std_per_dimension():
     cfg.pop("class_name")
     actor = GFMTeacher(task.get_observations(), groups, "actor", 9, **cfg)
     dagger = DaggerConfig(rounds=3, steps=20, epochs=15, batch_size=64, std_fraction=0.25)
+    scale = action_scale(task.cfg)
+    test = random_obs(64, seed=999)  # observations the loop never visits
+    test["object_feature"] = task.obs["object_feature"][torch.arange(64) % 16]
+
+    def error():
+        with torch.no_grad():
+            return ((actor(test) - applied_actions(expert(test), scale)) / scale)[:, [0, 1, 2, 7]].pow(2).mean()
+
+    before = error()
     summary = dagger_warm_start(task, actor, dagger, expert=expert, progress=False, log=lambda _: None)
     rounds = summary["rounds"]
     assert [r["beta"] for r in rounds] == [1.0, 0.5, 0.0]
     assert [r["samples"] for r in rounds] == [320, 640, 960]  # aggregated
     assert expert.resets == 60 and sum(r["episodes"] for r in rounds) == 60
-    assert rounds[-1]["loss"] < 0.3 * rounds[0]["loss"] or rounds[-1]["loss"] < 0.02
     assert int(actor.input.state_normalizer.count) == 960  # the normalisers saw every round's data
     expected = 0.25 * action_scale(task.cfg)
     torch.testing.assert_close(actor.distribution.log_std_param.exp(), expected)
     assert summary["std"] == pytest.approx(expected.tolist())
     # the fitted actor follows the expert on observations it has not seen
-    test = random_obs(64, seed=999)
-    test["object_feature"] = task.obs["object_feature"][torch.arange(64) % 16]
+    assert error() < 0.3 * before, (float(error()), float(before))
     with torch.no_grad():
-        err = (actor(test) - applied_actions(expert(test), action_scale(task.cfg))) / action_scale(task.cfg)
-    assert err[:, 0:3].pow(2).mean() < 0.25 and math.isfinite(summary["final_success_rate"])
+        grip_ok = (actor(test)[:, 6] < 0) == (expert(test)[:, 6] < 0)
+    assert grip_ok.float().mean() > 0.75 and math.isfinite(summary["final_success_rate"])
 
 
 def test_set_action_std_for_both_parameterisations():
