@@ -121,6 +121,10 @@ def student_train_cfg(student: str, teacher_train: dict, preset: dict, algorithm
         "teacher": dict(teacher_train["actor"]),
         "algorithm": {
             **STUDENT_ALGORITHM,
+            # the largest divisor of the rollout not above the default: every stored step reaches an optimizer step
+            "gradient_length": max(
+                d for d in range(1, STUDENT_ALGORITHM["gradient_length"] + 1) if preset["num_steps_per_env"] % d == 0
+            ),
             "warmup_steps": preset["warmup_iterations"] * preset["num_steps_per_env"],
             **(algorithm or {}),
         },

@@ -55,7 +55,9 @@ def test_student_cfg_copies_the_teacher_actor():
     assert cfg["teacher"] == teacher["actor"] and cfg["obs_groups"]["teacher"] == ["teacher", "object_feature"]
     assert cfg["obs_groups"]["student"] == ["proprio", "images"]
     assert cfg["student"]["class_name"] == "dqwarp.models.cnn_gru:CNNGRUStudent"
-    assert cfg["algorithm"]["warmup_steps"] == 15 * 24
+    assert cfg["algorithm"]["warmup_steps"] == 15 * 24 and cfg["algorithm"]["gradient_length"] == 6
+    smoke = student_train_cfg("dsm", teacher, STUDENT_PRESETS["smoke"])  # 4 steps per rollout
+    assert smoke["algorithm"]["gradient_length"] == 4
     with pytest.raises(ValueError, match="student"):
         student_train_cfg("vit", teacher, STUDENT_PRESETS["cpu"])
 
@@ -89,8 +91,11 @@ def test_student_smoke_distillation_through_the_runner_and_resume(tmp_path, caps
     assert train.main([*cmd, "--resume"]) == 0
     out = capsys.readouterr().out
     assert "resumed from" in out and (run / "model_1.pt").is_file()
+    first = ckpt
     ckpt = torch.load(run / "model_1.pt", weights_only=False)
     assert ckpt["act_steps"] == 2 * STUDENT_PRESETS["smoke"]["num_steps_per_env"]
+    moved = [k for k, v in ckpt["student_state_dict"].items() if not torch.equal(v, first["student_state_dict"][k])]
+    assert any(k.startswith("mlp.") for k in moved)  # the iteration took an optimizer step
     # the student as a benchmark policy: the cameras rendered in the loop, the same results files
     from dqwarp import eval as dq_eval
 
