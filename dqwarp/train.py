@@ -356,7 +356,7 @@ def _learn(
     learn_s = time.time() - t_learn
     wall = time.time() - t0
     print(
-        f"[dqwarp.train] {stage} done: {total - it_start} PPO iterations, {steps} env-steps in {learn_s:.0f} s "
+        f"[dqwarp.train] {stage} done: {total - it_start} iterations, {steps} env-steps in {learn_s:.0f} s "
         f"({steps / max(learn_s, 1e-9):.0f} env-steps/s; {wall:.0f} s with set-up and warm start), "
         f"last checkpoint {last}",
         flush=True,
@@ -775,15 +775,108 @@ def main(argv: list[str] | None = None) -> int:
     init_warp(verbose=args.verbose)
     stages = ("llp", "teacher", "student") if args.stage == "all" else (args.stage,)
     trainers = {"llp": train_llp, "teacher": train_teacher, "student": train_student}
+    main_job = args.stage == "all"
+    root = Path(args.run_dir or f"runs/all_{args.preset or 'smoke'}_{time.strftime('%Y%m%d-%H%M%S')}")
     last = {}
     for stage in stages:
         stage_args = args
-        if args.stage == "all" and args.run_dir:  # one folder per stage
-            stage_args = argparse.Namespace(**{**vars(args), "run_dir": str(Path(args.run_dir) / stage)})
-        if stage == "student" and args.stage == "all" and not args.teacher:  # the teacher just trained
+        if main_job:  # one folder per stage
+            stage_args = argparse.Namespace(**{**vars(args), "run_dir": str(root / stage)})
+        if stage == "student" and main_job and not args.teacher:  # the teacher just trained
             stage_args = argparse.Namespace(**{**vars(stage_args), "teacher": str(last["teacher"])})
-        last[stage] = trainers[stage](stage_args)
+        if main_job:  # the main job shows the pipeline: rsl-rl's per-iteration log goes to DIR/<stage>.log
+            with _StageLog(root / f"{stage}.log"):
+                last[stage] = trainers[stage](stage_args)
+        else:
+            last[stage] = trainers[stage](stage_args)
+    if main_job:
+        _main_job_bench(args, root, last)
     return 0
+
+
+class _StageLog:
+    """Within the block, stdout goes to ``path``; the lines of dqwarp's own CLIs (``[dqwarp...``) also reach the
+    terminal. Progress bars (stderr) stay on the terminal."""
+
+    def __init__(self, path: Path):
+        self.path = Path(path)
+
+    def __enter__(self):
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.file = self.path.open("a")
+        self.stdout = sys.stdout
+        self.buffer = ""
+        sys.stdout = self
+        return self
+
+    def write(self, text: str) -> int:
+        self.file.write(text)
+        self.buffer += text
+        *lines, self.buffer = self.buffer.split("\n")
+        for line in lines:
+            if line.startswith("[dqwarp"):
+                self.stdout.write(line + "\n")
+        return len(text)
+
+    def flush(self) -> None:
+        self.file.flush()
+        self.stdout.flush()
+
+    def __exit__(self, *exc):
+        sys.stdout = self.stdout
+        self.file.close()
+        return False
+
+
+MAIN_JOB_BENCH = {"levels": (1,), "objects": ("003_cracker_box", "077_rubiks_cube", "006_mustard_bottle", "065-b_cups"),
+                  "episodes_per_object": 1, "seeds": (100,)}
+"""The main job's small benchmark: level 1, four seen objects, one episode each, reporting seed 100."""
+
+
+def _main_job_bench(args: argparse.Namespace, root: Path, last: dict) -> None:
+    """The main job's end: the scripted oracle and the committed teacher (``checkpoints/teacher/cpu_dq``) on a small
+    benchmark (:data:`MAIN_JOB_BENCH`), results under ``DIR/bench/<row>/``, and a table of the run."""
+    import subprocess
+
+    from dqwarp.b1z1_constants import REPO_DIR
+    from dqwarp.evaluation import evaluate_bench
+    from dqwarp.metrics import summarize, write_reports
+
+    rows = [("scripted oracle", "scripted", None)]
+    committed = REPO_DIR / "checkpoints" / "teacher" / "cpu_dq" / "model.pt"
+    if committed.is_file():
+        rows.append(("committed teacher", "teacher", committed))
+    lines = ["", "| row | checkpoint | GSR, level 1 | files |", "|---|---|---|---|"]
+    for stage in ("llp", "teacher", "student"):
+        if last.get(stage) is not None:
+            folder = Path(last[stage]).parent
+            lines.append(f"| trained {stage} ({args.preset or 'smoke'}) | {last[stage]} | | {folder} |")
+    for name, policy, ckpt in rows:
+        print(f"[dqwarp.train] main job: {name} on the small benchmark", flush=True)
+        with _StageLog(root / "bench.log"):
+            records = evaluate_bench(
+                policy, num_envs=4, physics=args.physics, policy_checkpoint=ckpt, progress=False,
+                **{k: (list(v) if k == "objects" else v) for k, v in MAIN_JOB_BENCH.items()},
+            )
+        out = root / "bench" / policy
+        commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=REPO_DIR)
+        meta = {
+            "command": "python -m dqwarp.train " + " ".join(sys.argv[1:]),
+            "commit": commit.stdout.strip() or "unknown",
+            "policy": policy,
+            "policy_checkpoint": str(ckpt) if ckpt else None,
+            "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
+            **MAIN_JOB_BENCH,
+        }
+        write_reports(summarize(records), out, title=f"main job, {name}", meta=meta, records=records)
+        k = sum(r.success for r in records)
+        lines.append(f"| {name} | {ckpt or '-'} | {k}/{len(records)} | {out} |")
+    print("\n".join(lines), flush=True)
+    print(
+        f"[dqwarp.train] main job done: logs in {root}/<stage>.log; the benchmark in full: "
+        "python -m dqwarp.eval --policy scripted --levels 1 2 3 4 --objects all --episodes-per-object 8 --out DIR",
+        flush=True,
+    )
 
 
 if __name__ == "__main__":

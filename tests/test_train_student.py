@@ -130,3 +130,22 @@ def test_student_smoke_distillation_through_the_runner_and_resume(tmp_path, caps
         train.main(["--stage", "student", "--run-dir", str(tmp_path / "s3"), "--teacher", str(teacher), "--ppo",
                     "desired_kl=0.1", *base])
     assert e.value.code == 2
+
+
+def test_the_main_job_runs_every_stage_and_prints_its_table(tmp_path, capsys):
+    """``python -m dqwarp.train --device cpu``: LLP, teacher and student at smoke scale into one folder (rsl-rl's
+    per-iteration log in ``<stage>.log``), then the oracle and the committed teacher on a small benchmark, a table,
+    one screen, no warnings."""
+    root = tmp_path / "main"
+    assert train.main(["--device", "cpu", "--run-dir", str(root), "--no-progress"]) == 0
+    out = capsys.readouterr()
+    lines = out.out.strip().splitlines()
+    assert len(lines) <= 40 and "arning" not in out.out + out.err, out.out
+    for stage in ("llp", "teacher", "student"):
+        assert (root / f"{stage}.log").is_file() and list((root / stage).glob("model_*.pt"))
+        assert f"| trained {stage} (smoke) |" in out.out
+    assert "Learning iteration" in (root / "teacher.log").read_text()  # rsl-rl's log went to the file
+    results = json.loads((root / "bench" / "scripted" / "results.json").read_text())
+    assert results["episode_count"] == len(train.MAIN_JOB_BENCH["objects"])
+    assert any(line.startswith("| scripted oracle | - | ") for line in lines)
+    assert lines[-1].startswith("[dqwarp.train] main job done")
