@@ -7,6 +7,7 @@
 from __future__ import annotations
 
 import argparse
+import json
 from pathlib import Path
 
 
@@ -49,7 +50,9 @@ def plot(run_dir: Path, out: Path) -> Path:
     axes[2].set_xlabel("iteration")
     axes[2].legend(fontsize=6, ncol=2)
     axes[2].grid(alpha=0.3)
-    fig.suptitle(f"LLP training: {run_dir.name}")
+    config = run_dir / "config.json"
+    stage = json.loads(config.read_text()).get("stage", "") if config.is_file() else ""
+    fig.suptitle(f"{stage.upper() if stage == 'llp' else stage.capitalize() or 'Run'} training: {run_dir.name}")
     fig.tight_layout()
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=110)
