@@ -33,24 +33,13 @@ __all__ = ["export_policy", "main"]
 STAGES = ("teacher", "student")
 
 
-def _load(stage: str, checkpoint: Path, obs):
-    """The policy module of a checkpoint (eval mode) and its run config."""
-    from dqwarp.policies.student import StudentPolicy
-    from dqwarp.policies.teacher import TeacherPolicy, run_config
-
-    cfg = run_config(checkpoint, stage)
-    policy = TeacherPolicy(checkpoint, obs) if stage == "teacher" else StudentPolicy(checkpoint, obs)
-    return (policy.actor if stage == "teacher" else policy.model), cfg
-
-
-def _task(stage: str, run_cfg: dict, num_envs: int, seed: int):
-    """The benchmark task as the run was trained (its task fields; rendered for a student), ``num_envs`` worlds."""
+def _task(stage: str, config_json: Path, num_envs: int, seed: int):
+    """The benchmark task as the run was trained (the task fields of its ``config_json``; rendered for a student),
+    ``num_envs`` worlds."""
     from dqwarp.run_folder import saved_task_fields
     from dqwarp.tasks.dqbench import BenchConfig, BenchTask, make_bench_cfg
 
-    fields = saved_task_fields(
-        Path(run_cfg["_path"]), exclude=("num_envs", "device", "seed", "world_offset"), cfg_cls=BenchConfig
-    )
+    fields = saved_task_fields(config_json, exclude=("num_envs", "device", "seed", "world_offset"), cfg_cls=BenchConfig)
     fields["render"] = stage == "student"
     return BenchTask(make_bench_cfg(num_envs=num_envs, seed=seed, **fields))
 
@@ -71,21 +60,19 @@ def export_policy(
     Raises:
         FileNotFoundError, ValueError: for a checkpoint that is missing or not of ``stage``.
     """
-    import hashlib
-
     import onnxruntime as ort
     import torch
 
-    from dqwarp.policies.teacher import run_config
+    from dqwarp.evaluation import file_sha256
+    from dqwarp.policies.teacher import load_run_model, run_config
 
     checkpoint = Path(checkpoint)
-    run_cfg = run_config(checkpoint, stage)
-    run_cfg["_path"] = str(checkpoint.parent / "config.json")
+    run_config(checkpoint, stage)  # a checkpoint of that stage, beside its config.json
     t0 = time.time()
-    task = _task(stage, run_cfg, num_envs, seed)
+    task = _task(stage, checkpoint.parent / "config.json", num_envs, seed)
     obs = task.get_observations()
-    model, _ = _load(stage, checkpoint, obs)
-    groups = model.obs_groups if stage == "teacher" else model.export_input_names
+    model = load_run_model(checkpoint, obs, stage)
+    recurrent = bool(getattr(model, "is_recurrent", False))
     # record observations with the module driving the task
     recorded, actions = [], []
     with torch.inference_mode():
@@ -96,7 +83,7 @@ def export_policy(
         recorded.append(obs.clone())
         actions.append(a.clone())
         obs, _, dones, _ = task.step(a)
-        if getattr(model, "is_recurrent", False) and bool(dones.any()):
+        if recurrent and bool(dones.any()):
             break  # the exported recurrent policies reset all worlds at once: compare up to the first episode end
         with torch.inference_mode():
             model.reset(dones)
@@ -115,15 +102,7 @@ def export_policy(
         input_names=onnx_module.input_names,
         output_names=onnx_module.output_names,
     )
-    recurrent = bool(getattr(model, "is_recurrent", False))
     names = list(onnx_module.input_names)
-
-    def inputs(o):
-        if stage == "teacher":
-            state = o["teacher"]
-            grasps = o["grasps"] if "grasps" in groups else state[:, :0]
-            return state, grasps, o["object_feature"]
-        return torch.cat([o[g] for g in model.student_groups.state_groups], -1), o[model.student_groups.image_group]
 
     loaded = torch.jit.load(str(out / "policy.pt"))
     loaded.reset()
@@ -135,7 +114,7 @@ def export_policy(
         layers, size = onnx_module.num_layers, onnx_module.hidden_size
         hidden = [torch.zeros(layers, 1, size).numpy() for _ in range(num_envs)]
     for o, ref in zip(recorded, actions, strict=True):
-        args = inputs(o)
+        args = model.export_inputs(o)
         with torch.no_grad():
             jit_diff = max(jit_diff, float((loaded(*args) - ref).abs().max()))
         for i in range(num_envs):
@@ -149,8 +128,11 @@ def export_policy(
     report = {
         "stage": stage,
         "checkpoint": str(checkpoint),
-        "checkpoint_sha256": hashlib.sha256(checkpoint.read_bytes()).hexdigest(),
-        "inputs": [{"name": n, "shape": list(t.shape[1:])} for n, t in zip(names, inputs(recorded[0]), strict=False)],
+        "checkpoint_sha256": file_sha256(checkpoint),
+        "inputs": [
+            {"name": n, "shape": list(t.shape[1:])}
+            for n, t in zip(names, model.export_inputs(recorded[0]), strict=False)  # h_in (recurrent ONNX) aside
+        ],
         "recurrent": recurrent,
         "files": {"torchscript": "policy.pt", "onnx": "policy.onnx"},
         "check": {

@@ -143,15 +143,20 @@ class ImageStudentModel(MLPModel):
         self.student_groups = resolve_student_groups(obs, obs_groups, obs_set)
         return self.student_groups.groups, self.student_groups.state_dim
 
+    def export_inputs(self, obs: TensorDict) -> tuple[torch.Tensor, torch.Tensor]:
+        """The groups as the exported model (:meth:`as_jit`) takes them: the raw robot state (..., state_dim), the
+        1-D groups concatenated, and the image group (..., 12, H, W)."""
+        g = self.student_groups
+        return torch.cat([obs[name] for name in g.state_groups], dim=-1), obs[g.image_group]
+
     def _state(self, obs: TensorDict) -> torch.Tensor:
         """The normalised robot state, (..., state_dim)."""
-        state = torch.cat([obs[g] for g in self.student_groups.state_groups], dim=-1)
-        return self.obs_normalizer(state)
+        return self.obs_normalizer(self.export_inputs(obs)[0])
 
     def update_normalization(self, obs: TensorDict) -> None:
         """Update the state normaliser from a batch of observations (images are not normalised)."""
         if self.obs_normalization:
-            self.obs_normalizer.update(torch.cat([obs[g] for g in self.student_groups.state_groups], dim=-1))
+            self.obs_normalizer.update(self.export_inputs(obs)[0])
 
     @property
     def export_input_names(self) -> list[str]:

@@ -329,7 +329,9 @@ class GFMTeacher(MLPModel):
         if self.distribution is not None:
             self.distribution.init_mlp_weights(self.mlp)
 
-    def _inputs(self, obs: TensorDict) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    def export_inputs(self, obs: TensorDict) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """The groups as the exported model (:meth:`as_jit`) takes them: ``teacher`` (B, 86), ``grasps`` (B, K * 11;
+        (B, 0) without GFM), ``object_feature`` (B, 1024)."""
         c = self.cfg
         state = obs[c.state_group]
         grasps = obs[c.grasp_group] if c.use_gfm else state[:, :0]
@@ -337,7 +339,7 @@ class GFMTeacher(MLPModel):
 
     def get_latent(self, obs: TensorDict, masks: torch.Tensor | None = None, hidden_state=None) -> torch.Tensor:
         """The MLP head's input (B, latent_dim) from the observation groups."""
-        return self.input(*self._inputs(obs))
+        return self.input(*self.export_inputs(obs))
 
     def attention_weights(self, obs: TensorDict) -> torch.Tensor:
         """The GFM's weights over the candidates (B, K).
@@ -347,12 +349,12 @@ class GFMTeacher(MLPModel):
         """
         if not self.cfg.use_gfm:
             raise RuntimeError("this teacher has no GFM (use_gfm=False)")
-        return self.input.attention(*self._inputs(obs))
+        return self.input.attention(*self.export_inputs(obs))
 
     def update_normalization(self, obs: TensorDict) -> None:
         """Update the input normalisers from a batch of observations (PPO calls it once per iteration)."""
         if self.obs_normalization:
-            self.input.update_normalization(*self._inputs(obs))
+            self.input.update_normalization(*self.export_inputs(obs))
 
     def _get_latent_dim(self) -> int:
         return self.input.latent_dim

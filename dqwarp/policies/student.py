@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from dqwarp.policies.teacher import run_config
+from dqwarp.policies.teacher import load_run_model
 
 __all__ = ["StudentPolicy"]
 
@@ -25,18 +25,7 @@ class StudentPolicy:
     """
 
     def __init__(self, checkpoint: str | Path, obs):
-        import torch
-        from rsl_rl.utils import resolve_callable
-
-        from dqwarp.kernels.dqbench import N_HL_ACTIONS
-
-        cfg = run_config(checkpoint, "student")["train"]
-        student_cfg = dict(cfg["student"])
-        cls = resolve_callable(student_cfg.pop("class_name"))
-        self.model = cls(obs, cfg["obs_groups"], "student", N_HL_ACTIONS, **student_cfg)
-        state = torch.load(checkpoint, map_location="cpu", weights_only=False)["student_state_dict"]
-        self.model.load_state_dict(state)
-        self.model.eval()
+        self.model = load_run_model(checkpoint, obs, "student")
         self.checkpoint = str(checkpoint)
 
     def __call__(self, obs):

@@ -11,7 +11,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-__all__ = ["TeacherPolicy", "run_config", "teacher_run_config"]
+__all__ = ["TeacherPolicy", "load_run_model", "run_config", "teacher_run_config"]
 
 
 def run_config(checkpoint: str | Path, stage: str) -> dict:
@@ -38,6 +38,31 @@ def teacher_run_config(checkpoint: str | Path) -> dict:
     return run_config(checkpoint, "teacher")
 
 
+RUN_MODELS = {"teacher": ("actor", "actor_state_dict"), "student": ("student", "student_state_dict")}
+"""Per stage: the model's key in the run's runner config (also its observation set) and in the checkpoint."""
+
+
+def load_run_model(checkpoint: str | Path, obs, stage: str):
+    """The policy model of a ``stage`` run's checkpoint (the teacher's PPO actor, or the distilled student), built
+    from the run's ``config.json`` on ``obs`` (a TensorDict of the task's groups, which size it), in eval mode.
+
+    Raises:
+        FileNotFoundError, ValueError: as :func:`run_config`.
+    """
+    import torch
+    from rsl_rl.utils import resolve_callable
+
+    from dqwarp.kernels.dqbench import N_HL_ACTIONS
+
+    key, state_key = RUN_MODELS[stage]
+    cfg = run_config(checkpoint, stage)["train"]
+    model_cfg = dict(cfg[key])
+    cls = resolve_callable(model_cfg.pop("class_name"))
+    model = cls(obs, cfg["obs_groups"], key, N_HL_ACTIONS, **model_cfg)
+    model.load_state_dict(torch.load(checkpoint, map_location="cpu", weights_only=False)[state_key])
+    return model.eval()
+
+
 class TeacherPolicy:
     """A frozen teacher actor: ``policy(obs) -> actions (N, 9)`` from the benchmark task's observation groups.
 
@@ -47,18 +72,7 @@ class TeacherPolicy:
     """
 
     def __init__(self, checkpoint: str | Path, obs):
-        import torch
-        from rsl_rl.utils import resolve_callable
-
-        from dqwarp.kernels.dqbench import N_HL_ACTIONS
-
-        cfg = teacher_run_config(checkpoint)["train"]
-        actor_cfg = dict(cfg["actor"])
-        cls = resolve_callable(actor_cfg.pop("class_name"))
-        self.actor = cls(obs, cfg["obs_groups"], "actor", N_HL_ACTIONS, **actor_cfg)
-        state = torch.load(checkpoint, map_location="cpu", weights_only=False)["actor_state_dict"]
-        self.actor.load_state_dict(state)
-        self.actor.eval()
+        self.actor = load_run_model(checkpoint, obs, "teacher")
         self.checkpoint = str(checkpoint)
 
     def __call__(self, obs):
