@@ -30,13 +30,11 @@ from dqwarp.cli import (
     json_file,
     object_ids,
 )
-from dqwarp.evaluation import REPORTING_SEEDS, evaluate_bench, evaluate_llp, file_sha256
+from dqwarp.evaluation import REPORTING_SEEDS, evaluate_bench, evaluate_llp, file_sha256, source_commit
 from dqwarp.physics import add_physics_argument
 from dqwarp.policies.llp import BENCH_LLP_CHECKPOINT, DEFAULT_LLP_CHECKPOINT
 
 __all__ = ["main"]
-
-REPO = Path(__file__).resolve().parents[1]
 
 
 def _check_args(args: argparse.Namespace) -> None:
@@ -202,7 +200,6 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _main_bench(args) -> int:
-    import subprocess
     import time
 
     from dqwarp.metrics import summarize, write_reports
@@ -217,12 +214,7 @@ def _main_bench(args) -> int:
     low_overrides = parse_overrides(args.set, LocomotionConfig)
     bench_overrides = parse_overrides(args.task, BenchConfig, flag="--task")
     t0 = time.time()
-    # provenance taken before the run (commits and edits made during a long run are not the figures' code)
-    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=REPO)
-    # tracked files changed since the commit (the figures are then not the commit's)
-    dirty = subprocess.run(
-        ["git", "status", "--porcelain", "--untracked-files=no"], capture_output=True, text=True, cwd=REPO
-    )
+    commit = source_commit()  # provenance taken before the run
     policy_checkpoint = None
     llp_arg = args.checkpoint
     if args.policy in ("teacher", "student"):
@@ -262,7 +254,7 @@ def _main_bench(args) -> int:
     summary = summarize(records)
     meta = {
         "command": "python -m dqwarp.eval " + " ".join(sys.argv[1:]),
-        "commit": (commit.stdout.strip() or "unknown") + (" (modified)" if dirty.stdout.strip() else ""),
+        "commit": commit,
         "policy": args.policy,
         "policy_checkpoint": str(policy_checkpoint) if policy_checkpoint else None,
         "policy_checkpoint_sha256": file_sha256(Path(policy_checkpoint)) if policy_checkpoint else None,

@@ -62,6 +62,7 @@ __all__ = [
     "file_sha256",
     "rms_difference_standard_error",
     "rms_standard_error",
+    "source_commit",
 ]
 
 REACH_M = (0.2, 0.75)
@@ -85,6 +86,18 @@ EVALUATOR_BENCH_FIELDS = (
 """Fields of the benchmark's config that :func:`evaluate_bench` sets from its own arguments."""
 
 
+def source_commit() -> str:
+    """The repository's short commit, with `` (modified)`` when tracked files differ from it (the figures are then
+    not the commit's), or ``"unknown"`` outside a git checkout: the provenance the reports carry. Take it before a
+    run: commits and edits made during a long run are not the figures' code."""
+    import subprocess
+
+    repo = Path(__file__).resolve().parents[1]
+    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=repo)
+    dirty = subprocess.run(
+        ["git", "status", "--porcelain", "--untracked-files=no"], capture_output=True, text=True, cwd=repo
+    )
+    return (commit.stdout.strip() or "unknown") + (" (modified)" if dirty.stdout.strip() else "")
 
 
 def file_sha256(path: Path) -> str:

@@ -836,16 +836,15 @@ MAIN_JOB_BENCH = {"levels": (1,), "objects": ("003_cracker_box", "077_rubiks_cub
 def _main_job_bench(args: argparse.Namespace, root: Path, last: dict) -> None:
     """The main job's end: the scripted oracle and the committed teacher (``checkpoints/teacher/cpu_dq``) on a small
     benchmark (:data:`MAIN_JOB_BENCH`), results under ``DIR/bench/<row>/``, and a table of the run."""
-    import subprocess
-
     from dqwarp.b1z1_constants import REPO_DIR
-    from dqwarp.evaluation import evaluate_bench
+    from dqwarp.evaluation import evaluate_bench, source_commit
     from dqwarp.metrics import summarize, write_reports
 
     rows = [("scripted oracle", "scripted", None)]
     committed = REPO_DIR / "checkpoints" / "teacher" / "cpu_dq" / "model.pt"
     if committed.is_file():
         rows.append(("committed teacher", "teacher", committed))
+    commit = source_commit()
     lines = ["", "| row | checkpoint | GSR, level 1 | files |", "|---|---|---|---|"]
     for stage in ("llp", "teacher", "student"):
         if last.get(stage) is not None:
@@ -859,10 +858,9 @@ def _main_job_bench(args: argparse.Namespace, root: Path, last: dict) -> None:
                 **{k: (list(v) if k == "objects" else v) for k, v in MAIN_JOB_BENCH.items()},
             )
         out = root / "bench" / policy
-        commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=REPO_DIR)
         meta = {
             "command": "python -m dqwarp.train " + " ".join(sys.argv[1:]),
-            "commit": commit.stdout.strip() or "unknown",
+            "commit": commit,
             "policy": policy,
             "policy_checkpoint": str(ckpt) if ckpt else None,
             "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
