@@ -6,12 +6,14 @@ import math
 
 import numpy as np
 import pytest
+import torch
 import warp as wp
 
 from dqwarp import b1z1_constants as rc
 from dqwarp.contacts import CONTACT_ROLES, ObjectContacts
 from dqwarp.kernels import dqbench as kb
 from dqwarp.kernels import world as kw
+from dqwarp.models.gfm import _quat_multiply
 from dqwarp.tasks.dqbench import BenchConfig
 
 CUBE = "077_rubiks_cube"
@@ -177,8 +179,6 @@ def test_a_real_grasp_from_above_passes():
     does."""
     import dataclasses
 
-    import torch
-
     from dqwarp.policies.scripted import ScriptedExpert
     from dqwarp.tasks.dqbench import BenchTask, make_bench_cfg
     from dqwarp.terrain import make_terrain_cfg
@@ -209,17 +209,6 @@ def test_a_real_grasp_from_above_passes():
 KNIFE, KNIFE_L, KNIFE_T = "032_knife", 0.215, 0.012  # length and thickness [m] (ycb_objects.json)
 
 
-def _qmul(a, b):
-    x1, y1, z1, w1 = a
-    x2, y2, z2, w2 = b
-    return [
-        w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
-        w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
-        w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
-        w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
-    ]
-
-
 def _knife_layout(l6, pitch_deg=55.0, inset=0.03):
     """World 0: the knife's near end 3 cm deep on the open fixed jaw, the knife pitched 55 deg down so that its far
     end rests on the platform (its origin 9 cm above its resting height). World 1: the same knife level on the
@@ -234,7 +223,8 @@ def _knife_layout(l6, pitch_deg=55.0, inset=0.03):
     plat0 = far - np.array([0.0, 0.0, 0.05 + KNIFE_T / 2 * math.cos(pitch) + 0.002])
     level = jaw + np.array([KNIFE_L / 2 - inset, 0.0, 0.0])
     plat = np.array([plat0, level - [0.0, 0.0, 0.6]])
-    return plat, np.array([center, level]), np.array([_qmul(qy, qz), qz])
+    pitched = _quat_multiply(torch.tensor(qy), torch.tensor(qz)).tolist()
+    return plat, np.array([center, level]), np.array([pitched, qz])
 
 
 @pytest.fixture(scope="module")

@@ -20,15 +20,7 @@ import sys
 import time
 from pathlib import Path
 
-
-def _cpu_name() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
+from bench_student import cpu_name  # tools/ is the script's directory, first on sys.path
 
 
 def _times(fn, warmup: int, repeats: int) -> dict:
@@ -97,7 +89,7 @@ def main(argv: list[str] | None = None) -> int:
     load_before = os.getloadavg()
     results = [bench_export(f, args.threads, args.warmup, args.repeats) for f in args.folders]
     report = {
-        "machine": {"cpu": _cpu_name(), "cores": os.cpu_count(), "load_before": load_before,
+        "machine": {"cpu": cpu_name(), "cores": os.cpu_count(), "load_before": load_before,
                     "load_after": os.getloadavg(), "python": platform.python_version(),
                     "torch": torch.__version__, "onnxruntime": onnxruntime.__version__},
         "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),

@@ -32,7 +32,8 @@ REPO = Path(__file__).resolve().parents[1]
 MODELS = ("dsm", "cnn_gru")
 
 
-def _cpu_name() -> str:
+def cpu_name() -> str:
+    """The CPU's model name (``/proc/cpuinfo``), or the platform's processor string."""
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
             if line.startswith("model name"):
@@ -129,7 +130,7 @@ def run(models, batch_sizes, threads, formats, repeats) -> dict:
     rows = [measure(m, b, t, cl, repeats) for m in models for b in batch_sizes for t in threads for cl in formats]
     return {
         "machine": {
-            "cpu": _cpu_name(),
+            "cpu": cpu_name(),
             "cores": os.cpu_count(),
             "torch": torch.__version__,
             "python": platform.python_version(),

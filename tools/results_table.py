@@ -99,8 +99,9 @@ def build_page(rows: list[dict]) -> str:
     for row in rows:
         path = Path(row["results"])
         path = path if path.is_absolute() else REPO / path
-        records = load_records(path)
-        meta = json.loads(path.read_text()).get("meta", {})
+        data = json.loads(path.read_text())
+        records = load_records(data)
+        meta = data.get("meta", {})
         loaded.append((row, records, summarize(records), meta))
     out = [
         "# DQ-Bench results",
