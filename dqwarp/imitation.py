@@ -14,7 +14,11 @@ and the last round is driven by the actor alone (``beta = 0``), so that its succ
 The labels are the expert's actions as the task applies them (:func:`applied_actions`: the EE increments and base
 commands clipped to the task's ranges, the gripper as +-1), and the loss is the mean squared error of each action
 dimension divided by its range (:func:`action_scale`), so that a 0.05 m EE step weighs as much as a 0.45 m/s
-command. After the rounds the actor's standard deviation is set per dimension to ``std_fraction`` of that range
+command. With a GFM teacher, the cross-entropy of the GFM's attention against the grasp the expert aims at (its
+chosen grasp, or on the way the one it turns toward) is added with weight ``attention_weight``: the fused grasp the
+MLP head reads is then the expert's grasp rather than an average of candidates (a mean-squared fit of the
+actions alone averaged the expert's grasp-dependent steps near the object into a stall, ``docs/log/teacher.md``).
+After the rounds the actor's standard deviation is set per dimension to ``std_fraction`` of that range
 (PPO's exploration: one scalar std for every dimension would be as wide on a 5 cm EE step as on a 0.45 m/s command).
 """
 
@@ -42,6 +46,10 @@ class DaggerConfig:
         batch_size: samples per gradient step.
         learning_rate: Adam's rate for the actor.
         std_fraction: the actor's std per dimension afterwards, as a fraction of the dimension's range.
+        attention_weight: weight of the GFM attention's cross-entropy against the grasp the expert aims at
+            (``ScriptedExpert.target_grasp``), added to the action loss where the expert aims at one; 0 (and any
+            teacher without GFM) fits the actions alone.
+        rechoose: the expert re-chooses its grasp at every pre-grasp step (``ExpertConfig.rechoose``).
     """
 
     rounds: int = 8
@@ -51,12 +59,16 @@ class DaggerConfig:
     batch_size: int = 1024
     learning_rate: float = 1e-3
     std_fraction: float = 0.2
+    attention_weight: float = 0.1
+    rechoose: bool = True
 
     def __post_init__(self):
         if self.rounds < 1 or self.steps < 1 or self.epochs < 1 or self.batch_size < 1:
             raise ValueError(f"rounds, steps, epochs and batch_size must be at least 1: {self}")
         if not 0.0 <= self.beta_decay <= 1.0 or not self.std_fraction > 0.0 or not self.learning_rate > 0.0:
             raise ValueError(f"beta_decay in [0, 1], std_fraction and learning_rate above 0: {self}")
+        if self.attention_weight < 0.0:
+            raise ValueError(f"attention_weight must be at least 0: {self}")
 
     def beta(self, r: int) -> float:
         """The expert's share of the actions in round ``r``."""
@@ -108,15 +120,19 @@ def dagger_warm_start(task, actor, cfg: DaggerConfig, *, expert=None, progress: 
     Returns:
         A summary: ``cfg``, per round ``beta``, ``samples`` (aggregated), ``episodes`` and ``successes`` finished in
         the round, ``loss`` (the last epoch's mean normalised MSE), per-dimension ``rmse`` of the last epoch in the
-        actions' units, ``seconds``; and ``std`` (9,), the actor's std afterwards.
+        actions' units, ``attention_ce`` and ``attention_match`` (the last epoch's cross-entropy and the share of
+        samples whose largest attention weight is on the expert's grasp, over the samples with one; NaN without),
+        ``seconds``; and ``std`` (9,), the actor's std afterwards.
     """
     from tqdm import tqdm
 
-    from dqwarp.policies.scripted import ScriptedExpert
+    from dqwarp.policies.scripted import ExpertConfig, ScriptedExpert
 
     scale = action_scale(task.cfg)
     if expert is None:
-        expert = ScriptedExpert(task.num_envs, task.num_grasps)
+        expert = ScriptedExpert(task.num_envs, task.num_grasps, ExpertConfig(rechoose=cfg.rechoose))
+    model_cfg = getattr(actor, "cfg", None)
+    use_attention = cfg.attention_weight > 0.0 and bool(getattr(model_cfg, "use_gfm", False))
     obs = task.get_observations()
     groups = [g for g in actor.obs_groups if g != "object_feature"]
     features = obs["object_feature"].clone() if "object_feature" in actor.obs_groups else None
@@ -124,6 +140,7 @@ def dagger_warm_start(task, actor, cfg: DaggerConfig, *, expert=None, progress: 
     data: dict[str, list[torch.Tensor]] = {g: [] for g in groups}
     worlds: list[torch.Tensor] = []
     labels: list[torch.Tensor] = []
+    targets: list[torch.Tensor] = []
     optimizer = torch.optim.Adam(actor.parameters(), lr=cfg.learning_rate)
     gen = torch.Generator().manual_seed(int(task.cfg.seed))
     summary = {"cfg": asdict(cfg), "rounds": []}
@@ -145,6 +162,7 @@ def dagger_warm_start(task, actor, cfg: DaggerConfig, *, expert=None, progress: 
                 data[g].append(obs[g].clone())
             worlds.append(torch.arange(n))
             labels.append(label.clone())
+            targets.append(getattr(expert, "target_grasp", torch.full((n,), -1)).clone())
             obs, _, dones, _ = task.step(act)
             expert.reset(dones)
             episodes += int(dones.sum())
@@ -161,23 +179,37 @@ def dagger_warm_start(task, actor, cfg: DaggerConfig, *, expert=None, progress: 
         full = {g: torch.cat(data[g]) for g in groups}
         full_w = torch.cat(worlds)
         y = torch.cat(labels)
+        aim = torch.cat(targets)
         m = y.shape[0]
         for _ in range(cfg.epochs):
             perm = torch.randperm(m, generator=gen)
             total, sq = 0.0, torch.zeros(y.shape[1])
+            ce_sum, hits, aimed = 0.0, 0, 0
             for i in range(0, m, cfg.batch_size):
                 idx = perm[i : i + cfg.batch_size]
                 batch = {g: full[g][idx] for g in groups}
                 if features is not None:
                     batch["object_feature"] = features[full_w[idx]]
-                pred = actor(TensorDict(batch, batch_size=[idx.shape[0]]))
+                td = TensorDict(batch, batch_size=[idx.shape[0]])
+                pred = actor(td)
                 err = pred - y[idx]
-                loss = ((err / scale) ** 2).mean()
+                mse = ((err / scale) ** 2).mean()
+                loss = mse
+                if use_attention:
+                    tg = aim[idx]
+                    has = tg >= 0
+                    if bool(has.any()):
+                        att = actor.attention_weights(td)[has]
+                        ce = -torch.log(att.gather(1, tg[has, None]).clamp(min=1e-8)).mean()
+                        loss = loss + cfg.attention_weight * ce * has.float().mean()
+                        ce_sum += float(ce.detach()) * int(has.sum())
+                        hits += int((att.detach().argmax(1) == tg[has]).sum())
+                        aimed += int(has.sum())
                 optimizer.zero_grad()
                 loss.backward()
                 torch.nn.utils.clip_grad_norm_(actor.parameters(), 1.0)
                 optimizer.step()
-                total += float(loss.detach()) * idx.shape[0]
+                total += float(mse.detach()) * idx.shape[0]
                 sq += (err.detach() ** 2).sum(0)
         rnd = {
             "round": r,
@@ -187,13 +219,16 @@ def dagger_warm_start(task, actor, cfg: DaggerConfig, *, expert=None, progress: 
             "successes": successes,
             "loss": total / m,
             "rmse": (sq / m).sqrt().tolist(),
+            "attention_ce": ce_sum / aimed if aimed else math.nan,
+            "attention_match": hits / aimed if aimed else math.nan,
             "seconds": time.time() - t0,
         }
         summary["rounds"].append(rnd)
         rate = f"{successes}/{episodes}" if episodes else "0/0"
         log(
             f"[dqwarp.train] dagger round {r + 1}/{cfg.rounds}: expert share {beta:.3f}, successes {rate}, "
-            f"{m} samples, loss {rnd['loss']:.4f}, {rnd['seconds']:.0f} s"
+            f"{m} samples, loss {rnd['loss']:.4f}, attention on the expert's grasp {rnd['attention_match']:.2f}, "
+            f"{rnd['seconds']:.0f} s"
         )
     bar.close()
     actor.eval()

@@ -16,7 +16,8 @@ def test_beta_schedule_starts_with_the_expert_and_ends_with_the_actor():
     cfg = DaggerConfig(rounds=4, beta_decay=0.5)
     assert [cfg.beta(r) for r in range(4)] == [1.0, 0.5, 0.25, 0.0]
     assert DaggerConfig(rounds=1).beta(0) == 1.0  # one round: behaviour cloning only
-    for bad in ({"rounds": 0}, {"steps": 0}, {"beta_decay": 1.5}, {"std_fraction": 0.0}, {"learning_rate": -1.0}):
+    for bad in ({"rounds": 0}, {"steps": 0}, {"beta_decay": 1.5}, {"std_fraction": 0.0}, {"learning_rate": -1.0},
+                {"attention_weight": -0.1}):
         with pytest.raises(ValueError):
             DaggerConfig(**bad)
 
@@ -116,3 +117,47 @@ def test_set_action_std_for_both_parameterisations():
         set_action_std(actor, std)
         actor(obs, stochastic_output=True)
         torch.testing.assert_close(actor.output_std[0], std)
+
+
+class AimingExpert(Expert):
+    """Aims at the valid grasp placed highest (position z), a function of the candidates alone."""
+
+    def __call__(self, obs):
+        g = obs["grasps"].view(obs["grasps"].shape[0], 30, 11)
+        z = torch.where(g[..., 9] > 0.5, g[..., 2], torch.full_like(g[..., 2], -1e9))
+        self.target_grasp = z.argmax(1)
+        self.target_grasp[::4] = -1  # some steps aim at no grasp
+        return super().__call__(obs)
+
+
+@pytest.mark.parametrize("weight", [0.0, 1.0])
+def test_dagger_attention_target_moves_the_gfm_onto_the_experts_grasp(weight):
+    torch.manual_seed(0)
+    task, expert = LinearExpertTask(), AimingExpert()
+    cfg = make_teacher_model_cfg("actor", "dq")
+    cfg.pop("class_name")
+    actor = GFMTeacher(task.get_observations(), teacher_obs_groups("dq"), "actor", 9, **cfg)
+    dagger = DaggerConfig(rounds=2, steps=40, epochs=20, batch_size=64, attention_weight=weight)
+    summary = dagger_warm_start(task, actor, dagger, expert=expert, progress=False, log=lambda _: None)
+    test = random_obs(256, seed=999)
+    test["object_feature"] = task.obs["object_feature"][torch.arange(256) % 16]
+    expert(test)
+    aimed = expert.target_grasp >= 0
+    with torch.no_grad():
+        hit = (actor.attention_weights(test).argmax(1) == expert.target_grasp)[aimed].float().mean()
+    last = summary["rounds"][-1]
+    if weight == 0.0:
+        assert math.isnan(last["attention_match"]) and hit < 0.4, float(hit)
+    else:
+        assert last["attention_match"] > 0.6 and hit > 0.6, (last["attention_match"], float(hit))
+
+
+def test_dagger_without_gfm_ignores_the_attention_target():
+    task, expert = LinearExpertTask(), AimingExpert()
+    cfg = make_teacher_model_cfg("actor", "no_gfm")
+    cfg.pop("class_name")
+    actor = GFMTeacher(task.get_observations(), teacher_obs_groups("no_gfm"), "actor", 9, **cfg)
+    summary = dagger_warm_start(
+        task, actor, DaggerConfig(rounds=1, steps=4), expert=expert, progress=False, log=lambda _: None
+    )
+    assert math.isnan(summary["rounds"][0]["attention_ce"])

@@ -165,6 +165,13 @@ class ExpertConfig:
     orn_progress: float = 0.05
     stall_steps: int = 8
     """Go on to the next phase after this many steps within twice its tolerance (the IK's residual error)."""
+    rechoose: bool = False
+    """Re-choose the grasp from the current observation at every pre-grasp step (phase 1 acts as the way there,
+    base included, and picks again; the choice is kept once descending), so that the grasp the expert aims at is a
+    function of what the teacher observes (the goal orientation is its hysteresis) rather than of the step at
+    which it was first chosen: the DAgger warm start's expert (:mod:`dqwarp.imitation`). It costs the expert
+    nothing measurable: level 1, seen objects, 2 episodes each, tuning seeds 0 and 1, the same episodes: 59 of 120
+    against 58 (``docs/log/teacher.md``, 2026-12-20)."""
 
 
 def _rpy_from_axes(ax: torch.Tensor, az: torch.Tensor) -> torch.Tensor:
@@ -271,6 +278,10 @@ class ScriptedExpert:
         (``lead_along_closing_m``)."""
         self.given_up = torch.zeros(num_envs, dtype=torch.long)
         """Grasps given up in this episode, per world."""
+        self.target_grasp = torch.full((num_envs,), -1, dtype=torch.long)
+        """Per world, the bank grasp the last call's action aims at (N,): the chosen one, or on the way to the
+        platform the one it turns the goal toward (``pre_turn``); -1 for none. The DAgger warm start's target for
+        the GFM's attention."""
 
     def reset(self, mask: torch.Tensor) -> None:
         """Forget the state of the worlds in ``mask`` (N,) bool (new episodes)."""
@@ -324,6 +335,10 @@ class ScriptedExpert:
         c = self.cfg
         t = obs["teacher"]
         n = t.shape[0]
+        if c.rechoose:
+            again = self.phase == 1
+            self.choice = torch.where(again, -1, self.choice)
+            self.phase = torch.where(again, 0, self.phase)
         g = obs["grasps"].view(n, self.num_grasps, kb.GRASP_FEATURES)
         obj_p, ee_p = t[:, kb.T_OBJ_POS], t[:, kb.T_EE_POS]
         # platform velocity relative to the robot (robot frame), from its position's finite difference
@@ -370,6 +385,7 @@ class ScriptedExpert:
         has = self.choice >= 0
         self.phase = torch.where((self.phase == 0) & has, torch.ones_like(self.phase), self.phase)
         idx = self.choice.clamp(min=0)
+        self.target_grasp = torch.where(has, self.choice, -1)
         sel = g[torch.arange(n), idx]
         ax, az = sel[:, 3:6], sel[:, 6:9]
         clear = (0.5 * (MAX_OPENING_M - sel[:, 10])).clamp(0.0, c.jaw_clearance)  # (N,) [m]
@@ -481,6 +497,7 @@ class ScriptedExpert:
                 tent = self._pick(gp, goal_r, self.banned)
                 st = gp[torch.arange(n), tent.clamp(min=0)]
                 dr = torch.where((way & (tent >= 0))[:, None], _turn(st[:, 3:6], st[:, 6:9], goal_r), dr)
+                self.target_grasp = torch.where(way & (tent >= 0), tent, self.target_grasp)
         act[:, 3:6] = torch.where((ph >= 3)[:, None], torch.zeros_like(dr), dr)
         act[:, 6] = torch.where(ph >= 3, -1.0, 1.0)
         # lifting, half the base commands; descending and closing, none: the base turned at up to 0.8 rad/s there
