@@ -31,7 +31,15 @@ from dataclasses import asdict, dataclass
 import torch
 from tensordict import TensorDict
 
-__all__ = ["DaggerConfig", "action_scale", "applied_actions", "dagger_warm_start", "set_action_std"]
+from dqwarp.policies.scripted import ExpertConfig
+
+__all__ = ["DAGGER_EXPERT", "DaggerConfig", "action_scale", "applied_actions", "dagger_warm_start", "set_action_std"]
+
+DAGGER_EXPERT = ExpertConfig(rechoose=True, down_weight=2.0)
+"""The DAgger expert: the oracle's settings, with the grasp re-chosen at every pre-grasp step and top-down grasps
+preferred (``ExpertConfig.rechoose``, ``ExpertConfig.down_weight``): a choice the teacher's observation determines
+and the GFM's attention can express. Level 1, seen objects, 2 episodes each, tuning seeds 0 and 1, the same 120
+episodes: 71 successes against the oracle's 58 (``docs/log/teacher.md``, 2026-12-20)."""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -49,7 +57,7 @@ class DaggerConfig:
         attention_weight: weight of the GFM attention's cross-entropy against the grasp the expert aims at
             (``ScriptedExpert.target_grasp``), added to the action loss where the expert aims at one; 0 (and any
             teacher without GFM) fits the actions alone.
-        rechoose: the expert re-chooses its grasp at every pre-grasp step (``ExpertConfig.rechoose``).
+        expert: the labelling expert's settings (:data:`DAGGER_EXPERT` by default).
     """
 
     rounds: int = 8
@@ -59,8 +67,8 @@ class DaggerConfig:
     batch_size: int = 1024
     learning_rate: float = 1e-3
     std_fraction: float = 0.2
-    attention_weight: float = 0.1
-    rechoose: bool = True
+    attention_weight: float = 0.5
+    expert: ExpertConfig = DAGGER_EXPERT
 
     def __post_init__(self):
         if self.rounds < 1 or self.steps < 1 or self.epochs < 1 or self.batch_size < 1:
@@ -126,11 +134,11 @@ def dagger_warm_start(task, actor, cfg: DaggerConfig, *, expert=None, progress: 
     """
     from tqdm import tqdm
 
-    from dqwarp.policies.scripted import ExpertConfig, ScriptedExpert
+    from dqwarp.policies.scripted import ScriptedExpert
 
     scale = action_scale(task.cfg)
     if expert is None:
-        expert = ScriptedExpert(task.num_envs, task.num_grasps, ExpertConfig(rechoose=cfg.rechoose))
+        expert = ScriptedExpert(task.num_envs, task.num_grasps, cfg.expert)
     model_cfg = getattr(actor, "cfg", None)
     use_attention = cfg.attention_weight > 0.0 and bool(getattr(model_cfg, "use_gfm", False))
     obs = task.get_observations()

@@ -116,6 +116,11 @@ class ExpertConfig:
     alignment of the approach with the shoulder-grasp direction (a cosine). The task turns the goal by at most
     ``BenchConfig.rot_clip`` (0.1 rad) per component and step: at level 1 (2 m start, 16 worlds) the goal of the
     chosen grasp started 2-2.9 rad away and turning it took up to 4 s of the 15 (log 2026-12-16)."""
+    down_weight: float = 0.0
+    """Grasp choice: add this times the approach axis's downward component (``-approach_z``, the sine of the grasp's
+    pitch in the GFM's 6-D pose) to the key, so that top-down grasps win when admissible. A score linear in the 6-D
+    pose is what the GFM's attention can express (``q . (W_k g + b)`` is linear in ``g`` for a given object
+    query), so the DAgger expert's choice can be fitted by it."""
     orn_tol: float = 0.25
     """Pre-grasp orientation tolerance [rad] (approach and closing axes): the jaws close in the grasp's plane."""
     hover: float = 0.08
@@ -326,7 +331,7 @@ class ScriptedExpert:
         to_grasp = torch.nn.functional.normalize(p - shoulder, dim=-1)
         ref = goal_rpy[:, None, :].expand(p.shape)
         turn = _turn(ax, grasps[..., 6:9], ref).abs().amax(-1)
-        key = (ax * to_grasp).sum(-1) - c.turn_cost * turn
+        key = (ax * to_grasp).sum(-1) - c.turn_cost * turn - c.down_weight * ax[..., 2]
         key = torch.where(ok, key, torch.full_like(key, -1e9))
         best = key.argmax(1)
         return torch.where(ok.any(1), best, torch.full_like(best, -1))
