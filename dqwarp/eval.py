@@ -33,6 +33,7 @@ from dqwarp.cli import (
 from dqwarp.evaluation import REPORTING_SEEDS, evaluate_bench, evaluate_llp, file_sha256, source_commit
 from dqwarp.physics import add_physics_argument
 from dqwarp.policies.llp import BENCH_LLP_CHECKPOINT, DEFAULT_LLP_CHECKPOINT
+from dqwarp.solver_warnings import VERBOSE_HELP, solver_warnings
 
 __all__ = ["main"]
 
@@ -168,14 +169,17 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", type=Path, default=None, help="write the report here")
     add_physics_argument(ap)
     ap.add_argument("--no-progress", action="store_true", help="no progress bar")
-    ap.add_argument("--verbose", action="store_true", help="Warp's start-up and module-load log")
+    ap.add_argument("--verbose", action="store_true", help=VERBOSE_HELP)
     args = ap.parse_args(argv)
     _check_args(args)
     from dqwarp.warp_setup import init_warp
 
     init_warp(verbose=args.verbose)
-    if args.stage == "bench":
-        return _main_bench(args)
+    with solver_warnings("eval", verbose=args.verbose):
+        return _main_bench(args) if args.stage == "bench" else _main_llp(args)
+
+
+def _main_llp(args: argparse.Namespace) -> int:
     from dqwarp.tasks.locomotion import LocomotionConfig
     from dqwarp.train import parse_overrides
 

@@ -397,6 +397,14 @@ def scene_from_world(world, object_geometry: str = "visual", cameras: list[Camer
     )
 
 
+def _struct(cls, **fields):
+    """An instance of the ``@wp.struct`` ``cls`` with the given fields (arrays are referenced, not copied)."""
+    value = cls()
+    for name, field_value in fields.items():
+        setattr(value, name, field_value)
+    return value
+
+
 class DepthMaskRenderer:
     """Owner of the camera images of N worlds: allocates everything here, launches kernels in :meth:`update`.
 
@@ -441,6 +449,28 @@ class DepthMaskRenderer:
         self._depth = wp.zeros((nv, h, w), dtype=wp.float32, device=dev)
         self._label = wp.zeros((nv, h, w), dtype=wp.int32, device=dev)
         self._frame = wp.zeros((n, views * 2, h, w), dtype=wp.float32, device=dev)
+        # what the casting kernels read, grouped once: the scene's arrays and the poses computed above
+        self._cams = _struct(kr.Cameras, pose=self._camera_pose, tan=sc.view_tan, views_per_world=views)
+        self._occ = _struct(
+            kr.Occluders,
+            prim_start=sc.prim_start,
+            prim_pose=self._prim_pose,
+            prim_type=sc.prim_type,
+            prim_size=sc.prim_size,
+            prim_radius=sc.prim_radius,
+            prim_class=sc.prim_class,
+            ground_plane=int(sc.ground_plane),
+            terrain=sc.terrain,
+            terrain_half=sc.terrain_half,
+        )
+        self._obj = _struct(
+            kr.TargetObject,
+            body_q=sc.body_q,
+            body=sc.object_body,
+            mesh=sc.object_mesh,
+            center=sc.object_center,
+            radius=sc.object_radius,
+        )
 
         self.images = wp.to_torch(self._images)
         self.depth = wp.to_torch(self._depth).view(n, views, h, w)
@@ -470,58 +500,27 @@ class DepthMaskRenderer:
             device=self.device,
         )
 
-    def _occluders(self) -> list:
-        """Launch arguments of the primitive occluders (world offsets, posed primitives, types, sizes, radii)."""
-        sc = self.scene
-        return [
-            sc.prim_start,
-            self._prim_pose,
-            sc.prim_type,
-            sc.prim_size,
-            sc.prim_radius,
-        ]
-
     # ------------------------------------------------------------------ policy path
     def update(self) -> None:
         """Render the current frame (object rays only) into the ring buffer and restack :attr:`images`.
 
         Reads ``scene.body_q``; launches kernels only (no allocation, no host sync), so it can be captured.
         """
-        sc, cfg, dev = self.scene, self.cfg, self.device
+        cfg, dev = self.cfg, self.device
         nv, slots = self._camera_pose.shape[0], cfg.ring_slots
         n, views, frames = self.num_worlds, self.views_per_world, cfg.history_frames
         self._poses()
         wp.launch(
             kr.project_object_bounds_kernel,
             dim=nv,
-            inputs=[
-                sc.body_q,
-                self._camera_pose,
-                views,
-                sc.object_body,
-                sc.object_center,
-                sc.object_radius,
-                sc.view_tan,
-                self.width,
-                self.height,
-            ],
+            inputs=[self._cams, self._obj, self.width, self.height],
             outputs=[self._view_rect],
             device=dev,
         )
         wp.launch(
             kr.cull_occluders_kernel,
             dim=nv,
-            inputs=[
-                sc.body_q,
-                self._camera_pose,
-                views,
-                sc.object_body,
-                sc.object_center,
-                sc.object_radius,
-                sc.prim_start,
-                self._prim_pose,
-                sc.prim_radius,
-            ],
+            inputs=[self._cams, self._obj, self._occ],
             outputs=[self._occ_count, self._occ_list],
             device=dev,
         )
@@ -529,24 +528,15 @@ class DepthMaskRenderer:
             kr.render_object_rows_kernel,
             dim=(nv, self.height),
             inputs=[
-                self._camera_pose,
-                views,
-                sc.view_tan,
+                self._cams,
+                self._occ,
+                self._obj,
                 cfg.max_distance_m,
                 cfg.near_cut_m,
                 cfg.far_clip_m,
                 self._view_rect,
-                *self._occluders(),
                 self._occ_count,
                 self._occ_list,
-                int(sc.ground_plane),
-                sc.terrain,
-                sc.terrain_half,
-                sc.body_q,
-                sc.object_body,
-                sc.object_mesh,
-                sc.object_center,
-                sc.object_radius,
                 self._counter,
                 slots,
             ],
@@ -599,26 +589,13 @@ class DepthMaskRenderer:
     # ------------------------------------------------------------------ full frame
     def render_full(self) -> None:
         """Render every pixel of every view: :attr:`depth`, :attr:`label`, :attr:`frame`, :attr:`camera_pose`."""
-        sc, cfg, dev = self.scene, self.cfg, self.device
+        cfg, dev = self.cfg, self.device
         nv = self._camera_pose.shape[0]
         self._poses()
         wp.launch(
             kr.render_full_kernel,
             dim=(nv, self.height, self.width),
-            inputs=[
-                self._camera_pose,
-                self.views_per_world,
-                sc.view_tan,
-                cfg.max_distance_m,
-                *self._occluders(),
-                sc.prim_class,
-                int(sc.ground_plane),
-                sc.terrain,
-                sc.terrain_half,
-                sc.body_q,
-                sc.object_body,
-                sc.object_mesh,
-            ],
+            inputs=[self._cams, self._occ, self._obj, cfg.max_distance_m],
             outputs=[self._depth, self._label],
             device=dev,
         )
@@ -764,10 +741,17 @@ def main(argv: list[str] | None = None) -> int:
     """``python -m dqwarp.render``: simulate a few steps and write depth, masks, previews and cameras.json (the
     arguments: :func:`dqwarp.render_args.checked_render_args`)."""
     args = checked_render_args(argv)
-    objects = args.objects
+    from dqwarp.solver_warnings import solver_warnings
     from dqwarp.warp_setup import init_warp
 
     init_warp(verbose=args.verbose)
+    with solver_warnings("render", verbose=args.verbose):
+        return _render(args)
+
+
+def _render(args) -> int:
+    """The body of :func:`main` (after its checks)."""
+    objects = args.objects
     from dqwarp.platform import PlatformTrajectory, make_platform_cfg
     from dqwarp.terrain import make_terrain_cfg
     from dqwarp.world import World, make_world_cfg

@@ -18,6 +18,7 @@ from dqwarp.cli import (
     require_device,
 )
 from dqwarp.physics import add_physics_argument
+from dqwarp.solver_warnings import VERBOSE_HELP
 
 __all__ = ["LEVELS", "OBJECT_GEOMETRIES", "check_level", "checked_render_args"]
 
@@ -65,7 +66,7 @@ def checked_render_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--preview", type=Path, default=None, help="also write both views of world 0 into this PNG")
     parser.add_argument("--no-previews", action="store_true", help="skip the per-image PNG previews")
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
-    parser.add_argument("--verbose", action="store_true", help="Warp's start-up and module-load log")
+    parser.add_argument("--verbose", action="store_true", help=VERBOSE_HELP)
     add_physics_argument(parser)
     args = parser.parse_args(argv)
     args.physics = checked_physics(args.physics, args.device)

@@ -28,6 +28,7 @@ parent only, and exit on their own when the parent dies (their pipe reaches end-
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import os
 import signal
@@ -110,8 +111,13 @@ def _worker_main(rank: int, cfg: LocomotionConfig, first: int, bufs: dict, conn,
         from dqwarp.warp_setup import init_warp
 
         init_warp()  # one banner, module-load log and CUDA-driver warning per worker is noise
+        from dqwarp.solver_warnings import print_each, solver_warnings
         from dqwarp.tasks.locomotion import LocomotionTask
 
+        # the worker's mujoco_warp warnings: printed as they happen if the parent's command is verbose (the
+        # environment says so), else one summary line when the worker quits
+        summary = contextlib.ExitStack()
+        summary.enter_context(solver_warnings(f"sharded worker {rank}", verbose=print_each()))
         task = LocomotionTask(cfg)
         rows = slice(first, first + cfg.num_envs)
         mine = {name: t[rows] for name, t in bufs.items()}
@@ -154,6 +160,7 @@ def _worker_main(rank: int, cfg: LocomotionConfig, first: int, bufs: dict, conn,
                 break
             else:
                 raise RuntimeError(f"unknown command {cmd!r}")
+        summary.close()
     except BaseException:  # report everything, SystemExit included, to the parent
         try:
             conn.send_bytes(_ERROR + traceback.format_exc().encode("utf-8", "replace"))

@@ -48,6 +48,7 @@ from dqwarp.run_folder import (
     newest_intact_checkpoint,
     saved_task_fields,
 )
+from dqwarp.solver_warnings import VERBOSE_HELP, solver_warnings
 
 __all__ = [
     "PRESETS",
@@ -760,7 +761,7 @@ def _parser() -> argparse.ArgumentParser:
         help="threads of each process's MuJoCo C batch (mujoco_c); with --workers 1, 2 uses both cores of a 2-core CPU",
     )
     ap.add_argument("--no-progress", action="store_true", help="no progress bar")
-    ap.add_argument("--verbose", action="store_true", help="Warp's start-up and module-load log")
+    ap.add_argument("--verbose", action="store_true", help=VERBOSE_HELP)
     return ap
 
 
@@ -773,6 +774,12 @@ def main(argv: list[str] | None = None) -> int:
     from dqwarp.warp_setup import init_warp
 
     init_warp(verbose=args.verbose)
+    with solver_warnings("train", verbose=args.verbose):
+        return _run(args)
+
+
+def _run(args: argparse.Namespace) -> int:
+    """The stages of ``main`` (after its checks)."""
     stages = ("llp", "teacher", "student") if args.stage == "all" else (args.stage,)
     trainers = {"llp": train_llp, "teacher": train_teacher, "student": train_student}
     main_job = args.stage == "all"

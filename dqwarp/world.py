@@ -26,7 +26,15 @@ from dqwarp.kernels import world as kw
 from dqwarp.physics import PHYSICS_BACKENDS, default_physics, validate_physics
 from dqwarp.terrain import TerrainConfig, make_terrain_cfg
 
-__all__ = ["PHYSICS_BACKENDS", "World", "WorldConfig", "default_physics", "make_world_cfg", "validate_physics"]
+__all__ = [
+    "PHYSICS_BACKENDS",
+    "World",
+    "WorldConfig",
+    "default_physics",
+    "gathered_state",
+    "make_world_cfg",
+    "validate_physics",
+]
 
 _VALID_DEVICES_HINT = "'cpu' or 'cuda' / 'cuda:N' (when a CUDA device is present)"
 
@@ -173,6 +181,25 @@ def _object_assignment(cfg: WorldConfig):
     return [specs[order[(cfg.world_offset + w) % len(specs)]] for w in range(cfg.num_worlds)]
 
 
+def gathered_state(**arrays) -> kw.GatheredState:
+    """A :class:`dqwarp.kernels.world.GatheredState` holding the given (N, k) float arrays (referenced, not copied).
+
+    Args:
+        **arrays: every field of the struct: ``root_pose``, ``root_vel``, ``dof_pos``, ``dof_vel``, ``ee_pose``,
+            ``platform_pose``, ``object_pose``.
+
+    Raises:
+        ValueError: when a field is missing or unknown.
+    """
+    fields = set(kw.GatheredState.vars)
+    if set(arrays) != fields:
+        raise ValueError(f"GatheredState needs exactly {sorted(fields)}, got {sorted(arrays)}")
+    value = kw.GatheredState()
+    for name, array in arrays.items():
+        setattr(value, name, array)
+    return value
+
+
 class World:
     """N worlds of robot + platform + object on terrain, stepped by Newton's SolverMuJoCo.
 
@@ -185,6 +212,9 @@ class World:
     * ``ee_pose`` (N, 7): end-effector point and link06 orientation (x, y, z, w).
     * ``platform_pose`` / ``object_pose`` (N, 7): poses of the platform and object bodies.
     * ``nonfinite`` (N,) bool: worlds whose state turned non-finite in the last step.
+
+    For kernels, :attr:`gathered` holds the Warp arrays behind the views from ``root_pose`` to ``object_pose`` as
+    one struct.
 
     Args:
         cfg: configuration.
@@ -384,6 +414,19 @@ class World:
         self.terrain = None
         self.physics = None
         """The MuJoCo C backend (:class:`dqwarp.physics_c.MujocoCPhysics`), or ``None`` on mujoco_warp."""
+        from dqwarp import solver_warnings
+
+        self.solver_warning_counts = wp.zeros(solver_warnings.NUM_BITS, dtype=wp.int64, device=self.device)
+        """(32,) int64: per bit of mujoco_warp's overflow bitmask (``mujoco_warp.OverflowType``, named in
+        :data:`dqwarp.solver_warnings.MESSAGES`; bit 10: linesearch iterations limit reached), the (world, physics
+        step) pairs that set it, counted by :meth:`step` on mujoco_warp (zeros on MuJoCo C). Read it at the end of a
+        run, not per step (:mod:`dqwarp.solver_warnings`)."""
+        if not use_c:
+            if not solver_warnings.print_each():  # its kernels print each occurrence from this bitmask (default all)
+                self.solver.mjw_model.opt.warn_overflow = 0
+            tally = solver_warnings.active_tally()
+            if tally is not None:
+                tally.add(self.solver_warning_counts)
         if cfg.terrain.mode != "flat":
             from dqwarp.terrain import Terrain
 
@@ -445,6 +488,17 @@ class World:
         self._object_pose = wp.zeros((n, 7), dtype=float, device=dev)
         self._nonfinite = wp.zeros(n, dtype=wp.bool, device=dev)
         self._all_mask = wp.array(np.ones(n, dtype=bool), dtype=wp.bool, device=dev)
+        self.gathered = gathered_state(
+            root_pose=self._root_pose,
+            root_vel=self._root_vel,
+            dof_pos=self._dof_pos,
+            dof_vel=self._dof_vel,
+            ee_pose=self._ee_pose,
+            platform_pose=self._platform_pose,
+            object_pose=self._object_pose,
+        )
+        """The buffers above as one :class:`dqwarp.kernels.world.GatheredState`, for the task kernels that read
+        them (built once; the arrays are the World's, written at the end of every :meth:`step`)."""
 
         self.root_pose = wp.to_torch(self._root_pose)
         self.root_vel = wp.to_torch(self._root_vel)
@@ -504,8 +558,7 @@ class World:
             if self._substep_hook is not None:
                 self._substep_hook(self.state_0)
             if self.platform_body < 0:
-                self.solver.step(self.state_0, self.state_1, self.control, None, self.cfg.dt)
-                self.state_0, self.state_1 = self.state_1, self.state_0
+                self._step_solver()
                 continue
             wp.launch(
                 kw.apply_platform_wrench_kernel,
@@ -529,9 +582,20 @@ class World:
                 outputs=[self.state_0.body_f],
                 device=self.device,
             )
-            self.solver.step(self.state_0, self.state_1, self.control, None, self.cfg.dt)
-            self.state_0, self.state_1 = self.state_1, self.state_0
+            self._step_solver()
         self._gather()
+
+    def _step_solver(self) -> None:
+        self.solver.step(self.state_0, self.state_1, self.control, None, self.cfg.dt)
+        self.state_0, self.state_1 = self.state_1, self.state_0
+        if self.physics is None:  # mujoco_warp: count the step's overflows (Newton clears them before each step)
+            wp.launch(
+                kw.count_overflow_kernel,
+                dim=self.num_worlds,
+                inputs=[self.solver.mjw_data.overflow],
+                outputs=[self.solver_warning_counts],
+                device=self.device,
+            )
 
     def _gather(self) -> None:
         wp.launch(

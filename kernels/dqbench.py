@@ -29,6 +29,7 @@ Outcome definitions (one evaluation per high-level step, after its low-level ste
 import warp as wp
 
 from dqwarp.kernels.locomotion import _quat_from_rpy, _roll_pitch, _yaw_quat, is_walking
+from dqwarp.kernels.world import GatheredState
 
 wp.set_module_options({"enable_backward": False})
 
@@ -458,18 +459,12 @@ def compute_outcomes_kernel(
 
 @wp.kernel
 def compute_bench_obs_kernel(
-    root_pose: wp.array2d[float],
-    root_vel: wp.array2d[float],
-    dof_pos: wp.array2d[float],
-    dof_vel: wp.array2d[float],
+    gathered: GatheredState,
     default_pos: wp.array[float],
     policy_to_newton: wp.array[int],
-    ee_pose: wp.array2d[float],
-    object_pose: wp.array2d[float],
     body_qd: wp.array[wp.spatial_vector],
     object_body: int,
     bodies_per_world: int,
-    platform_pose: wp.array2d[float],
     arm_base_offset: wp.vec3,
     goal_pos: wp.array[wp.vec3],
     goal_rpy: wp.array[wp.vec3],
@@ -496,6 +491,13 @@ def compute_bench_obs_kernel(
     approach axis (3), closing axis (3), valid (1), width [m] (1, the separation of its two contacts).
     """
     env_id = wp.tid()
+    root_pose = gathered.root_pose
+    root_vel = gathered.root_vel
+    dof_pos = gathered.dof_pos
+    dof_vel = gathered.dof_vel
+    ee_pose = gathered.ee_pose
+    platform_pose = gathered.platform_pose
+    object_pose = gathered.object_pose
     f = _frame(root_pose, env_id, arm_base_offset)
     fi = wp.transform_inverse(f)
     qf = wp.transform_get_rotation(f)

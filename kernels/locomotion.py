@@ -8,7 +8,7 @@ Quaternions are (x, y, z, w). Reward terms are documented in ``docs/llp_rewards.
 import warp as wp
 
 from dqwarp.kernels.terrain import terrain_height
-from dqwarp.kernels.world import rotation_error
+from dqwarp.kernels.world import GatheredState, rotation_error
 
 wp.set_module_options({"enable_backward": False})
 
@@ -476,11 +476,7 @@ def update_commands_kernel(
 
 @wp.kernel
 def compute_locomotion_step_kernel(
-    root_pose: wp.array2d[float],
-    root_vel: wp.array2d[float],
-    dof_pos: wp.array2d[float],
-    dof_vel: wp.array2d[float],
-    ee_pose: wp.array2d[float],
+    gathered: GatheredState,
     body_q: wp.array[wp.transform],
     body_qd: wp.array[wp.spatial_vector],
     body_com: wp.array[wp.vec3],
@@ -541,6 +537,11 @@ def compute_locomotion_step_kernel(
     (calf origins) within 6 cm of the terrain, and the trunk below 0.25 m above the terrain.
     """
     env_id = wp.tid()
+    root_pose = gathered.root_pose
+    root_vel = gathered.root_vel
+    dof_pos = gathered.dof_pos
+    dof_vel = gathered.dof_vel
+    ee_pose = gathered.ee_pose
     bp = wp.vec3(root_pose[env_id, 0], root_pose[env_id, 1], root_pose[env_id, 2])
     bq = wp.quat(root_pose[env_id, 3], root_pose[env_id, 4], root_pose[env_id, 5], root_pose[env_id, 6])
     v_body = wp.quat_rotate_inv(bq, wp.vec3(root_vel[env_id, 0], root_vel[env_id, 1], root_vel[env_id, 2]))
@@ -717,10 +718,7 @@ def reset_locomotion_kernel(
 
 @wp.kernel
 def compute_locomotion_obs_kernel(
-    root_pose: wp.array2d[float],
-    root_vel: wp.array2d[float],
-    dof_pos: wp.array2d[float],
-    dof_vel: wp.array2d[float],
+    gathered: GatheredState,
     default_pos: wp.array[float],
     policy_to_newton: wp.array[int],
     leg_actions: wp.array2d[float],
@@ -755,6 +753,10 @@ def compute_locomotion_obs_kernel(
     [kg], base COM offset [m] (3), friction (1) from ``priv_params`` (5); motor strength - 1 (12).
     """
     env_id = wp.tid()
+    root_pose = gathered.root_pose
+    root_vel = gathered.root_vel
+    dof_pos = gathered.dof_pos
+    dof_vel = gathered.dof_vel
     bp = wp.vec3(root_pose[env_id, 0], root_pose[env_id, 1], root_pose[env_id, 2])
     bq = wp.quat(root_pose[env_id, 3], root_pose[env_id, 4], root_pose[env_id, 5], root_pose[env_id, 6])
     rp = _roll_pitch(bq)

@@ -16,6 +16,10 @@ Conventions:
   only inside a view's rectangle (the object's projected bounding sphere) and writes zeros elsewhere; each stored
   image carries the rectangle outside which it is zero, so that re-using a buffer clears only what was written.
 
+The casting kernels read the scene through three structs that their owner (``dqwarp.render.DepthMaskRenderer``)
+builds once: :class:`Cameras`, :class:`Occluders` (every surface but the object) and :class:`TargetObject`; what a
+kernel writes stays an explicit output argument.
+
 Classes written to the label image: :data:`CLASS_NONE`, :data:`CLASS_ROBOT`, :data:`CLASS_PLATFORM`,
 :data:`CLASS_GROUND`, :data:`CLASS_OBJECT`.
 """
@@ -36,6 +40,72 @@ CLASS_GROUND = wp.constant(3)
 CLASS_OBJECT = wp.constant(4)
 
 _NO_HIT = wp.constant(-1.0)
+
+
+# --------------------------------------------------------------------------------------------- scene structs
+@wp.struct
+class Cameras:
+    """The V = N * ``views_per_world`` cameras; view ``v`` belongs to world ``v // views_per_world``.
+
+    Attributes:
+        pose: (V,) world pose of each camera (USD camera frame), written by :func:`compute_camera_poses_kernel`.
+        tan: (V,) (tan(hfov / 2), tan(vfov / 2)).
+        views_per_world: cameras per world.
+    """
+
+    pose: wp.array[wp.transform]
+    tan: wp.array[wp.vec2]
+    views_per_world: int
+
+
+@wp.struct
+class Occluders:
+    """Every surface of N worlds but the object: posed primitives, ground plane, terrain heightfield.
+
+    Primitives of world ``w`` are ``[prim_start[w], prim_start[w + 1])``.
+
+    Attributes:
+        prim_start: (N + 1,) offsets of each world's primitives.
+        prim_pose: (P,) world pose of each primitive, written by :func:`compute_prim_poses_kernel`.
+        prim_type: (P,) Newton ``GeoType`` (:data:`PRIM_SPHERE`, :data:`PRIM_CAPSULE` along local z,
+            :data:`PRIM_BOX`).
+        prim_size: (P,) sphere (radius, 0, 0), capsule (radius, half height, 0), box half extents [m].
+        prim_radius: (P,) bounding-sphere radius about the primitive's origin [m].
+        prim_class: (P,) label class (:data:`CLASS_ROBOT`, :data:`CLASS_PLATFORM`).
+        ground_plane: 1 when every world has a z = 0 ground plane, else 0.
+        terrain: (N, nrow, ncol) node heights [m] of each world's heightfield (rows along y); any shape when
+            ``terrain_half[0]`` is 0.
+        terrain_half: (half_x, half_y, max_height) [m] of the heightfield; (0, 0, 0) when there is none.
+    """
+
+    prim_start: wp.array[wp.int32]
+    prim_pose: wp.array[wp.transform]
+    prim_type: wp.array[wp.int32]
+    prim_size: wp.array[wp.vec3]
+    prim_radius: wp.array[wp.float32]
+    prim_class: wp.array[wp.int32]
+    ground_plane: int
+    terrain: wp.array3d[wp.float32]
+    terrain_half: wp.vec3
+
+
+@wp.struct
+class TargetObject:
+    """The object of each of N worlds: its pose, mesh and bounding sphere.
+
+    Attributes:
+        body_q: (num_bodies,) body poses; the object of world ``w`` is at ``body_q[body[w]]``.
+        body: (N,) object body of each world.
+        mesh: (N,) ``wp.Mesh`` id of each world's object (vertices in the object body frame).
+        center: (N,) bounding-sphere centre in the object frame [m].
+        radius: (N,) bounding-sphere radius [m].
+    """
+
+    body_q: wp.array[wp.transform]
+    body: wp.array[wp.int32]
+    mesh: wp.array[wp.uint64]
+    center: wp.array[wp.vec3]
+    radius: wp.array[wp.float32]
 
 
 # ----------------------------------------------------------------------------------------------- ray primitives
@@ -270,14 +340,9 @@ def _nearest_occluder(
     d: wp.vec3,
     view: int,
     world: int,
+    occ: Occluders,
     occ_count: wp.array[wp.int32],
     occ_list: wp.array2d[wp.int32],
-    prim_start: wp.array[wp.int32],
-    prim_pose: wp.array[wp.transform],
-    prim_type: wp.array[wp.int32],
-    prim_size: wp.array[wp.vec3],
-    prim_radius: wp.array[wp.float32],
-    ground_plane: int,
 ) -> float:
     """Nearest entry of the ray into the view's candidate occluder primitives or the ground plane (1e30: none).
 
@@ -290,39 +355,33 @@ def _nearest_occluder(
     if n <= occ_list.shape[1]:
         for i in range(n):
             p = occ_list[view, i]
-            t = _ray_prim(o, d, prim_pose[p], prim_type[p], prim_size[p], prim_radius[p])
+            t = _ray_prim(o, d, occ.prim_pose[p], occ.prim_type[p], occ.prim_size[p], occ.prim_radius[p])
             if t > 0.0:
                 best = wp.min(best, t)
     else:
-        for p in range(prim_start[world], prim_start[world + 1]):
-            t = _ray_prim(o, d, prim_pose[p], prim_type[p], prim_size[p], prim_radius[p])
+        for p in range(occ.prim_start[world], occ.prim_start[world + 1]):
+            t = _ray_prim(o, d, occ.prim_pose[p], occ.prim_type[p], occ.prim_size[p], occ.prim_radius[p])
             if t > 0.0:
                 best = wp.min(best, t)
-    if ground_plane != 0:
+    if occ.ground_plane != 0:
         if d[2] < 0.0 and o[2] > 0.0:
             best = wp.min(best, -o[2] / d[2])
     return best
 
 
 @wp.func
-def _terrain_occludes(
-    o: wp.vec3,
-    d: wp.vec3,
-    t_obj: float,
-    world: int,
-    terrain: wp.array3d[wp.float32],
-    terrain_half: wp.vec3,
-) -> bool:
+def _terrain_occludes(o: wp.vec3, d: wp.vec3, t_obj: float, world: int, occ: Occluders) -> bool:
     """Whether the terrain lies on the ray strictly before ``t_obj``.
 
     A segment whose two ends are above the terrain's maximum height cannot meet it (no grid walk).
     """
-    if terrain_half[0] <= 0.0:
+    half = occ.terrain_half
+    if half[0] <= 0.0:
         return False
-    top = terrain_half[2] + 1.0e-4
+    top = half[2] + 1.0e-4
     if o[2] > top and o[2] + t_obj * d[2] > top:
         return False
-    t = _ray_heightfield(o, d, t_obj, terrain, world, terrain_half[0], terrain_half[1], terrain_half[2])
+    t = _ray_heightfield(o, d, t_obj, occ.terrain, world, half[0], half[1], half[2])
     return t > 0.0 and t < t_obj
 
 
@@ -386,13 +445,8 @@ def compute_camera_poses_kernel(
 
 @wp.kernel
 def project_object_bounds_kernel(
-    body_q: wp.array[wp.transform],
-    camera_pose: wp.array[wp.transform],
-    views_per_world: int,
-    object_body: wp.array[wp.int32],
-    object_center: wp.array[wp.vec3],
-    object_radius: wp.array[wp.float32],
-    view_tan: wp.array[wp.vec2],
+    cams: Cameras,
+    obj: TargetObject,
     width: int,
     height: int,
     # output
@@ -403,13 +457,14 @@ def project_object_bounds_kernel(
     A sphere that reaches the camera plane gives the whole image; one entirely behind it gives an empty rectangle.
     """
     v = wp.tid()
-    world = v // views_per_world
-    cam = camera_pose[v]
-    centre = wp.transform_point(body_q[object_body[world]], object_center[world])
+    world = v // cams.views_per_world
+    cam = cams.pose[v]
+    centre = wp.transform_point(obj.body_q[obj.body[world]], obj.center[world])
     c = wp.quat_rotate_inv(wp.transform_get_rotation(cam), centre - wp.transform_get_translation(cam))
-    r = object_radius[world]
-    tan_x = view_tan[v][0]
-    tan_y = view_tan[v][1]
+    r = obj.radius[world]
+    tan = cams.tan[v]
+    tan_x = tan[0]
+    tan_y = tan[1]
     z = -c[2]
     if z + r <= 0.0:
         view_rect[v] = wp.vec4i(0, 0, 0, 0)
@@ -442,15 +497,9 @@ def project_object_bounds_kernel(
 
 @wp.kernel
 def cull_occluders_kernel(
-    body_q: wp.array[wp.transform],
-    camera_pose: wp.array[wp.transform],
-    views_per_world: int,
-    object_body: wp.array[wp.int32],
-    object_center: wp.array[wp.vec3],
-    object_radius: wp.array[wp.float32],
-    prim_start: wp.array[wp.int32],
-    prim_pose: wp.array[wp.transform],
-    prim_radius: wp.array[wp.float32],
+    cams: Cameras,
+    obj: TargetObject,
+    occ: Occluders,
     # output
     occ_count: wp.array[wp.int32],
     occ_list: wp.array2d[wp.int32],
@@ -464,13 +513,12 @@ def cull_occluders_kernel(
     the camera is inside the grown sphere (then every primitive of the world is tested).
     """
     v = wp.tid()
-    world = v // views_per_world
+    world = v // cams.views_per_world
     cap = occ_list.shape[1]
-    cam = camera_pose[v]
-    o = wp.transform_get_translation(cam)
-    centre = wp.transform_point(body_q[object_body[world]], object_center[world])
+    o = wp.transform_get_translation(cams.pose[v])
+    centre = wp.transform_point(obj.body_q[obj.body[world]], obj.center[world])
     margin = 1.0e-3
-    rs = object_radius[world] + 2.0 * margin
+    rs = obj.radius[world] + 2.0 * margin
     axis = centre - o
     dist = wp.length(axis)
     if dist <= rs + margin:
@@ -480,9 +528,9 @@ def cull_occluders_kernel(
     sin_a = rs / dist
     cos_a = wp.sqrt(1.0 - sin_a * sin_a)
     n = int(0)  # noqa: UP018 (mutated in a loop: Warp needs a variable)
-    for p in range(prim_start[world], prim_start[world + 1]):
-        w = wp.transform_get_translation(prim_pose[p]) - o
-        rp = prim_radius[p] + margin
+    for p in range(occ.prim_start[world], occ.prim_start[world + 1]):
+        w = wp.transform_get_translation(occ.prim_pose[p]) - o
+        rp = occ.prim_radius[p] + margin
         x = wp.dot(w, axis)
         y = wp.length(w - x * axis)
         # signed distance to the cone's side (1-Lipschitz), the apex side and the far side of the sphere
@@ -497,22 +545,10 @@ def cull_occluders_kernel(
 
 @wp.kernel
 def render_full_kernel(
-    camera_pose: wp.array[wp.transform],
-    views_per_world: int,
-    view_tan: wp.array[wp.vec2],
+    cams: Cameras,
+    occ: Occluders,
+    obj: TargetObject,
     max_t: float,
-    prim_start: wp.array[wp.int32],
-    prim_pose: wp.array[wp.transform],
-    prim_type: wp.array[wp.int32],
-    prim_size: wp.array[wp.vec3],
-    prim_radius: wp.array[wp.float32],
-    prim_class: wp.array[wp.int32],
-    ground_plane: int,
-    terrain: wp.array3d[wp.float32],
-    terrain_half: wp.vec3,
-    body_q: wp.array[wp.transform],
-    object_body: wp.array[wp.int32],
-    object_mesh: wp.array[wp.uint64],
     # output
     depth: wp.array3d[wp.float32],
     label: wp.array3d[wp.int32],
@@ -524,27 +560,28 @@ def render_full_kernel(
     v, y, x = wp.tid()
     height = depth.shape[1]
     width = depth.shape[2]
-    world = v // views_per_world
-    o, d, zf = _pixel_ray(camera_pose[v], x, y, width, height, view_tan[v])
+    world = v // cams.views_per_world
+    o, d, zf = _pixel_ray(cams.pose[v], x, y, width, height, cams.tan[v])
     best = max_t
     cls = CLASS_NONE
-    t = _ray_object(o, d, max_t, object_mesh[world], body_q[object_body[world]])
+    t = _ray_object(o, d, max_t, obj.mesh[world], obj.body_q[obj.body[world]])
     if t > 0.0:
         best = t
         cls = CLASS_OBJECT
-    for p in range(prim_start[world], prim_start[world + 1]):
-        t = _ray_prim(o, d, prim_pose[p], prim_type[p], prim_size[p], prim_radius[p])
+    for p in range(occ.prim_start[world], occ.prim_start[world + 1]):
+        t = _ray_prim(o, d, occ.prim_pose[p], occ.prim_type[p], occ.prim_size[p], occ.prim_radius[p])
         if t > 0.0 and t < best:
             best = t
-            cls = prim_class[p]
-    if ground_plane != 0:
+            cls = occ.prim_class[p]
+    if occ.ground_plane != 0:
         if d[2] < 0.0 and o[2] > 0.0:
             t = -o[2] / d[2]
             if t < best:
                 best = t
                 cls = CLASS_GROUND
-    if terrain_half[0] > 0.0:
-        t = _ray_heightfield(o, d, best, terrain, world, terrain_half[0], terrain_half[1], terrain_half[2])
+    half = occ.terrain_half
+    if half[0] > 0.0:
+        t = _ray_heightfield(o, d, best, occ.terrain, world, half[0], half[1], half[2])
         if t > 0.0 and t < best:
             best = t
             cls = CLASS_GROUND
@@ -581,28 +618,15 @@ def policy_from_full_kernel(
 
 @wp.kernel
 def render_object_rows_kernel(
-    camera_pose: wp.array[wp.transform],
-    views_per_world: int,
-    view_tan: wp.array[wp.vec2],
+    cams: Cameras,
+    occ: Occluders,
+    obj: TargetObject,
     max_t: float,
     near_cut: float,
     far_clip: float,
     view_rect: wp.array[wp.vec4i],
-    prim_start: wp.array[wp.int32],
-    prim_pose: wp.array[wp.transform],
-    prim_type: wp.array[wp.int32],
-    prim_size: wp.array[wp.vec3],
-    prim_radius: wp.array[wp.float32],
     occ_count: wp.array[wp.int32],
     occ_list: wp.array2d[wp.int32],
-    ground_plane: int,
-    terrain: wp.array3d[wp.float32],
-    terrain_half: wp.vec3,
-    body_q: wp.array[wp.transform],
-    object_body: wp.array[wp.int32],
-    object_mesh: wp.array[wp.uint64],
-    object_center: wp.array[wp.vec3],
-    object_radius: wp.array[wp.float32],
     counter: wp.array[wp.int32],
     ring_slots: int,
     # output
@@ -631,13 +655,13 @@ def render_object_rows_kernel(
     x0, x1 = _row_span(rect, ring_rect[img], y)
     if x1 <= x0:
         return
-    world = v // views_per_world
-    cam = camera_pose[v]
-    tan = view_tan[v]
-    mesh = object_mesh[world]
-    pose = body_q[object_body[world]]
-    centre = wp.transform_point(pose, object_center[world])
-    reach = object_radius[world] + 1.0e-4
+    world = v // cams.views_per_world
+    cam = cams.pose[v]
+    tan = cams.tan[v]
+    mesh = obj.mesh[world]
+    pose = obj.body_q[obj.body[world]]
+    centre = wp.transform_point(pose, obj.center[world])
+    reach = obj.radius[world] + 1.0e-4
     for x in range(x0, x1):
         m = 0.0
         dn = 0.0
@@ -649,24 +673,11 @@ def render_object_rows_kernel(
             if perp_sq <= reach * reach and b > -reach:
                 # lower bound of any object hit along this ray: the sphere's entry less 1 mm (rounding)
                 t_enter = b - wp.sqrt(wp.max(reach * reach - perp_sq, 0.0)) - 1.0e-3
-                t_occ = _nearest_occluder(
-                    o,
-                    d,
-                    v,
-                    world,
-                    occ_count,
-                    occ_list,
-                    prim_start,
-                    prim_pose,
-                    prim_type,
-                    prim_size,
-                    prim_radius,
-                    ground_plane,
-                )
+                t_occ = _nearest_occluder(o, d, v, world, occ, occ_count, occ_list)
                 if t_occ >= t_enter:
                     t = _ray_object(o, d, max_t, mesh, pose)
                     if t > 0.0 and t_occ >= t:
-                        if not _terrain_occludes(o, d, t, world, terrain, terrain_half):
+                        if not _terrain_occludes(o, d, t, world, occ):
                             m = 1.0
                             dn = _normalized_depth(t * zf, near_cut, far_clip)
         ring[2 * img, y, x] = m

@@ -1,4 +1,4 @@
-"""Warp kernels of the simulated world: platform wrench, state views, resets, health checks.
+"""Warp kernels of the simulated world: platform wrench, state views, resets, health checks, solver warnings.
 
 One thread per world (``world_id = wp.tid()``). Per-world layouts are contiguous: world ``w`` owns bodies
 ``[w * bodies_per_world, (w + 1) * bodies_per_world)`` and likewise for joint coordinates and dofs.
@@ -7,6 +7,30 @@ One thread per world (``world_id = wp.tid()``). Per-world layouts are contiguous
 import warp as wp
 
 wp.set_module_options({"enable_backward": False})
+
+
+@wp.struct
+class GatheredState:
+    """The per-world state that :func:`gather_world_state_kernel` writes at the end of every control step, for the
+    task kernels that read it (N worlds, J = 19 robot joints in Newton order).
+
+    Attributes:
+        root_pose: (N, 7) trunk position [m] and quaternion (x, y, z, w), world frame.
+        root_vel: (N, 6) trunk linear [m/s] and angular [rad/s] velocity (Newton free-joint convention).
+        dof_pos: (N, J) robot joint positions [rad].
+        dof_vel: (N, J) robot joint velocities [rad/s].
+        ee_pose: (N, 7) end-effector point [m] and link06 orientation (x, y, z, w).
+        platform_pose: (N, 7) platform body pose (zeros in worlds without objects).
+        object_pose: (N, 7) object body pose (zeros in worlds without objects).
+    """
+
+    root_pose: wp.array2d[float]
+    root_vel: wp.array2d[float]
+    dof_pos: wp.array2d[float]
+    dof_vel: wp.array2d[float]
+    ee_pose: wp.array2d[float]
+    platform_pose: wp.array2d[float]
+    object_pose: wp.array2d[float]
 
 
 @wp.func
@@ -271,3 +295,20 @@ def contact_flags_from_sensors_kernel(
             flags[w, r] = 1
         else:
             flags[w, r] = 0
+
+
+@wp.kernel
+def count_overflow_kernel(
+    overflow: wp.array[wp.int32],
+    # output
+    counts: wp.array[wp.int64],
+):
+    """Add each world's overflow bitmask of the last physics step (mujoco_warp's ``Data.overflow``) to the counts:
+    ``counts[b]`` (32,) gains 1 for every world whose bit ``b`` is set."""
+    world_id = wp.tid()
+    bits = overflow[world_id]
+    if bits == 0:
+        return
+    for b in range(32):
+        if (bits >> b) & 1 != 0:
+            wp.atomic_add(counts, b, wp.int64(1))

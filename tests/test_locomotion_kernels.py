@@ -9,6 +9,7 @@ import warp as wp
 
 from dqwarp import b1z1_constants as rc
 from dqwarp.kernels import locomotion as kl
+from dqwarp.world import gathered_state
 
 RNG = np.random.default_rng(7)
 
@@ -111,11 +112,15 @@ def test_reward_terms_match_numpy_reference():
         dim=n,
         device=d,
         inputs=[
-            A(root),
-            A(root_vel),
-            A(dof_pos),
-            A(dof_vel),
-            A(ee),
+            gathered_state(
+                root_pose=A(root),
+                root_vel=A(root_vel),
+                dof_pos=A(dof_pos),
+                dof_vel=A(dof_vel),
+                ee_pose=A(ee),
+                platform_pose=A(np.zeros((n, 7), np.float32)),
+                object_pose=A(np.zeros((n, 7), np.float32)),
+            ),
             wp.array(body_q, dtype=wp.transform, device=d),
             wp.array(body_qd, dtype=wp.spatial_vector, device=d),
             wp.array(body_com, dtype=wp.vec3, device=d),

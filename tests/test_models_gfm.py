@@ -20,6 +20,7 @@ from dqwarp.models.gfm import (
     repose_grasps,
 )
 from dqwarp.models.teacher import OBJECT_POSE, OBJECT_VELOCITY, TEACHER_STATE_DIM
+from dqwarp.world import gathered_state
 
 B, K = 5, 30
 
@@ -182,18 +183,20 @@ def _launch_obs_kernel(rng: np.random.Generator, bank: np.ndarray, valid: np.nda
         kb.compute_bench_obs_kernel,
         dim=n,
         inputs=[
-            f32(root),
-            f32(np.zeros((n, 6))),
-            f32(np.zeros((n, ndof))),
-            f32(np.zeros((n, ndof))),
+            gathered_state(
+                root_pose=f32(root),
+                root_vel=f32(np.zeros((n, 6))),
+                dof_pos=f32(np.zeros((n, ndof))),
+                dof_vel=f32(np.zeros((n, ndof))),
+                ee_pose=f32(root),
+                platform_pose=f32(obj),
+                object_pose=f32(obj),
+            ),
             f32(np.zeros(ndof)),
             wp.array(np.arange(ndof, dtype=np.int32), dtype=int),
-            f32(root),
-            f32(obj),
             wp.array(vel[None], dtype=wp.spatial_vector),
             0,
             1,
-            f32(obj),
             wp.vec3(*offset),
             wp.zeros(n, dtype=wp.vec3),
             wp.zeros(n, dtype=wp.vec3),
