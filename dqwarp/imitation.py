@@ -35,11 +35,10 @@ from dqwarp.policies.scripted import ExpertConfig
 
 __all__ = ["DAGGER_EXPERT", "DaggerConfig", "action_scale", "applied_actions", "dagger_warm_start", "set_action_std"]
 
-DAGGER_EXPERT = ExpertConfig(rechoose=True, down_weight=2.0)
-"""The DAgger expert: the oracle's settings, with the grasp re-chosen at every pre-grasp step and top-down grasps
-preferred (``ExpertConfig.rechoose``, ``ExpertConfig.down_weight``): a choice the teacher's observation determines
-and the GFM's attention can express. Level 1, seen objects, 2 episodes each, tuning seeds 0 and 1, the same 120
-episodes: 71 successes against the oracle's 58 (``docs/log/teacher.md``, 2026-12-20)."""
+DAGGER_EXPERT = ExpertConfig()
+"""The DAgger expert: the oracle, whose grasp choice (re-chosen at every pre-grasp step, top-down grasps preferred:
+``ExpertConfig.rechoose``, ``ExpertConfig.down_weight``) the teacher's observation determines and the GFM's
+attention can express."""
 
 
 @dataclass(frozen=True, kw_only=True)

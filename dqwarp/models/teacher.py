@@ -68,6 +68,7 @@ __all__ = [
     "CLASS_NAME",
     "OBJECT_POSE",
     "OBJECT_VELOCITY",
+    "OWN_ACTIONS",
     "PLATFORM_POSITION",
     "TEACHER_STATE_DIM",
     "TEACHER_VARIANTS",
@@ -89,6 +90,9 @@ OBJECT_VELOCITY = slice(7, 13)
 """Columns of the object's velocity in the ``teacher`` group: linear (3) [m/s], angular (3) [rad/s]."""
 PLATFORM_POSITION = slice(13, 16)
 """Columns of the platform's position [m] in the ``teacher`` group (robot frame)."""
+OWN_ACTIONS = (33, 34, 35, *range(77, 86))
+"""Columns of the ``teacher`` group that repeat the policy's own previous outputs: the gripper command (33), the
+base commands (34:36) and the last action (77:86)."""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -106,6 +110,7 @@ class TeacherModelConfig:
         use_gfm: with the GFM and the grasp candidates (``False``: the w/o GFM ablation).
         use_object_velocity: keep the object velocity columns (``False``: the w/o vel ablation).
         use_platform_position: keep the platform position columns (``False``: VBC-D's observation).
+        use_own_actions: keep the columns that repeat the policy's previous outputs (:data:`OWN_ACTIONS`).
         feature_hidden_dim: hidden width of the feature encoder (512).
         feature_dim: output width of the feature encoder (128).
         gfm_embed_dim: query / key / value width (64).
@@ -123,6 +128,7 @@ class TeacherModelConfig:
     use_gfm: bool = True
     use_object_velocity: bool = True
     use_platform_position: bool = True
+    use_own_actions: bool = True
     feature_hidden_dim: int = 512
     feature_dim: int = 128
     gfm_embed_dim: int = 64
@@ -137,6 +143,13 @@ TEACHER_VARIANTS: dict[str, dict] = {
     "vbc_d": {"use_gfm": False, "use_object_velocity": False, "use_platform_position": False},
 }
 """Model overrides of the teacher variants (the paper's DQ-Net, its two ablations and the VBC-D baseline)."""
+
+TEACHER_INPUT = {"use_own_actions": False}
+"""Settings of every variant's input that depart from the authors' (``docs/teacher.md``): the policy does not read
+its own previous outputs (:data:`OWN_ACTIONS`). A clone fitted to the expert with them copied them (the copycat
+shortcut of behaviour cloning from observation histories): their last action predicts the expert's next one
+almost everywhere, and in closed loop the clone kept its gripper open and its steps near zero. Configurations
+written before this setting (without the field) load with the authors' input."""
 
 ACTOR_DISTRIBUTION = {"class_name": "GaussianDistribution", "init_std": 1.0, "std_type": "log"}
 """The actor's output distribution: the authors' log-std parameter initialised at 0 (std 1)."""
@@ -159,7 +172,7 @@ def make_teacher_model_cfg(role: str, variant: str = "dq", **overrides) -> dict:
     if variant not in TEACHER_VARIANTS:
         raise ValueError(f"unknown teacher variant {variant!r}; valid: {', '.join(TEACHER_VARIANTS)}")
     base = {"distribution_cfg": dict(ACTOR_DISTRIBUTION)} if role == "actor" else {}
-    cfg = TeacherModelConfig(**{**base, **TEACHER_VARIANTS[variant], **overrides})
+    cfg = TeacherModelConfig(**{**base, **TEACHER_INPUT, **TEACHER_VARIANTS[variant], **overrides})
     return {"class_name": CLASS_NAME, **dataclasses.asdict(cfg)}
 
 
@@ -316,6 +329,8 @@ class GFMTeacher(MLPModel):
         dropped = set(range(OBJECT_VELOCITY.start, OBJECT_VELOCITY.stop)) if not cfg.use_object_velocity else set()
         if not cfg.use_platform_position:
             dropped |= set(range(PLATFORM_POSITION.start, PLATFORM_POSITION.stop))
+        if not cfg.use_own_actions:
+            dropped |= set(OWN_ACTIONS)
         columns = [c for c in range(TEACHER_STATE_DIM) if c not in dropped]
         self.input = TeacherInput(columns, obs[cfg.feature_group].shape[-1], num_grasps, cfg)
         if cfg.distribution_cfg is not None:

@@ -116,11 +116,14 @@ class ExpertConfig:
     alignment of the approach with the shoulder-grasp direction (a cosine). The task turns the goal by at most
     ``BenchConfig.rot_clip`` (0.1 rad) per component and step: at level 1 (2 m start, 16 worlds) the goal of the
     chosen grasp started 2-2.9 rad away and turning it took up to 4 s of the 15 (log 2026-12-16)."""
-    down_weight: float = 0.0
+    down_weight: float = 2.0
     """Grasp choice: add this times the approach axis's downward component (``-approach_z``, the sine of the grasp's
     pitch in the GFM's 6-D pose) to the key, so that top-down grasps win when admissible. A score linear in the 6-D
     pose is what the GFM's attention can express (``q . (W_k g + b)`` is linear in ``g`` for a given object
-    query), so the DAgger expert's choice can be fitted by it."""
+    query), so the DAgger warm start's attention target can be fitted by it. Tuning seeds, 30 seen objects, 2
+    episodes each, the same episodes, with ``rechoose``, against 0 without it (log 2026-12-20): level 1 seeds 0-3
+    138 of 240 against 117; level 2 seed 0 14 of 60 against 9; level 4 seed 0 25 of 60 against 16 (the top-down
+    approach does not sweep the jaw across the platform, and its pre-grasp point sits above the object)."""
     orn_tol: float = 0.25
     """Pre-grasp orientation tolerance [rad] (approach and closing axes): the jaws close in the grasp's plane."""
     hover: float = 0.08
@@ -170,13 +173,13 @@ class ExpertConfig:
     orn_progress: float = 0.05
     stall_steps: int = 8
     """Go on to the next phase after this many steps within twice its tolerance (the IK's residual error)."""
-    rechoose: bool = False
+    rechoose: bool = True
     """Re-choose the grasp from the current observation at every pre-grasp step (phase 1 acts as the way there,
     base included, and picks again; the choice is kept once descending), so that the grasp the expert aims at is a
     function of what the teacher observes (the goal orientation is its hysteresis) rather than of the step at
-    which it was first chosen: the DAgger warm start's expert (:mod:`dqwarp.imitation`). It costs the expert
-    nothing measurable: level 1, seen objects, 2 episodes each, tuning seeds 0 and 1, the same episodes: 59 of 120
-    against 58 (``docs/log/teacher.md``, 2026-12-20)."""
+    which it was first chosen (for the DAgger warm start, :mod:`dqwarp.imitation`). Alone it changed little: level
+    1, seen objects, 2 episodes each, tuning seeds 0 and 1, the same episodes: 59 of 120 against 58 without (log
+    2026-12-20); with ``down_weight`` see there."""
 
 
 def _rpy_from_axes(ax: torch.Tensor, az: torch.Tensor) -> torch.Tensor:
