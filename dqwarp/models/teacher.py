@@ -29,17 +29,20 @@ input too (skrl's RunningStandardScaler on the whole observation).
 
 Variants are configurations of this one model (:data:`TEACHER_VARIANTS`, :func:`teacher_train_cfg`):
 
-* ``dq``: the full teacher. MLP input 86 + 128 + 6 = 220.
+Every variant leaves out the policy's own previous outputs (:data:`TEACHER_INPUT`, :data:`OWN_ACTIONS`: gripper
+and base commands, last action; 12 columns), which the authors' input has (MLP input 220 for ``dq``).
+
+* ``dq``: the full teacher. MLP input 74 + 128 + 6 = 208.
 * ``no_gfm`` (DQ-Net w/o GFM): ``use_gfm=False``; no GFM, and the ``grasps`` group must not be in the model's
-  observation set (``obs_groups`` actor / critic = [teacher, object_feature]). MLP input 86 + 128 = 214.
+  observation set (``obs_groups`` actor / critic = [teacher, object_feature]). MLP input 74 + 128 = 202.
 * ``no_vel`` (DQ-Net w/o vel): ``use_object_velocity=False``; the object's linear and angular velocity columns
   (``teacher`` 7:13, the 6-DoF velocity the paper names) are dropped from the state before normalisation, in actor
   and critic alike. The task is unchanged (the columns are still observed and stored); only the model's input
-  selection differs. MLP input 80 + 128 + 6 = 214.
+  selection differs. MLP input 68 + 128 + 6 = 202.
 * ``vbc_d`` (the VBC-D baseline teacher, ``reference/TEACHER_STUDENT.md`` 1.8): VBC's observation, trained with DQ's
   rewards and yaw limit: no GFM and no grasp candidates, no object velocity, and no platform position
   (``use_platform_position=False``: ``teacher`` 13:16, which VBC's static table did not have). MLP input
-  86 - 6 - 3 + 128 = 205.
+  74 - 6 - 3 + 128 = 193.
 
 The task fills the ``object_feature`` group with each world's row of
 ``dqwarp.models.pointnet.load_object_features(task.object_ids)`` (once, at construction: a world keeps its object).
