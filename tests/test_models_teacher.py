@@ -72,16 +72,13 @@ def head(n_in: int, n_out: int) -> int:
     return linear(n_in, 512) + linear(512, 256) + linear(256, 128) + linear(128, n_out)
 
 
-OWN = 1 + 2 + 9  # gripper command, base commands, last action: not read (TEACHER_INPUT)
-
-
 @pytest.mark.parametrize(
     ("variant", "mlp_in", "gfm"),
     [
-        ("dq", 86 - OWN + 128 + 6, GFM),
-        ("no_gfm", 86 - OWN + 128, 0),
-        ("no_vel", 86 - OWN - 6 + 128 + 6, GFM),
-        ("vbc_d", 86 - OWN - 6 - 3 + 128, 0),
+        ("dq", 86 + 128 + 6, GFM),
+        ("no_gfm", 86 + 128, 0),
+        ("no_vel", 86 - 6 + 128 + 6, GFM),
+        ("vbc_d", 86 - 6 - 3 + 128, 0),
     ],
 )
 def test_parameter_counts_against_hand_counts(variant, mlp_in, gfm):
@@ -91,10 +88,9 @@ def test_parameter_counts_against_hand_counts(variant, mlp_in, gfm):
     assert count(critic) == ENCODER + gfm + head(mlp_in, 1)
     assert ENCODER == 590_464 and GFM == 9_926  # the authors' figures (TEACHER_STUDENT.md 2.6)
     if variant == "dq":
-        # the authors' input (with the policy's own previous outputs) has their figures
-        authors = build(variant, "actor", use_own_actions=True)
-        assert authors.input.latent_dim == 220 and count(authors) == 878_936
-        assert count(build(variant, "critic", use_own_actions=True)) == 877_895
+        assert count(actor) == 878_936 and count(critic) == 877_895
+        # without the policy's own previous outputs: 12 state columns fewer
+        assert build(variant, "actor", use_own_actions=False).input.latent_dim == mlp_in - 12
     # actor and critic have their own encoder and GFM
     assert not set(map(id, actor.parameters())) & set(map(id, critic.parameters()))
 
@@ -141,13 +137,10 @@ def test_no_vel_ignores_the_object_velocity_and_dq_does_not():
         actor = build(variant, "actor", obs)
         _update_norm(actor)
         assert torch.allclose(actor(moved), actor(obs)) is same
-    own = set(OWN_ACTIONS)
-    assert build("no_vel", "actor").input.state_columns.tolist() == [
-        c for c in range(86) if not 7 <= c < 13 and c not in own
-    ]
+    assert build("no_vel", "actor").input.state_columns.tolist() == [c for c in range(86) if not 7 <= c < 13]
 
 
-def test_the_teacher_does_not_read_its_own_previous_outputs():
+def test_use_own_actions_false_ignores_the_policys_previous_outputs():
     obs = random_obs(5)
     moved = obs.clone()
     moved["teacher"][:, list(OWN_ACTIONS)] += 2.0  # gripper and base commands, last action
@@ -155,10 +148,10 @@ def test_the_teacher_does_not_read_its_own_previous_outputs():
     for variant in TEACHER_VARIANTS:
         groups = teacher_obs_groups(variant)
         o, m = (obs, moved) if "grasps" in groups["actor"] else (obs.exclude("grasps"), moved.exclude("grasps"))
-        actor = GFMTeacher(o, groups, "actor", ACTIONS, **_kw("actor", variant))
+        actor = GFMTeacher(o, groups, "actor", ACTIONS, **{**_kw("actor", variant), "use_own_actions": False})
         _update_norm(actor)
         torch.testing.assert_close(actor(m), actor(o))
-    authors = build("dq", "actor", obs, use_own_actions=True)
+    authors = build("dq", "actor", obs)
     _update_norm(authors)
     assert not torch.allclose(authors(moved), authors(obs))
 
@@ -175,7 +168,7 @@ def test_vbc_d_ignores_grasps_object_velocity_and_platform_position():
     torch.testing.assert_close(actor(moved), actor(obs))
     moved["teacher"][:, 0:3] += 0.5  # the object position is VBC's too
     assert not torch.allclose(actor(moved), actor(obs))
-    assert actor.input.state_columns.tolist() == [c for c in range(86) if not 7 <= c < 16 and c not in OWN_ACTIONS]
+    assert actor.input.state_columns.tolist() == [c for c in range(86) if not 7 <= c < 16]
 
 
 def test_no_gfm_ignores_grasps_and_dq_does_not():

@@ -29,20 +29,21 @@ input too (skrl's RunningStandardScaler on the whole observation).
 
 Variants are configurations of this one model (:data:`TEACHER_VARIANTS`, :func:`teacher_train_cfg`):
 
-Every variant leaves out the policy's own previous outputs (:data:`TEACHER_INPUT`, :data:`OWN_ACTIONS`: gripper
-and base commands, last action; 12 columns), which the authors' input has (MLP input 220 for ``dq``).
+``use_own_actions=False`` (any variant) leaves out the policy's own previous outputs (:data:`OWN_ACTIONS`: gripper
+and base commands, last action; 12 columns), which the authors' input has: an option for behaviour cloning, whose
+clones can copy them (``docs/teacher.md``); the MLP inputs below are the authors' (with them).
 
-* ``dq``: the full teacher. MLP input 74 + 128 + 6 = 208.
+* ``dq``: the full teacher. MLP input 86 + 128 + 6 = 220.
 * ``no_gfm`` (DQ-Net w/o GFM): ``use_gfm=False``; no GFM, and the ``grasps`` group must not be in the model's
-  observation set (``obs_groups`` actor / critic = [teacher, object_feature]). MLP input 74 + 128 = 202.
+  observation set (``obs_groups`` actor / critic = [teacher, object_feature]). MLP input 86 + 128 = 214.
 * ``no_vel`` (DQ-Net w/o vel): ``use_object_velocity=False``; the object's linear and angular velocity columns
   (``teacher`` 7:13, the 6-DoF velocity the paper names) are dropped from the state before normalisation, in actor
   and critic alike. The task is unchanged (the columns are still observed and stored); only the model's input
-  selection differs. MLP input 68 + 128 + 6 = 202.
+  selection differs. MLP input 80 + 128 + 6 = 214.
 * ``vbc_d`` (the VBC-D baseline teacher, ``reference/TEACHER_STUDENT.md`` 1.8): VBC's observation, trained with DQ's
   rewards and yaw limit: no GFM and no grasp candidates, no object velocity, and no platform position
   (``use_platform_position=False``: ``teacher`` 13:16, which VBC's static table did not have). MLP input
-  74 - 6 - 3 + 128 = 193.
+  86 - 6 - 3 + 128 = 205.
 
 The task fills the ``object_feature`` group with each world's row of
 ``dqwarp.models.pointnet.load_object_features(task.object_ids)`` (once, at construction: a world keeps its object).
@@ -113,7 +114,8 @@ class TeacherModelConfig:
         use_gfm: with the GFM and the grasp candidates (``False``: the w/o GFM ablation).
         use_object_velocity: keep the object velocity columns (``False``: the w/o vel ablation).
         use_platform_position: keep the platform position columns (``False``: VBC-D's observation).
-        use_own_actions: keep the columns that repeat the policy's previous outputs (:data:`OWN_ACTIONS`).
+        use_own_actions: keep the columns that repeat the policy's previous outputs (:data:`OWN_ACTIONS`; ``False``
+            drops them, an option against the copycat shortcut of behaviour cloning).
         feature_hidden_dim: hidden width of the feature encoder (512).
         feature_dim: output width of the feature encoder (128).
         gfm_embed_dim: query / key / value width (64).
@@ -147,13 +149,6 @@ TEACHER_VARIANTS: dict[str, dict] = {
 }
 """Model overrides of the teacher variants (the paper's DQ-Net, its two ablations and the VBC-D baseline)."""
 
-TEACHER_INPUT = {"use_own_actions": False}
-"""Settings of every variant's input that depart from the authors' (``docs/teacher.md``): the policy does not read
-its own previous outputs (:data:`OWN_ACTIONS`). A clone fitted to the expert with them copied them (the copycat
-shortcut of behaviour cloning from observation histories): their last action predicts the expert's next one
-almost everywhere, and in closed loop the clone kept its gripper open and its steps near zero. Configurations
-written before this setting (without the field) load with the authors' input."""
-
 ACTOR_DISTRIBUTION = {"class_name": "GaussianDistribution", "init_std": 1.0, "std_type": "log"}
 """The actor's output distribution: the authors' log-std parameter initialised at 0 (std 1)."""
 
@@ -175,7 +170,7 @@ def make_teacher_model_cfg(role: str, variant: str = "dq", **overrides) -> dict:
     if variant not in TEACHER_VARIANTS:
         raise ValueError(f"unknown teacher variant {variant!r}; valid: {', '.join(TEACHER_VARIANTS)}")
     base = {"distribution_cfg": dict(ACTOR_DISTRIBUTION)} if role == "actor" else {}
-    cfg = TeacherModelConfig(**{**base, **TEACHER_INPUT, **TEACHER_VARIANTS[variant], **overrides})
+    cfg = TeacherModelConfig(**{**base, **TEACHER_VARIANTS[variant], **overrides})
     return {"class_name": CLASS_NAME, **dataclasses.asdict(cfg)}
 
 
