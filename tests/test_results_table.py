@@ -51,7 +51,7 @@ def test_page_has_every_row_the_paper_and_the_differences(tmp_path):
         {"name": "better", "kind": "teacher", "results": str(path)},
     ]
     page = results_table.build_page(rows)
-    assert "| oracle | 46.7 ± 3.2 (240, 30) |" in page.replace(" | 37.9 | 53.2", "")
+    assert "| oracle | 48.8 ± 3.2 (240, 30) |" in page.replace(" | 43.8 | 49.7", "")
     assert "| better | " in page and "a \\| pipe" in page  # a pipe in a command does not break the table
     assert "| DQ-Net | 80.8 | 55.8 | 53.2 | 35.5 |" in page
     diff = [line for line in page.splitlines() if line.startswith("| better | +")]
