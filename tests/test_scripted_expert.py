@@ -260,7 +260,9 @@ def test_close_lasts_until_the_jaw_settles():
 
 
 def test_base_keeps_still_while_reaching_unless_the_object_is_out_of_its_band():
-    cfg = ExpertConfig(settle_steps=0)
+    """Without ``rechoose``, from the pre-grasp on (with it, the pre-grasp phase is the way there, base included:
+    ``test_rechoose_picks_the_grasp_again_on_the_way_to_the_pre_grasp``)."""
+    cfg = ExpertConfig(settle_steps=0, rechoose=False)
     g = [[_grasp((0.45, 0.0, -0.2), DOWN, Y)]]
     # approaching (far): the base walks, its command rising by at most vx_step per step
     ex = ScriptedExpert(1, 1, cfg)
@@ -275,10 +277,41 @@ def test_base_keeps_still_while_reaching_unless_the_object_is_out_of_its_band():
     assert ex.phase.tolist() == [1] and a[0, 7:9].abs().max() == 0
     # reaching, the object beyond the band: the base corrects
     far = (cfg.stand_off + 2.0 * cfg.reach_band, 0.0, -0.2)
-    ex = ScriptedExpert(1, 1, ExpertConfig(reach_start=2.0, settle_steps=0))
+    ex = ScriptedExpert(1, 1, ExpertConfig(reach_start=2.0, settle_steps=0, rechoose=False))
     for _ in range(4):
         a = ex(_obs(g, obj_p=far))
     assert ex.phase.tolist() == [1] and a[0, 7] > 0.2
+
+
+def test_rechoose_picks_the_grasp_again_on_the_way_to_the_pre_grasp():
+    cfg = ExpertConfig(settle_steps=0, down_weight=0.0)
+    side, down = _grasp((0.45, 0.0, -0.2), FWD, Y), _grasp((0.45, 0.0, -0.2), DOWN, Y)
+    ex = ScriptedExpert(1, 2, cfg)
+    ex(_obs([[side, down]]))
+    assert ex.phase.tolist() == [1] and ex.choice.tolist() == [0] and ex.target_grasp.tolist() == [0]
+    ex(_obs([[down, side]]))  # the candidates swapped places: the choice follows the grasp, not its index
+    assert ex.phase.tolist() == [1] and ex.choice.tolist() == [1] and ex.target_grasp.tolist() == [1]
+    kept = ScriptedExpert(1, 2, ExpertConfig(settle_steps=0, down_weight=0.0, rechoose=False))
+    kept(_obs([[side, down]]))
+    kept(_obs([[down, side]]))
+    assert kept.choice.tolist() == [0]  # chosen once for the episode
+    # with the object beyond the band the base of the re-choosing expert walks in the pre-grasp phase
+    far = (cfg.stand_off + 2.0 * cfg.reach_band, 0.0, -0.2)
+    ex = ScriptedExpert(1, 2, ExpertConfig(reach_start=2.0, settle_steps=0))
+    for _ in range(4):
+        a = ex(_obs([[side, down]], obj_p=far))
+    assert ex.phase.tolist() == [1] and a[0, 7] > 0.2
+
+
+def test_down_weight_prefers_the_top_down_grasp():
+    p = (0.45, 0.0, -0.2)
+    side, down = _grasp(p, FWD, Y), _grasp(p, DOWN, Y)
+    picks = {}
+    for w in (0.0, 2.0):
+        ex = ScriptedExpert(1, 2, ExpertConfig(settle_steps=0, down_weight=w))
+        ex(_obs([[side, down]]))
+        picks[w] = ex.choice.item()
+    assert picks == {0.0: 0, 2.0: 1}  # the forward grasp is nearer the goal's orientation; top-down wins at 2
 
 
 def test_arm_stays_tucked_while_the_robot_settles_after_a_reset():
