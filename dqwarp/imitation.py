@@ -33,12 +33,7 @@ from tensordict import TensorDict
 
 from dqwarp.policies.scripted import ExpertConfig
 
-__all__ = ["DAGGER_EXPERT", "DaggerConfig", "action_scale", "applied_actions", "dagger_warm_start", "set_action_std"]
-
-DAGGER_EXPERT = ExpertConfig()
-"""The DAgger expert: the oracle, whose grasp choice (re-chosen at every pre-grasp step, top-down grasps preferred:
-``ExpertConfig.rechoose``, ``ExpertConfig.down_weight``) the teacher's observation determines and the GFM's
-attention can express."""
+__all__ = ["DaggerConfig", "action_scale", "applied_actions", "dagger_warm_start", "set_action_std"]
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -56,7 +51,9 @@ class DaggerConfig:
         attention_weight: weight of the GFM attention's cross-entropy against the grasp the expert aims at
             (``ScriptedExpert.target_grasp``), added to the action loss where the expert aims at one; 0 (and any
             teacher without GFM) fits the actions alone.
-        expert: the labelling expert's settings (:data:`DAGGER_EXPERT` by default).
+        expert: the labelling expert's settings (by default the oracle's, whose grasp choice, re-chosen at every
+            pre-grasp step with top-down grasps preferred, the teacher's observation determines and the GFM's
+            attention can express: ``ExpertConfig.rechoose``, ``ExpertConfig.down_weight``).
     """
 
     rounds: int = 8
@@ -67,7 +64,7 @@ class DaggerConfig:
     learning_rate: float = 1e-3
     std_fraction: float = 0.2
     attention_weight: float = 0.5
-    expert: ExpertConfig = DAGGER_EXPERT
+    expert: ExpertConfig = ExpertConfig()
 
     def __post_init__(self):
         if self.rounds < 1 or self.steps < 1 or self.epochs < 1 or self.batch_size < 1:
@@ -198,7 +195,10 @@ def dagger_warm_start(task, actor, cfg: DaggerConfig, *, expert=None, progress: 
                 if features is not None:
                     batch["object_feature"] = features[full_w[idx]]
                 td = TensorDict(batch, batch_size=[idx.shape[0]])
-                pred = actor(td)
+                if use_attention:
+                    pred, att_all = actor.mean_and_attention(td)
+                else:
+                    pred = actor(td)
                 err = pred - y[idx]
                 mse = ((err / scale) ** 2).mean()
                 loss = mse
@@ -206,7 +206,7 @@ def dagger_warm_start(task, actor, cfg: DaggerConfig, *, expert=None, progress: 
                     tg = aim[idx]
                     has = tg >= 0
                     if bool(has.any()):
-                        att = actor.attention_weights(td)[has]
+                        att = att_all[has]
                         ce = -torch.log(att.gather(1, tg[has, None]).clamp(min=1e-8)).mean()
                         loss = loss + cfg.attention_weight * ce * has.float().mean()
                         ce_sum += float(ce.detach()) * int(has.sum())

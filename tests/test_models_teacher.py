@@ -213,6 +213,19 @@ def test_invalid_candidates_take_no_weight_in_the_teacher():
     torch.testing.assert_close(actor(changed), actor(obs))
 
 
+def test_mean_and_attention_is_the_forward_and_the_weights_in_one_pass():
+    obs = random_obs(5)
+    actor = build("dq", "actor", obs)
+    _update_norm(actor)
+    mean, weights = actor.mean_and_attention(obs)
+    torch.testing.assert_close(mean, actor(obs))
+    torch.testing.assert_close(weights, actor.input.latent_and_attention(*actor.export_inputs(obs))[1])
+    assert weights.shape == (5, K) and torch.allclose(weights.sum(-1), torch.ones(5))
+    no_gfm = GFMTeacher(obs.exclude("grasps"), teacher_obs_groups("no_gfm"), "actor", ACTIONS, **_kw("actor", "no_gfm"))
+    with pytest.raises(RuntimeError, match="no GFM"):
+        no_gfm.mean_and_attention(obs)
+
+
 def test_normalisers_update_and_shift_the_output():
     obs = random_obs(8)
     actor = build("dq", "actor", obs)

@@ -253,26 +253,25 @@ class TeacherInput(nn.Module):
     def forward(self, state: torch.Tensor, grasps: torch.Tensor, feature: torch.Tensor) -> torch.Tensor:
         """The MLP head's input (B, latent_dim) from the raw groups ``teacher`` (B, 86), ``grasps`` (B, K * 11)
         (ignored without GFM) and ``object_feature`` (B, 1024)."""
+        return self.latent_and_attention(state, grasps, feature)[0]
+
+    def latent_and_attention(
+        self, state: torch.Tensor, grasps: torch.Tensor, feature: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """The MLP head's input (B, latent_dim) and the GFM's attention weights (B, K) (``None`` without GFM), from
+        one pass over the raw groups (as :meth:`forward`)."""
         s = self.state_normalizer(state.index_select(-1, self.state_columns))
         f = self.feature_encoder(self.feature_normalizer(feature))
         if self.gfm is None:
-            return torch.cat([s, f], -1)
+            return torch.cat([s, f], -1), None
         pose, g6, valid = self._poses(state, grasps)
-        fused, _ = self.gfm(f, self.pose_normalizer(pose), self.grasp_normalizer(g6), valid)
-        return torch.cat([s, f, fused], -1)
+        fused, alpha = self.gfm(f, self.pose_normalizer(pose), self.grasp_normalizer(g6), valid)
+        return torch.cat([s, f, fused], -1), alpha
 
     def _poses(self, state: torch.Tensor, grasps: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """The object's 6-D pose (B, 6), the candidates' (B, K, 6) and their valid mask (B, K), unnormalised."""
         g6, valid = grasp_pose6(grasps.reshape(grasps.shape[0], self.num_grasps, self.grasp_features))
         return pose6_from_pose7(state[:, 0:7]), g6, valid
-
-    @torch.jit.unused
-    def attention(self, state: torch.Tensor, grasps: torch.Tensor, feature: torch.Tensor) -> torch.Tensor:
-        """The GFM's attention weights (B, K) for raw groups (diagnostics, tests)."""
-        assert self.gfm is not None
-        f = self.feature_encoder(self.feature_normalizer(feature))
-        pose, g6, valid = self._poses(state, grasps)
-        return self.gfm(f, self.pose_normalizer(pose), self.grasp_normalizer(g6), valid)[1]
 
     @torch.jit.unused
     def update_normalization(self, state: torch.Tensor, grasps: torch.Tensor, feature: torch.Tensor) -> None:
@@ -360,9 +359,23 @@ class GFMTeacher(MLPModel):
         Raises:
             RuntimeError: without GFM.
         """
+        return self.mean_and_attention(obs)[1]
+
+    def mean_and_attention(self, obs: TensorDict) -> tuple[torch.Tensor, torch.Tensor]:
+        """The deterministic output (B, output_dim) (the actor's mean action, as ``self(obs)``) and the GFM's
+        weights over the candidates (B, K), from one pass over the input.
+
+        Raises:
+            RuntimeError: without GFM.
+        """
         if not self.cfg.use_gfm:
             raise RuntimeError("this teacher has no GFM (use_gfm=False)")
-        return self.input.attention(*self.export_inputs(obs))
+        latent, alpha = self.input.latent_and_attention(*self.export_inputs(obs))
+        out = self.mlp(latent)
+        if self.distribution is not None:
+            out = self.distribution.deterministic_output(out)
+        assert alpha is not None
+        return out, alpha
 
     def update_normalization(self, obs: TensorDict) -> None:
         """Update the input normalisers from a batch of observations (PPO calls it once per iteration)."""
