@@ -53,6 +53,7 @@ T_EE_QUAT = slice(22, 26)
 T_GOAL_POS = slice(26, 29)
 T_GOAL_RPY = slice(29, 32)
 T_GRIPPER_Q = 32
+T_GRIPPER_CLOSED = 33
 T_BASE_ANG_VEL = slice(38, 41)
 
 # per-world outcome flags (columns of ``flags``)

@@ -118,6 +118,32 @@ def test_probe_phase_share_sums_steps_over_episodes():
     assert phase_share([]) is None and phase_share([{"phase_steps": [0] * 5}]) is None
 
 
+def test_probe_agreement_compares_the_teacher_with_the_labels_per_phase():
+    import torch
+
+    sys.path.insert(0, str(REPO / "tools"))
+    from probe_expert import Agreement
+
+    ag = Agreement()
+    label = torch.zeros(4, 9)
+    label[:, 0] = 0.03  # 3 cm forward
+    label[:, 3] = 0.1
+    label[:, 6] = torch.tensor([1.0, 1.0, -1.0, -1.0])
+    act = label.clone()
+    act[2:, 0:3] = torch.tensor([0.0, 0.04, 0.0])  # phase 2: sideways, 5 cm off the label
+    act[2:, 3] = 0.0
+    act[3, 6] = 1.0
+    ag.add(torch.tensor([1, 1, 2, 2]), label, act, torch.tensor([0.05, 0.05, 0.01, 0.03]))
+    out = ag.summary()
+    assert set(out) == {"1", "2"} and out["1"]["share"] == 0.5
+    assert out["1"]["ee_rmse_m"] == 0.0 and out["1"]["ee_cos"] == pytest.approx(1.0) and out["1"]["gripper_agree"] == 1
+    p2 = out["2"]
+    assert p2["ee_rmse_m"] == pytest.approx(0.05) and p2["ee_cos"] == pytest.approx(0.0, abs=1e-6)
+    assert p2["ee_label_m"] == pytest.approx(0.03) and p2["ee_act_m"] == pytest.approx(0.04)
+    assert p2["rpy_rmse_rad"] == pytest.approx(0.1 / math.sqrt(3)) and p2["gripper_agree"] == 0.5
+    assert p2["ee_at_target"] == 0.5
+
+
 def test_object_contacts_name_the_robot_shape_that_touches_the_object():
     """An object placed inside the trunk touches trunk shapes; resting on the platform it touches no robot shape
     (mujoco_warp: the tool reads its contact list)."""

@@ -7,7 +7,15 @@ import torch
 from tensordict import TensorDict
 
 from dqwarp.kernels import dqbench as kb
-from dqwarp.policies.scripted import ExpertConfig, ScriptedExpert, _nearest_rpy, _rpy_from_axes
+from dqwarp.policies import scripted
+from dqwarp.policies.scripted import (
+    ExpertConfig,
+    ScriptedExpert,
+    _nearest_rpy,
+    _rotation_vector,
+    _rpy_from_axes,
+    _turn_step,
+)
 
 
 def _grasp(p, ax, az, valid=1.0, width=0.03):
@@ -489,3 +497,70 @@ def test_the_turn_on_the_way_is_toward_the_grasp_as_seen_once_facing_the_object(
     assert torch.allclose(a[0, 3:6], (want - ref)[0], atol=1e-5)
     unrotated = _nearest_rpy(_rpy_from_axes(torch.tensor([DOWN]), torch.tensor([Y])), ref)
     assert not torch.allclose(a[0, 3:6], (unrotated - ref)[0], atol=1e-2)
+
+
+@pytest.mark.parametrize("tube", [True, False])
+def test_tube_phases_give_the_same_label_whatever_the_history(tube):
+    """With ``tube_phases`` the descent is decided by where the EE is: an expert that came down the tube and one
+    that finds the EE there label the same observation alike; with the phase as memory they do not."""
+    cfg = ExpertConfig(settle_steps=0, jaw_clearance=0.0, tube_phases=tube, stall_steps=1000)
+    p = (0.45, 0.0, -0.2)
+    g = [[_grasp(p, DOWN, Y)]]
+    q = _ee_quat_for(DOWN, Y)
+    mid = (p[0], p[1], p[2] - cfg.grasp_depth + 0.06)  # in the tube, 4 cm past the pre-grasp point
+    came = ScriptedExpert(1, 1, cfg)
+    came(_obs(g, ee_p=(p[0], p[1], p[2] - cfg.grasp_depth + cfg.pre_grasp), ee_q=q))  # the pre-grasp point
+    assert came.phase.tolist() == [2]
+    fresh = ScriptedExpert(1, 1, cfg)
+    fresh(_obs(g, ee_p=(p[0] + 0.3, p[1], p[2] + 0.3), ee_q=q))  # chooses the grasp, far from it
+    assert fresh.phase.tolist() == [1]
+    a, b = came(_obs(g, ee_p=mid, ee_q=q)), fresh(_obs(g, ee_p=mid, ee_q=q))
+    assert a[0, 2] < 0  # the descent
+    assert torch.allclose(a, b) == tube
+
+
+def test_tube_phases_leave_the_descent_out_of_the_tube_and_end_the_close_on_an_open_gripper():
+    cfg = ExpertConfig(settle_steps=0, jaw_clearance=0.0, tube_phases=True)
+    p = (0.45, 0.0, -0.2)
+    g = [[_grasp(p, DOWN, Y)]]
+    q = _ee_quat_for(DOWN, Y)
+    ex = ScriptedExpert(1, 1, cfg)
+    ex(_obs(g, ee_p=(p[0], p[1], p[2] + 0.08), ee_q=q))
+    assert ex.phase.tolist() == [2]
+    ex(_obs(g, ee_p=(p[0], p[1] + 1.5 * cfg.tube_radius, p[2] + 0.08), ee_q=q))  # swept aside
+    assert ex.phase.tolist() == [1]
+    ex(_obs(g, ee_p=(p[0], p[1], p[2] - cfg.grasp_depth), ee_q=q))  # at the target: close
+    assert ex.phase.tolist() == [3]
+    held = _obs(g, ee_p=p, ee_q=q)
+    held["teacher"][:, kb.T_GRIPPER_CLOSED] = 1.0
+    ex(held)
+    assert ex.phase.tolist() == [3]
+    a = ex(_obs(g, ee_p=(p[0], p[1], p[2] + 0.08), ee_q=q))  # the gripper flag open: the close did not happen
+    assert ex.phase.tolist() == [2] and a[0, 6] > 0
+
+
+def test_smooth_turn_steps_reach_the_grasp_orientation_within_the_clip():
+    """From random goal orientations (pitch up to and past the gimbal lock) to random grasp frames (most top-down),
+    the damped steps stay within the clip and reach the frame; the rotation vector matches the matrix."""
+    g = torch.Generator().manual_seed(5)
+    n = 500
+    ax = torch.randn(n, 3, generator=g)
+    ax[: n // 2] = torch.tensor(DOWN) + 0.05 * torch.randn(n // 2, 3, generator=g)
+    ax = torch.nn.functional.normalize(ax, dim=-1)
+    az = torch.nn.functional.normalize(torch.cross(ax, torch.randn(n, 3, generator=g), dim=-1), dim=-1)
+    goal = torch.stack([math.pi / 2 + torch.randn(n, generator=g), 1.6 * (2 * torch.rand(n, generator=g) - 1),
+                        torch.randn(n, generator=g)], -1)
+    assert torch.allclose(scripted._rpy_matrix(goal), _rpy_matrix(goal), atol=1e-6)
+    frame = torch.stack([ax, torch.cross(az, ax, dim=-1), az], -1)
+    start = _rotation_vector(frame @ _rpy_matrix(goal).transpose(-1, -2)).norm(dim=-1)
+    for _ in range(120):  # 12 rad of the largest component at the clip
+        step = _turn_step(ax, az, goal, 0.1)
+        assert step.abs().max() <= 0.1 + 1e-6
+        goal = goal + step
+    err = _rotation_vector(frame @ _rpy_matrix(goal).transpose(-1, -2)).norm(dim=-1)
+    assert start.median() > 1.0 and err.max() < 0.01
+    # a rotation of 0.3 rad about an axis gives that axis times 0.3
+    axis = torch.nn.functional.normalize(torch.tensor([0.3, -0.5, 0.8]), dim=0)
+    k = torch.tensor([[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]], [-axis[1], axis[0], 0.0]])
+    rot = torch.linalg.matrix_exp(0.3 * k)
+    assert torch.allclose(_rotation_vector(rot), 0.3 * axis, atol=1e-5)

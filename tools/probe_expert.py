@@ -3,7 +3,7 @@ the gripper closed, and how much the trunk sways. The debugging companion of the
 
 ``python tools/probe_expert.py [--level 0] [--worlds 16] [--steps 60] [--platform-distance 0.75] [--hold-base]
 [--harness] [--objects seen|ID,ID...] [--expert KEY=VALUE ...] [--seed 0] [--terrain rough] [--checkpoint LLP.pt]
-[--contacts] [--phases] [--trace] [--verbose] [--json OUT]``
+[--contacts] [--phases] [--trace] [--verbose] [--json OUT] [--teacher CHECKPOINT]``
 
 * Per finished episode: world, object, the highest expert phase reached (0 approach, 1 pre-grasp, 2 grasp, 3 close,
   4 lift) and its outcome flags (``BenchTask.last_episode``).
@@ -22,6 +22,12 @@ failed ones (where the 15 s of an episode go), and per episode its steps per pha
 one character per high-level step: the phase digit, ``|`` at an episode's end, and with ``--contacts`` a letter while
 a robot shape touches the object (lowercase when the fixed jaw's ``link06`` is among them, uppercase otherwise:
 ``a``/``A`` in phase 0 ... ``e``/``E`` in phase 4).
+
+``--teacher CHECKPOINT``: a teacher (a teacher run's ``model_*.pt`` or its DAgger clone ``dagger.pt``) drives, and
+the expert runs beside it on the states the teacher visits, its actions the labels (DAgger's view); per expert phase
+the summary's ``teacher_agreement`` and a printed table give the share of the steps, the EE step's RMS error against
+the label, the mean lengths of both steps and their cosine, the rpy step's RMS error against the label's RMS, the
+gripper's sign agreement and how often the EE is within 2 cm of the expert's grasp target.
 
 ``--trace`` adds a per-step record to the JSON (``trace``: per high-level step, per world, the phase, the object's,
 EE's and EE goal's positions [m] (robot frame), the base commands, the expert's diagnostics
@@ -96,12 +102,55 @@ def phase_share(episodes: list[dict]) -> list[float] | None:
     return (total / total.sum()).round(3).tolist() if total.sum() else None
 
 
+class Agreement:
+    """Per expert phase, how a driving teacher's actions compare with the expert's labels on the states it visits:
+    EE position steps [m] and rpy steps [rad] as the task applies them (:func:`dqwarp.imitation.applied_actions`),
+    the gripper's sign, and how often the EE is within the expert's ``grasp_tol`` of its grasp target."""
+
+    def __init__(self):
+        self.rows = []
+
+    def add(self, phase, label, act, err_grasp_m) -> None:
+        self.rows.append((phase.clone(), label.clone(), act.clone(), err_grasp_m.clone()))
+
+    def summary(self) -> dict:
+        """{phase: share of the steps, ``ee_rmse_m`` (RMS of the 3-D error), ``ee_label_m`` and ``ee_act_m`` (mean
+        step lengths), ``ee_cos`` (mean cosine of the two steps), ``rpy_rmse_rad`` and ``rpy_label_rad`` (per
+        component RMS), ``gripper_agree`` (share of the same sign), ``ee_at_target`` (share within 2 cm)}."""
+        import torch
+
+        from dqwarp.policies.scripted import ExpertConfig
+
+        if not self.rows:
+            return {}
+        ph, lab, act, eg = (torch.cat([r[i] for r in self.rows]) for i in range(4))
+        out = {}
+        for p in range(5):
+            m = ph == p
+            if not bool(m.any()):
+                continue
+            dl, da = lab[m, 0:3], act[m, 0:3]
+            out[str(p)] = {
+                "share": float(m.float().mean()),
+                "ee_rmse_m": float((da - dl).square().sum(-1).mean().sqrt()),
+                "ee_label_m": float(dl.norm(dim=-1).mean()),
+                "ee_act_m": float(da.norm(dim=-1).mean()),
+                "ee_cos": float(torch.nn.functional.cosine_similarity(da, dl, dim=-1).mean()),
+                "rpy_rmse_rad": float((act[m, 3:6] - lab[m, 3:6]).square().mean().sqrt()),
+                "rpy_label_rad": float(lab[m, 3:6].square().mean().sqrt()),
+                "gripper_agree": float(((act[m, 6] < 0) == (lab[m, 6] < 0)).float().mean()),
+                "ee_at_target": float((eg[m] < ExpertConfig().grasp_tol).float().mean()),
+            }
+        return out
+
+
 def probe(args: argparse.Namespace) -> dict:
     import dataclasses
 
     import torch
 
     from dqwarp.grasps import quat_xyzw_to_matrix
+    from dqwarp.imitation import action_scale, applied_actions
     from dqwarp.kernels import dqbench as kb
     from dqwarp.policies.scripted import ExpertConfig, ScriptedExpert
     from dqwarp.tasks.dqbench import EPISODE_FIELDS, BenchConfig, BenchTask, make_bench_cfg
@@ -129,6 +178,12 @@ def probe(args: argparse.Namespace) -> dict:
     first_touch: list[dict | None] = [None] * n
     expert = ScriptedExpert(n, k, ExpertConfig(**args.expert_overrides))
     obs = task.get_observations()
+    teacher, scale = None, action_scale(task.cfg)
+    if args.teacher is not None:
+        from dqwarp.policies.teacher import TeacherPolicy
+
+        teacher = TeacherPolicy(args.teacher, obs)
+    agree = Agreement()
     w = task.world
     max_phase = np.zeros(n, int)
     phase_steps = np.zeros((n, 5), int)  # this episode's high-level steps per expert phase
@@ -140,6 +195,9 @@ def probe(args: argparse.Namespace) -> dict:
         phase_before = expert.phase.clone()
         with torch.inference_mode():
             act = expert(obs)
+            if teacher is not None:  # the teacher drives; the expert's action is the label it is compared with
+                label, act = applied_actions(act, scale), applied_actions(teacher(obs), scale)
+                agree.add(expert.phase, label, act, expert.info["err_grasp_m"])
             if args.hold_base:
                 act[:, 7:9] = 0.0
         acting = expert.phase.numpy()  # the phase this step's action was made in
@@ -238,6 +296,7 @@ def probe(args: argparse.Namespace) -> dict:
             "median_abs_grasp_in_ee_m": np.median(np.abs([c["grasp_in_ee_m"] for c in closes]), 0).tolist()
             if closes
             else None,
+            **({"teacher_agreement": agree.summary()} if teacher is not None else {}),
             "sway_median_m": float(np.median(sway_a)),
             "sway_p90_m": float(np.percentile(sway_a, 90)),
         },
@@ -262,6 +321,10 @@ def main(argv: list[str] | None = None) -> int:
         "--contacts", action="store_true", help="record the first robot shape to touch each object (on mujoco_warp)"
     )
     ap.add_argument("--physics", choices=("mujoco_warp", "mujoco_c"), default=None, help="physics (default: CPU's)")
+    ap.add_argument(
+        "--teacher", type=Path, default=None,
+        help="a teacher checkpoint (its run folder's model_*.pt or dagger.pt) drives; the expert labels its states",
+    )
     ap.add_argument("--trace", action="store_true", help="record every step's state and diagnostics in the JSON")
     ap.add_argument("--phases", action="store_true", help="print each world's phase per step (one character each)")
     ap.add_argument("--verbose", action="store_true", help="print the phases every step")
@@ -294,6 +357,18 @@ def main(argv: list[str] | None = None) -> int:
             f"object in EE {np.round(c['object_in_ee_m'], 3).tolist()} approach cos {c['approach_cos']:.2f} "
             f"closing cos {c['closing_cos']:.2f} gripper {c['gripper_rad']:+.2f}"
         )
+    agreement = out["summary"].get("teacher_agreement")
+    if agreement:
+        print(
+            "phase | share | EE error [cm] | EE label / teacher [cm] | cos | rpy error / label [rad] | gripper | "
+            "at target"
+        )
+        for p, a in agreement.items():
+            print(
+                f"{p} | {a['share']:.3f} | {100 * a['ee_rmse_m']:.2f} | {100 * a['ee_label_m']:.2f} / "
+                f"{100 * a['ee_act_m']:.2f} | {a['ee_cos']:.2f} | {a['rpy_rmse_rad']:.3f} / {a['rpy_label_rad']:.3f} | "
+                f"{a['gripper_agree']:.3f} | {a['ee_at_target']:.3f}"
+            )
     if args.phases:
         for i, strip in enumerate(out["phase_strips"]):
             print(f"{i:3d} {strip}")

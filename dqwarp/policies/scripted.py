@@ -173,6 +173,25 @@ class ExpertConfig:
     orn_progress: float = 0.05
     stall_steps: int = 8
     """Go on to the next phase after this many steps within twice its tolerance (the IK's residual error)."""
+    tube_phases: bool = False
+    """Decide between the pre-grasp and the descent from the current observation at every step rather than by the
+    phase reached (the expert's memory): the descent while the EE lies in the chosen grasp's tube (within
+    ``tube_radius`` of its approach line, between ``pre_tol`` behind the pre-grasp point and ``grasp_tol`` past the
+    target, oriented within twice ``orn_tol``), else the way to the pre-grasp point; close once the EE is within
+    ``grasp_tol`` of the target, or within twice that with the goal on the target (``goal_tol``) in place of the
+    stall counter; the close and lift phases end when the task's gripper flag shows the gripper open. For the DAgger
+    warm start: the same observation then gets the same label whether the learner or the expert got there."""
+    smooth_turn: bool = False
+    """Turn the goal by a damped least-squares step (:func:`_turn_step`: the rotation vector from the goal to the
+    grasp orientation mapped to rpy rates, scaled as a whole to ``rot_clip``) instead of the difference of rpy
+    triples clipped per component (:func:`_turn`). Both reach the grasp orientation; the step is a smooth function
+    of the goal's rpy and the grasp's axes where the difference is not (its nearest-representation choice and the
+    gimbal lock of top-down grasps): on random goals and grasps a [512, 256, 128] MLP fitted the clipped differences
+    to 0.076 rad RMS (labels 0.098) and these steps to 0.041 (labels 0.080) (docs/log/teacher.md, 2026-12-20)."""
+    rot_clip: float = 0.1
+    """The task's largest rpy step per component [rad] (``BenchConfig.rot_clip``)."""
+    tube_radius: float = 0.04
+    goal_tol: float = 0.01
     rechoose: bool = True
     """Re-choose the grasp from the current observation at every pre-grasp step (phase 1 acts as the way there,
     base included, and picks again; the choice is kept once descending), so that the grasp the expert aims at is a
@@ -229,6 +248,48 @@ def _turn(ax: torch.Tensor, az: torch.Tensor, ref: torch.Tensor) -> torch.Tensor
     ``ax`` and z axis ``az``, by the representation of that frame nearest to ``ref`` (:func:`_nearest_rpy`): what
     the task's per-component clip turns the goal by."""
     return _wrap(_nearest_rpy(_rpy_from_axes(ax, az), ref) - ref)
+
+
+def _rpy_matrix(rpy: torch.Tensor) -> torch.Tensor:
+    """Rotation matrices (..., 3, 3) ``Rz(y) Ry(p) Rx(r)`` of (r, p, y) (..., 3) [rad]."""
+    r, p, y = rpy.unbind(-1)
+    cr, sr, cp, sp, cy, sy = r.cos(), r.sin(), p.cos(), p.sin(), y.cos(), y.sin()
+    row0 = torch.stack([cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr], -1)
+    row1 = torch.stack([sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr], -1)
+    row2 = torch.stack([-sp, cp * sr, cp * cr], -1)
+    return torch.stack([row0, row1, row2], -2)
+
+
+def _rotation_vector(m: torch.Tensor) -> torch.Tensor:
+    """Rotation vectors (..., 3) (axis times angle [rad], angle in [0, pi]) of rotation matrices (..., 3, 3)."""
+    v = torch.stack([m[..., 2, 1] - m[..., 1, 2], m[..., 0, 2] - m[..., 2, 0], m[..., 1, 0] - m[..., 0, 1]], -1)
+    angle = torch.arccos(((m[..., 0, 0] + m[..., 1, 1] + m[..., 2, 2] - 1.0) / 2.0).clamp(-1.0, 1.0))
+    s = 0.5 * v.norm(dim=-1)
+    k = torch.where(s > 1e-6, angle / (2.0 * s.clamp(min=1e-9)), torch.full_like(s, 0.5))
+    return v * k[..., None]
+
+
+def _turn_step(ax: torch.Tensor, az: torch.Tensor, ref: torch.Tensor, clip: float = 0.1, damping: float = 0.05):
+    """The goal's rpy step (..., 3) [rad] toward the frame with x axis ``ax`` and z axis ``az`` from the goal
+    orientation ``ref`` (..., 3): the damped least-squares solution ``(E^T E + damping^2 I)^-1 E^T w`` of
+    ``E(ref) drpy = w``, ``w`` the rotation vector (robot frame) from the goal to that frame and ``E`` the map from
+    rpy rates to angular velocity of ``R = Rz(y) Ry(p) Rx(r)``, scaled as a whole so that no component exceeds
+    ``clip`` (the direction is kept; the task clips each component)."""
+    m = torch.stack([ax, torch.cross(az, ax, dim=-1), az], -1)
+    w = _rotation_vector(m @ _rpy_matrix(ref).transpose(-1, -2))
+    p, y = ref[..., 1], ref[..., 2]
+    zero = torch.zeros_like(p)
+    e = torch.stack(
+        [
+            torch.stack([y.cos() * p.cos(), y.sin() * p.cos(), -p.sin()], -1),  # roll: Rz Ry x
+            torch.stack([-y.sin(), y.cos(), zero], -1),  # pitch: Rz y
+            torch.stack([zero, zero, zero + 1.0], -1),  # yaw: z
+        ],
+        -1,
+    )
+    et = e.transpose(-1, -2)
+    d = torch.linalg.solve(et @ e + damping**2 * torch.eye(3), (et @ w[..., None]))[..., 0]
+    return d * (clip / d.abs().amax(-1).clamp(min=1e-9)).clamp(max=1.0)[..., None]
 
 
 def _quat_axes(q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -339,21 +400,38 @@ class ScriptedExpert:
         best = key.argmax(1)
         return torch.where(ok.any(1), best, torch.full_like(best, -1))
 
+    def _aim(self, g: torch.Tensor, choice: torch.Tensor, lead: torch.Tensor):
+        """The chosen grasp's row (N, 11) of the candidates ``g`` (N, K, 11) (the first where ``choice`` (N,) is
+        -1), its approach and closing axes (N, 3), the fixed jaw's clearance (N,) [m] and the EE target (N, 3) [m]:
+        the grasp point led by ``lead`` (N, 3) [m], ``grasp_depth`` deeper and the clearance aside."""
+        c = self.cfg
+        sel = g[torch.arange(g.shape[0]), choice.clamp(min=0)]
+        ax, az = sel[:, 3:6], sel[:, 6:9]
+        clear = (0.5 * (MAX_OPENING_M - sel[:, 10])).clamp(0.0, c.jaw_clearance)
+        target = sel[:, 0:3] + lead + c.grasp_depth * ax - clear[:, None] * az
+        return sel, ax, az, clear, target
+
     def __call__(self, obs) -> torch.Tensor:
         c = self.cfg
         t = obs["teacher"]
         n = t.shape[0]
-        if c.rechoose:
-            again = self.phase == 1
-            self.choice = torch.where(again, -1, self.choice)
-            self.phase = torch.where(again, 0, self.phase)
         g = obs["grasps"].view(n, self.num_grasps, kb.GRASP_FEATURES)
         obj_p, ee_p = t[:, kb.T_OBJ_POS], t[:, kb.T_EE_POS]
+        ee_x, ee_z = _quat_axes(t[:, kb.T_EE_QUAT])
         # platform velocity relative to the robot (robot frame), from its position's finite difference
         pp = t[:, kb.T_PLATFORM_POS]
         dv = torch.nan_to_num((pp - self.plat_p) / c.hl_dt)
         self.plat_v = (1.0 - c.vel_smoothing) * self.plat_v + c.vel_smoothing * dv
         self.plat_p = pp.clone()
+        lead = self.plat_v * c.lead_s
+        if c.tube_phases:
+            closing = (self.phase == 4) | ((self.phase == 3) & (self.timer >= 1))  # its close was applied
+            reopened = closing & (t[:, kb.T_GRIPPER_CLOSED] < 0.5)
+            self.phase = torch.where(reopened, 1, self.phase)
+        if c.rechoose:
+            again = self.phase == 1
+            self.choice = torch.where(again, -1, self.choice)
+            self.phase = torch.where(again, 0, self.phase)
         goal_p, goal_r = t[:, kb.T_GOAL_POS], t[:, kb.T_GOAL_RPY]
         act = torch.zeros(n, kb.N_HL_ACTIONS)
         # base: stand off in front of the object, facing it, matching the platform's velocity
@@ -384,7 +462,6 @@ class ScriptedExpert:
         walk_up = standing & ~turn_up & (vx.abs() > c.walk_tol)
         act[:, 8] = torch.where(turn_up, torch.sign(yaw) * c.min_yaw, yaw)
         act[:, 7] = torch.where(walk_up, torch.sign(vx) * c.min_vx, vx)
-        ee_x, ee_z = _quat_axes(t[:, kb.T_EE_QUAT])
         # grasp choice, kept for the episode once made
         self.age = self.age + 1
         need = (self.choice < 0) & (dist < c.reach_start) & (self.age > c.settle_steps)
@@ -392,13 +469,19 @@ class ScriptedExpert:
             self.choice = torch.where(need, self._pick(g, goal_r, self.banned), self.choice)
         has = self.choice >= 0
         self.phase = torch.where((self.phase == 0) & has, torch.ones_like(self.phase), self.phase)
-        idx = self.choice.clamp(min=0)
+        if c.tube_phases:
+            # the pre-grasp or the descent by where the EE is now
+            moving_in = (self.phase == 1) | (self.phase == 2)
+            _, ax, az, _, target = self._aim(g, self.choice, lead)
+            rel = ee_p - target
+            along = (rel * ax).sum(-1)
+            side = (rel - along[:, None] * ax).norm(dim=-1)
+            orn = torch.maximum(_angle(ax, ee_x), _angle(az, ee_z))
+            inside = has & (side < c.tube_radius) & (orn < 2.0 * c.orn_tol)
+            inside &= (along > -(c.pre_grasp + c.pre_tol)) & (along < c.grasp_tol)
+            self.phase = torch.where(moving_in, torch.where(inside, 2, 1), self.phase)
         self.target_grasp = torch.where(has, self.choice, -1)
-        sel = g[torch.arange(n), idx]
-        ax, az = sel[:, 3:6], sel[:, 6:9]
-        clear = (0.5 * (MAX_OPENING_M - sel[:, 10])).clamp(0.0, c.jaw_clearance)  # (N,) [m]
-        lead = self.plat_v * c.lead_s
-        target = sel[:, 0:3] + lead + c.grasp_depth * ax - clear[:, None] * az
+        sel, ax, az, clear, target = self._aim(g, self.choice, lead)
         pre = target - c.pre_grasp * ax
         turn = _turn(ax, az, goal_r)  # (N, 3) [rad] the goal's way to the grasp orientation
         err_pre = (ee_p - pre).norm(dim=1)
@@ -415,7 +498,14 @@ class ScriptedExpert:
         orn_ok = (ph != 1) | (orn < c.orn_tol)
         near = ((ph == 1) | (ph == 2)) & (err < 2.0 * tol) & ((ph == 2) | (orn < 2.0 * c.orn_tol))
         self.stall = torch.where(near, self.stall + 1, torch.zeros_like(self.stall))
-        advance = ((ph == 1) | (ph == 2)) & (((err < tol) & orn_ok) | (self.stall >= c.stall_steps))
+        if c.tube_phases:
+            # close within ``grasp_tol``, or within twice it once the goal sits on the target
+            on = (goal_p - target).norm(dim=1) < c.goal_tol
+            advance = ((ph == 1) & (((err < tol) & orn_ok) | (self.stall >= c.stall_steps))) | (
+                (ph == 2) & ((err < tol) | (on & (err < 2.0 * tol)))
+            )
+        else:
+            advance = ((ph == 1) | (ph == 2)) & (((err < tol) & orn_ok) | (self.stall >= c.stall_steps))
         ph = torch.where(advance, ph + 1, ph)
         self.stall = torch.where(advance, 0, self.stall)
         # no progress toward the pre-grasp or grasp point: ban this grasp and choose again
@@ -486,7 +576,12 @@ class ScriptedExpert:
         d_in_clipped = d_in.clamp(-c.descent_step, c.descent_step)
         dp = torch.where((ph == 2)[:, None], dp + (d_in_clipped - d_in) * ax, dp)
         act[:, 0:3] = dp
-        dr = torch.where((ph >= 1)[:, None], turn, torch.zeros_like(goal_r))
+        def step_to(a, z, r):  # the goal's rpy step toward the frame (a, z)
+            if c.smooth_turn:
+                return _turn_step(a, z, r, c.rot_clip)
+            return _turn(a, z, r)  # the task clips each component
+
+        dr = torch.where((ph >= 1)[:, None], step_to(ax, az, goal_r), torch.zeros_like(goal_r))
         if c.pre_turn:
             # on the way (after the settling), turn the goal toward the orientation of the grasp the robot would
             # pick standing ``stand_off`` in front of the object, facing it: the task turns the goal by at most
@@ -504,7 +599,7 @@ class ScriptedExpert:
                 gp = torch.cat([pos, rot(g[..., 3:6]), rot(g[..., 6:9]), g[..., 9:]], -1)
                 tent = self._pick(gp, goal_r, self.banned)
                 st = gp[torch.arange(n), tent.clamp(min=0)]
-                dr = torch.where((way & (tent >= 0))[:, None], _turn(st[:, 3:6], st[:, 6:9], goal_r), dr)
+                dr = torch.where((way & (tent >= 0))[:, None], step_to(st[:, 3:6], st[:, 6:9], goal_r), dr)
                 self.target_grasp = torch.where(way & (tent >= 0), tent, self.target_grasp)
         act[:, 3:6] = torch.where((ph >= 3)[:, None], torch.zeros_like(dr), dr)
         act[:, 6] = torch.where(ph >= 3, -1.0, 1.0)
