@@ -124,7 +124,7 @@ def test_probe_agreement_compares_the_teacher_with_the_labels_per_phase():
     sys.path.insert(0, str(REPO / "tools"))
     from probe_expert import Agreement
 
-    ag = Agreement()
+    ag = Agreement(grasp_tol=0.02)
     label = torch.zeros(4, 9)
     label[:, 0] = 0.03  # 3 cm forward
     label[:, 3] = 0.1

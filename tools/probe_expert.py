@@ -27,7 +27,7 @@ a robot shape touches the object (lowercase when the fixed jaw's ``link06`` is a
 the expert runs beside it on the states the teacher visits, its actions the labels (DAgger's view); per expert phase
 the summary's ``teacher_agreement`` and a printed table give the share of the steps, the EE step's RMS error against
 the label, the mean lengths of both steps and their cosine, the rpy step's RMS error against the label's RMS, the
-gripper's sign agreement and how often the EE is within 2 cm of the expert's grasp target.
+gripper's sign agreement and how often the EE is within the expert's ``grasp_tol`` of its grasp target.
 
 ``--trace`` adds a per-step record to the JSON (``trace``: per high-level step, per world, the phase, the object's,
 EE's and EE goal's positions [m] (robot frame), the base commands, the expert's diagnostics
@@ -105,9 +105,10 @@ def phase_share(episodes: list[dict]) -> list[float] | None:
 class Agreement:
     """Per expert phase, how a driving teacher's actions compare with the expert's labels on the states it visits:
     EE position steps [m] and rpy steps [rad] as the task applies them (:func:`dqwarp.imitation.applied_actions`),
-    the gripper's sign, and how often the EE is within the expert's ``grasp_tol`` of its grasp target."""
+    the gripper's sign, and how often the EE is within ``grasp_tol`` [m] (the expert's) of its grasp target."""
 
-    def __init__(self):
+    def __init__(self, grasp_tol: float):
+        self.grasp_tol = grasp_tol
         self.rows = []
 
     def add(self, phase, label, act, err_grasp_m) -> None:
@@ -116,10 +117,8 @@ class Agreement:
     def summary(self) -> dict:
         """{phase: share of the steps, ``ee_rmse_m`` (RMS of the 3-D error), ``ee_label_m`` and ``ee_act_m`` (mean
         step lengths), ``ee_cos`` (mean cosine of the two steps), ``rpy_rmse_rad`` and ``rpy_label_rad`` (per
-        component RMS), ``gripper_agree`` (share of the same sign), ``ee_at_target`` (share within 2 cm)}."""
+        component RMS), ``gripper_agree`` (share of the same sign), ``ee_at_target`` (share within ``grasp_tol``)}."""
         import torch
-
-        from dqwarp.policies.scripted import ExpertConfig
 
         if not self.rows:
             return {}
@@ -139,7 +138,7 @@ class Agreement:
                 "rpy_rmse_rad": float((act[m, 3:6] - lab[m, 3:6]).square().mean().sqrt()),
                 "rpy_label_rad": float(lab[m, 3:6].square().mean().sqrt()),
                 "gripper_agree": float(((act[m, 6] < 0) == (lab[m, 6] < 0)).float().mean()),
-                "ee_at_target": float((eg[m] < ExpertConfig().grasp_tol).float().mean()),
+                "ee_at_target": float((eg[m] < self.grasp_tol).float().mean()),
             }
         return out
 
@@ -183,7 +182,7 @@ def probe(args: argparse.Namespace) -> dict:
         from dqwarp.policies.teacher import TeacherPolicy
 
         teacher = TeacherPolicy(args.teacher, obs)
-    agree = Agreement()
+    agree = Agreement(expert.cfg.grasp_tol)
     w = task.world
     max_phase = np.zeros(n, int)
     phase_steps = np.zeros((n, 5), int)  # this episode's high-level steps per expert phase

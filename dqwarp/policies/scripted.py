@@ -400,30 +400,17 @@ class ScriptedExpert:
         best = key.argmax(1)
         return torch.where(ok.any(1), best, torch.full_like(best, -1))
 
-    def _aim(self, g: torch.Tensor, choice: torch.Tensor, lead: torch.Tensor):
-        """The chosen grasp's row (N, 11) of the candidates ``g`` (N, K, 11) (the first where ``choice`` (N,) is
-        -1), its approach and closing axes (N, 3), the fixed jaw's clearance (N,) [m] and the EE target (N, 3) [m]:
-        the grasp point led by ``lead`` (N, 3) [m], ``grasp_depth`` deeper and the clearance aside."""
-        c = self.cfg
-        sel = g[torch.arange(g.shape[0]), choice.clamp(min=0)]
-        ax, az = sel[:, 3:6], sel[:, 6:9]
-        clear = (0.5 * (MAX_OPENING_M - sel[:, 10])).clamp(0.0, c.jaw_clearance)
-        target = sel[:, 0:3] + lead + c.grasp_depth * ax - clear[:, None] * az
-        return sel, ax, az, clear, target
-
     def __call__(self, obs) -> torch.Tensor:
         c = self.cfg
         t = obs["teacher"]
         n = t.shape[0]
         g = obs["grasps"].view(n, self.num_grasps, kb.GRASP_FEATURES)
         obj_p, ee_p = t[:, kb.T_OBJ_POS], t[:, kb.T_EE_POS]
-        ee_x, ee_z = _quat_axes(t[:, kb.T_EE_QUAT])
         # platform velocity relative to the robot (robot frame), from its position's finite difference
         pp = t[:, kb.T_PLATFORM_POS]
         dv = torch.nan_to_num((pp - self.plat_p) / c.hl_dt)
         self.plat_v = (1.0 - c.vel_smoothing) * self.plat_v + c.vel_smoothing * dv
         self.plat_p = pp.clone()
-        lead = self.plat_v * c.lead_s
         if c.tube_phases:
             closing = (self.phase == 4) | ((self.phase == 3) & (self.timer >= 1))  # its close was applied
             reopened = closing & (t[:, kb.T_GRIPPER_CLOSED] < 0.5)
@@ -462,6 +449,7 @@ class ScriptedExpert:
         walk_up = standing & ~turn_up & (vx.abs() > c.walk_tol)
         act[:, 8] = torch.where(turn_up, torch.sign(yaw) * c.min_yaw, yaw)
         act[:, 7] = torch.where(walk_up, torch.sign(vx) * c.min_vx, vx)
+        ee_x, ee_z = _quat_axes(t[:, kb.T_EE_QUAT])
         # grasp choice, kept for the episode once made
         self.age = self.age + 1
         need = (self.choice < 0) & (dist < c.reach_start) & (self.age > c.settle_steps)
@@ -469,25 +457,28 @@ class ScriptedExpert:
             self.choice = torch.where(need, self._pick(g, goal_r, self.banned), self.choice)
         has = self.choice >= 0
         self.phase = torch.where((self.phase == 0) & has, torch.ones_like(self.phase), self.phase)
-        if c.tube_phases:
-            # the pre-grasp or the descent by where the EE is now
-            moving_in = (self.phase == 1) | (self.phase == 2)
-            _, ax, az, _, target = self._aim(g, self.choice, lead)
-            rel = ee_p - target
-            along = (rel * ax).sum(-1)
-            side = (rel - along[:, None] * ax).norm(dim=-1)
-            orn = torch.maximum(_angle(ax, ee_x), _angle(az, ee_z))
-            inside = has & (side < c.tube_radius) & (orn < 2.0 * c.orn_tol)
-            inside &= (along > -(c.pre_grasp + c.pre_tol)) & (along < c.grasp_tol)
-            self.phase = torch.where(moving_in, torch.where(inside, 2, 1), self.phase)
+        idx = self.choice.clamp(min=0)
         self.target_grasp = torch.where(has, self.choice, -1)
-        sel, ax, az, clear, target = self._aim(g, self.choice, lead)
+        sel = g[torch.arange(n), idx]
+        ax, az = sel[:, 3:6], sel[:, 6:9]
+        clear = (0.5 * (MAX_OPENING_M - sel[:, 10])).clamp(0.0, c.jaw_clearance)  # (N,) [m]
+        lead = self.plat_v * c.lead_s
+        target = sel[:, 0:3] + lead + c.grasp_depth * ax - clear[:, None] * az
         pre = target - c.pre_grasp * ax
         turn = _turn(ax, az, goal_r)  # (N, 3) [rad] the goal's way to the grasp orientation
         err_pre = (ee_p - pre).norm(dim=1)
         err_t = (ee_p - target).norm(dim=1)
         # orientation error [rad]: the larger of the approach and closing axes' misalignments
         orn = torch.maximum(_angle(ax, ee_x), _angle(az, ee_z))
+        if c.tube_phases:
+            # the pre-grasp or the descent by where the EE is now
+            rel = ee_p - target
+            along = (rel * ax).sum(-1)
+            side = (rel - along[:, None] * ax).norm(dim=-1)
+            inside = has & (side < c.tube_radius) & (orn < 2.0 * c.orn_tol)
+            inside &= (along > -(c.pre_grasp + c.pre_tol)) & (along < c.grasp_tol)
+            moving_in = (self.phase == 1) | (self.phase == 2)
+            self.phase = torch.where(moving_in, torch.where(inside, 2, 1), self.phase)
         ph = self.phase
         # a phase ends on its tolerances (pre-grasp: position and orientation; grasp: position), or after
         # ``stall_steps`` within twice them (the IK's residual error). The grasp phase has the stall rule since
@@ -581,7 +572,7 @@ class ScriptedExpert:
                 return _turn_step(a, z, r, c.rot_clip)
             return _turn(a, z, r)  # the task clips each component
 
-        dr = torch.where((ph >= 1)[:, None], step_to(ax, az, goal_r), torch.zeros_like(goal_r))
+        dr = torch.where((ph >= 1)[:, None], _turn_step(ax, az, goal_r, c.rot_clip) if c.smooth_turn else turn, 0.0)
         if c.pre_turn:
             # on the way (after the settling), turn the goal toward the orientation of the grasp the robot would
             # pick standing ``stand_off`` in front of the object, facing it: the task turns the goal by at most
