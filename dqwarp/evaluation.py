@@ -474,9 +474,9 @@ def evaluate_bench(
 
     from dqwarp.metrics import EpisodeRecord
     from dqwarp.objects import get_object, select_objects
-    from dqwarp.policies.scripted import ExpertConfig, ScriptedExpert
+    from dqwarp.policies.scripted import ScriptedExpert, expert_config_for
     from dqwarp.policies.student import StudentPolicy
-    from dqwarp.policies.teacher import TeacherPolicy
+    from dqwarp.policies.teacher import TeacherPolicy, action_task_fields
     from dqwarp.schedule import make_schedule, objects_config_for, plan_rounds
     from dqwarp.tasks.dqbench import EPISODE_FIELDS, BenchConfig, BenchTask, make_bench_cfg
     from dqwarp.terrain import make_terrain_cfg
@@ -492,6 +492,8 @@ def evaluate_bench(
     clash = sorted(set(bench_overrides or {}) & set(EVALUATOR_BENCH_FIELDS))
     if clash:
         raise SystemExit(f"--task {clash}: set by the evaluator's own options")
+    if policy in ("teacher", "student"):  # the action space it was trained in, unless overridden
+        bench_overrides = {**action_task_fields(policy_checkpoint, policy), **(bench_overrides or {})}
     low = dataclasses.replace(
         BenchConfig().low, terrain=make_terrain_cfg(mode=terrain), physics=physics, **(low_overrides or {})
     )
@@ -532,7 +534,8 @@ def evaluate_bench(
                 task = BenchTask(cfg, schedule=queues)
                 obs = task.get_observations()
                 if policy == "scripted":
-                    expert = ScriptedExpert(task.num_envs, task.num_grasps, ExpertConfig(**(expert_overrides or {})))
+                    expert_cfg = expert_config_for(cfg, **(expert_overrides or {}))
+                    expert = ScriptedExpert(task.num_envs, task.num_grasps, expert_cfg)
                 elif teacher is None:  # one model for every round: it does not depend on the worlds
                     load = TeacherPolicy if policy == "teacher" else StudentPolicy
                     expert = teacher = load(policy_checkpoint, obs)

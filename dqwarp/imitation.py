@@ -24,6 +24,7 @@ After the rounds the actor's standard deviation is set per dimension to ``std_fr
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from dataclasses import asdict, dataclass
@@ -53,7 +54,8 @@ class DaggerConfig:
             teacher without GFM) fits the actions alone.
         expert: the labelling expert's settings (by default the oracle's, whose grasp choice, re-chosen at every
             pre-grasp step with top-down grasps preferred, the teacher's observation determines and the GFM's
-            attention can express: ``ExpertConfig.rechoose``, ``ExpertConfig.down_weight``).
+            attention can express: ``ExpertConfig.rechoose``, ``ExpertConfig.down_weight``); its ``rot_frame``
+            and ``rot_clip`` are replaced by the task's.
     """
 
     rounds: int = 8
@@ -134,7 +136,10 @@ def dagger_warm_start(task, actor, cfg: DaggerConfig, *, expert=None, progress: 
 
     scale = action_scale(task.cfg)
     if expert is None:
-        expert = ScriptedExpert(task.num_envs, task.num_grasps, cfg.expert)
+        expert = ScriptedExpert(
+            task.num_envs, task.num_grasps,
+            dataclasses.replace(cfg.expert, rot_frame=task.cfg.rot_frame, rot_clip=task.cfg.rot_clip),
+        )
     model_cfg = getattr(actor, "cfg", None)
     use_attention = cfg.attention_weight > 0.0 and bool(getattr(model_cfg, "use_gfm", False))
     obs = task.get_observations()

@@ -478,19 +478,23 @@ def train_llp(args: argparse.Namespace) -> Path:
     return last
 
 
-def teacher_run_cfg(variant: str, preset: dict, ppo: dict | None = None) -> dict:
+def teacher_run_cfg(variant: str, preset: dict, ppo: dict | None = None, rot_frame: str = "rpy") -> dict:
     """The teacher stage's rsl-rl ``OnPolicyRunner`` config: the authors' PPO settings
     (:func:`~dqwarp.models.teacher.teacher_train_cfg`) at the preset's rollout length and checkpoint interval,
-    ``ppo`` changes, TensorBoard, and the actor's initial std :data:`TEACHER_INIT_STD`."""
+    ``ppo`` changes, TensorBoard, and the actor's initial std :data:`TEACHER_INIT_STD`. With the task's
+    ``rot_frame="goal"`` (its rotation actions in the EE goal's frame) actor and critic read the grasps in that
+    frame too (``grasp_frame="goal"``)."""
     from dqwarp.models.teacher import make_teacher_model_cfg, teacher_train_cfg
 
     cfg = teacher_train_cfg(variant, **(ppo or {}))
     cfg["num_steps_per_env"] = preset["num_steps_per_env"]
     cfg["save_interval"] = preset["save_interval"]
     cfg["logger"] = "tensorboard"
-    actor = make_teacher_model_cfg("actor", variant)
+    frame = {"grasp_frame": "goal"} if rot_frame == "goal" else {}
+    actor = make_teacher_model_cfg("actor", variant, **frame)
     actor["distribution_cfg"] = {**actor["distribution_cfg"], "init_std": TEACHER_INIT_STD}
     cfg["actor"] = actor
+    cfg["critic"] = make_teacher_model_cfg("critic", variant, **frame)
     return cfg
 
 
@@ -500,6 +504,7 @@ def train_teacher(args: argparse.Namespace) -> Path:
 
     from dqwarp.imitation import DaggerConfig
     from dqwarp.models.teacher import TEACHER_VARIANTS
+    from dqwarp.policies.scripted import ExpertConfig, expert_config_for
     from dqwarp.tasks.dqbench import HL_REWARD_TERMS, BenchConfig, BenchTask, make_bench_cfg
     from dqwarp.terrain import make_terrain_cfg
 
@@ -525,9 +530,13 @@ def train_teacher(args: argparse.Namespace) -> Path:
         task_cfg = make_bench_cfg(num_envs=preset["num_envs"], device=args.device, seed=args.seed, low=low, **fields)
     except ValueError as e:
         raise SystemExit(f"--set: {e}") from None
-    train_cfg = teacher_run_cfg(variant, preset, args.ppo_all)
+    train_cfg = teacher_run_cfg(variant, preset, args.ppo_all, task_cfg.rot_frame)
     warm_start = args.warm_start or previous.get("warm_start", {}).get("policy", "scripted")
-    dagger_cfg = DaggerConfig(rounds=preset["dagger_rounds"], steps=preset["dagger_steps"])
+    saved_expert = previous.get("warm_start", {}).get("dagger", {}).get("expert", {})
+    expert = {**{k: tuple(v) if isinstance(v, list) else v for k, v in saved_expert.items()},
+              **parse_overrides(args.expert, ExpertConfig, flag="--expert")}
+    dagger_cfg = DaggerConfig(rounds=preset["dagger_rounds"], steps=preset["dagger_steps"],
+                              expert=expert_config_for(task_cfg, **expert))
     resolved = {
         "stage": "teacher",
         "preset": args.preset,
@@ -726,6 +735,13 @@ def _parser() -> argparse.ArgumentParser:
         help="teacher: 'scripted' clones the scripted expert by DAgger before PPO (dqwarp.imitation; the preset's "
         "rounds and critic warm-up), 'none' starts PPO from a random actor as the paper (default: scripted, or the "
         "resumed run's)",
+    )
+    ap.add_argument(
+        "--expert",
+        action="append",
+        metavar="KEY=VALUE",
+        help="teacher: change a field of the scripted expert the DAgger warm start clones "
+        "(dqwarp.policies.scripted.ExpertConfig, e.g. --expert tube_phases=true); repeatable; a resume keeps the run's",
     )
     ap.add_argument(
         "--ppo",

@@ -249,11 +249,61 @@ def end_waiting_kernel(
         done[w] = True
 
 
+@wp.func
+def _unwrap_near(a: float, ref: float) -> float:
+    """``a`` [rad] plus the multiple of 2 pi that brings it nearest to ``ref``."""
+    return a + 6.283185307179586 * wp.round((ref - a) / 6.283185307179586)
+
+
+@wp.func
+def rpy_near(q: wp.quat, ref: wp.vec3) -> wp.vec3:
+    """The roll-pitch-yaw (``R = Rz(y) Ry(p) Rx(r)``) of the rotation ``q`` nearest to ``ref`` [rad]: of the two
+    Euler triples of a rotation, each angle unwrapped to ``ref``'s, the closer one; within about 0.06 deg of the
+    gimbal lock (pitch +-pi/2, where only roll - yaw or roll + yaw is defined) the yaw stays ``ref``'s."""
+    m = wp.quat_to_matrix(q)
+    cp = wp.sqrt(m[2, 1] * m[2, 1] + m[2, 2] * m[2, 2])
+    p = wp.atan2(-m[2, 0], cp)  # not asin: float32's asin near +-1 is off by up to 5e-4 rad
+    out = wp.vec3(0.0, 0.0, 0.0)
+    if cp < 1.0e-3:
+        y = ref[2]
+        r = 0.0
+        if m[2, 0] < 0.0:  # pitch +pi/2: R01 = sin(r - y), R11 = cos(r - y)
+            r = y + wp.atan2(m[0, 1], m[1, 1])
+        else:  # pitch -pi/2: R01 = -sin(r + y), R11 = cos(r + y)
+            r = wp.atan2(-m[0, 1], m[1, 1]) - y
+        out = wp.vec3(_unwrap_near(r, ref[0]), p, y)
+    else:
+        r = wp.atan2(m[2, 1], m[2, 2])
+        y = wp.atan2(m[1, 0], m[0, 0])
+        a = wp.vec3(_unwrap_near(r, ref[0]), _unwrap_near(p, ref[1]), _unwrap_near(y, ref[2]))
+        b = wp.vec3(
+            _unwrap_near(r + 3.141592653589793, ref[0]),
+            _unwrap_near(3.141592653589793 - p, ref[1]),
+            _unwrap_near(y + 3.141592653589793, ref[2]),
+        )
+        da = wp.abs(a[0] - ref[0]) + wp.abs(a[1] - ref[1]) + wp.abs(a[2] - ref[2])
+        db = wp.abs(b[0] - ref[0]) + wp.abs(b[1] - ref[1]) + wp.abs(b[2] - ref[2])
+        out = wp.where(db < da, b, a)
+    return out
+
+
+@wp.func
+def turn_rpy_in_own_frame(rpy: wp.vec3, w: wp.vec3) -> wp.vec3:
+    """The roll-pitch-yaw [rad] of ``R(rpy) exp(w)``: the orientation ``rpy`` turned by the rotation vector ``w``
+    [rad] given in its own frame, as the Euler triple nearest to ``rpy`` (:func:`rpy_near`)."""
+    angle = wp.length(w)
+    dq = wp.quat_identity()
+    if angle > 1.0e-9:
+        dq = wp.quat_from_axis_angle(w / angle, angle)
+    return rpy_near(_quat_from_rpy(rpy[0], rpy[1], rpy[2]) * dq, rpy)
+
+
 @wp.kernel
 def decode_hl_actions_kernel(
     actions: wp.array2d[float],
     pos_clip: float,
     rot_clip: float,
+    rot_in_goal_frame: bool,
     goal_lo: wp.vec3,
     goal_hi: wp.vec3,
     vx_max: float,
@@ -271,7 +321,9 @@ def decode_hl_actions_kernel(
     last_action: wp.array2d[float],
 ):
     """Apply one high-level action per world (``N_HL_ACTIONS``): accumulate the clipped EE-goal increments in the goal
-    frame and clip the goal to the workspace box, set the gripper's joint target, clip the base commands and zero
+    frame and clip the goal to the workspace box (the rotation increment added to the goal's rpy, or with
+    ``rot_in_goal_frame`` applied as a rotation vector in the goal orientation's own frame,
+    :func:`turn_rpy_in_own_frame`), set the gripper's joint target, clip the base commands and zero
     them both when they do not make the LLP walk (:func:`~dqwarp.kernels.locomotion.is_walking`, the rule its
     training zeroes commands by; DQ's ``--small_value_set_zero``): the LLP was trained with exact zeros for
     standing and never saw a nonzero command with its walking flag off."""
@@ -285,12 +337,16 @@ def decode_hl_actions_kernel(
         wp.clamp(p[1], goal_lo[1], goal_hi[1]),
         wp.clamp(p[2], goal_lo[2], goal_hi[2]),
     )
-    r = goal_rpy[env_id] + wp.vec3(
+    w = wp.vec3(
         wp.clamp(actions[env_id, 3], -rot_clip, rot_clip),
         wp.clamp(actions[env_id, 4], -rot_clip, rot_clip),
         wp.clamp(actions[env_id, 5], -rot_clip, rot_clip),
     )
-    goal_rpy[env_id] = r
+    r = goal_rpy[env_id]
+    if rot_in_goal_frame:
+        goal_rpy[env_id] = turn_rpy_in_own_frame(r, w)
+    else:
+        goal_rpy[env_id] = r + w
     closed = actions[env_id, 6] < 0.0
     tq = gripper_open
     if closed:

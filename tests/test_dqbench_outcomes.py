@@ -277,6 +277,7 @@ def test_decode_accumulates_clipped_increments_in_the_workspace():
             wp.array(actions, dtype=float),
             0.05,
             0.1,
+            False,
             wp.vec3(0.0, -0.7, -0.6),
             wp.vec3(0.8, 0.7, 0.6),
             0.45,
@@ -298,6 +299,59 @@ def test_decode_accumulates_clipped_increments_in_the_workspace():
     assert t[0, 3] == pytest.approx(OPEN_Q) and t[1, 3] == pytest.approx(CLOSED_Q)
     assert flags.numpy()[:, kb.F_CLOSED].tolist() == [0, 1, 0, 0]
     np.testing.assert_array_equal(last.numpy(), actions)
+
+
+def _rpy_matrix_np(rpy):
+    r, p, y = rpy
+    rx = np.array([[1, 0, 0], [0, np.cos(r), -np.sin(r)], [0, np.sin(r), np.cos(r)]])
+    ry = np.array([[np.cos(p), 0, np.sin(p)], [0, 1, 0], [-np.sin(p), 0, np.cos(p)]])
+    rz = np.array([[np.cos(y), -np.sin(y), 0], [np.sin(y), np.cos(y), 0], [0, 0, 1]])
+    return rz @ ry @ rx
+
+
+def _exp_np(w):
+    a = np.linalg.norm(w)
+    if a < 1e-12:
+        return np.eye(3)
+    k = np.array([[0, -w[2], w[1]], [w[2], 0, -w[0]], [-w[1], w[0], 0]]) / a
+    return np.eye(3) + np.sin(a) * k + (1 - np.cos(a)) * k @ k
+
+
+def test_decode_turns_the_goal_in_its_own_frame():
+    """rot_in_goal_frame: the new rpy's rotation is R(rpy) exp(w) (numpy, w clipped per component), as the Euler
+    triple nearest to the old one: continuous through the wrap and at the gimbal lock of top-down goals."""
+    rng = np.random.default_rng(0)
+    n = 256
+    rpy0 = np.stack([rng.uniform(-4, 4, n), rng.uniform(-1.6, 1.6, n), rng.uniform(-4, 4, n)], 1)
+    rpy0[:32, 1] = np.pi / 2 + rng.uniform(-1e-4, 1e-4, 32)  # at the lock
+    rpy0[32:48, 1] = -np.pi / 2
+    w = rng.uniform(-0.15, 0.15, (n, 3))
+    w[:48:2] = 0.0  # no turn at the lock: the same triple back
+    actions = np.zeros((n, kb.N_HL_ACTIONS), np.float32)
+    actions[:, 3:6] = w
+    actions[:, 6] = 1.0
+    goal = wp.array(np.full((n, 3), 0.4, np.float32), dtype=wp.vec3)
+    rpy = wp.array(rpy0.astype(np.float32), dtype=wp.vec3)
+    coords = 10
+    outs = [goal, rpy, wp.zeros((n, 2), dtype=float), wp.zeros(n * coords, dtype=float),
+            wp.zeros((n, kb.N_FLAGS), dtype=wp.int32), wp.zeros((n, kb.N_HL_ACTIONS), dtype=float)]
+    wp.launch(
+        kb.decode_hl_actions_kernel,
+        dim=n,
+        inputs=[wp.array(actions, dtype=float), 0.05, 0.1, True, wp.vec3(0.0, -0.7, -0.6), wp.vec3(0.8, 0.7, 0.6),
+                0.45, 0.6, 3, coords, OPEN_Q, CLOSED_Q],
+        outputs=outs,
+    )
+    new = rpy.numpy()
+    wc = np.clip(w, -0.1, 0.1)
+    for i in range(n):
+        want = _rpy_matrix_np(rpy0[i]) @ _exp_np(wc[i])
+        np.testing.assert_allclose(_rpy_matrix_np(new[i]), want, atol=1e-3, err_msg=str(i))  # 1e-3 off the lock
+        # a turn of at most 0.17 rad moves a triple away from the lock by little (near it roll and yaw swing by
+        # up to pi: only their sum or difference is defined there); at the lock the yaw stays
+        if i >= 48 and np.cos(rpy0[i, 1]) > 0.5:
+            assert np.abs(new[i] - rpy0[i]).max() < 1.0, (i, rpy0[i], new[i])
+    np.testing.assert_allclose(new[:48:2], rpy0[:48:2], atol=2e-4)
 
 
 def test_goal_to_world_holds_the_goal_of_standing_worlds():

@@ -18,6 +18,8 @@ from dqwarp.models.gfm import (
     pose6_from_pose7,
     quat_to_matrix,
     repose_grasps,
+    rotation_vector,
+    rpy_to_matrix,
 )
 from dqwarp.models.teacher import OBJECT_POSE, OBJECT_VELOCITY, TEACHER_STATE_DIM
 from dqwarp.world import gathered_state
@@ -237,3 +239,23 @@ def test_layout_and_repose_match_the_task_kernel():
     g6, mask = grasp_pose6(torch.from_numpy(grasps.astype(np.float64)))
     np.testing.assert_array_equal(mask[0].numpy(), valid)
     np.testing.assert_allclose(_rpy_matrix(g6[0, :, 3:].numpy()), rot, atol=1e-5)
+
+
+def test_rotation_vector_inverts_the_exponential_up_to_a_half_turn():
+    """Random axes and angles in [0, pi) (a third within 0.14 rad of pi, where the skew part vanishes): the rotation
+    vector of exp(angle * axis) is angle * axis; rpy_to_matrix is the numpy reference's matrix."""
+    rng = np.random.default_rng(4)
+    n = 300
+    axis = rng.normal(size=(n, 3))
+    axis /= np.linalg.norm(axis, axis=1, keepdims=True)
+    angle = rng.uniform(0.0, np.pi - 1e-3, n)
+    angle[: n // 3] = rng.uniform(np.pi - 0.14, np.pi - 1e-3, n // 3)
+    angle[-5:] = 0.0
+    k = np.zeros((n, 3, 3))
+    k[:, 0, 1], k[:, 0, 2], k[:, 1, 2] = -axis[:, 2], axis[:, 1], -axis[:, 0]
+    k = k - k.transpose(0, 2, 1)
+    rot = np.eye(3) + np.sin(angle)[:, None, None] * k + (1 - np.cos(angle))[:, None, None] * k @ k
+    w = rotation_vector(torch.tensor(rot, dtype=torch.float32)).numpy()
+    np.testing.assert_allclose(w, axis * angle[:, None], atol=2e-3)
+    rpy = rng.uniform(-3, 3, (n, 3))
+    np.testing.assert_allclose(rpy_to_matrix(torch.tensor(rpy)).numpy(), _rpy_matrix(rpy), atol=1e-12)

@@ -187,9 +187,39 @@ def _kw(role: str, variant: str) -> dict:
     return cfg
 
 
-def test_teacher_is_invariant_to_the_order_of_the_candidates():
+def test_goal_frame_poses_are_relative_to_the_ee_goal():
+    """grasp_frame="goal": a candidate at the goal's pose reads zero, and the GFM's poses follow the goal."""
+    from dqwarp.models.gfm import grasp_pose6, rpy_to_matrix
+
+    obs = random_obs(6, seed=2)
+    actor = build("dq", "actor", obs, grasp_frame="goal")
+    g = obs["grasps"].view(6, K, GRASP_FEATURES)
+    # put each world's goal at its candidate 0's pose (position and orientation)
+    state = obs["teacher"].clone()
+    state[:, 26:29] = g[:, 0, 0:3]
+    state[:, 29:32] = grasp_pose6(g)[0][:, 0, 3:6]
+    pose, g6, valid = actor.input._poses(state, obs["grasps"])
+    assert g6.shape == (6, K, 6) and pose.shape == (6, 6) and valid.shape == (6, K)
+    torch.testing.assert_close(g6[:, 0], torch.zeros(6, 6), atol=1e-4, rtol=0)
+    # another candidate: its offset from the goal and the goal-frame rotation vector of R_goal^T R
+    ax, az = g[:, 1, 3:6], g[:, 1, 6:9]
+    rot = torch.stack([ax, torch.cross(az, ax, dim=-1), az], -1)
+    rel = rpy_to_matrix(state[:, 29:32]).transpose(-1, -2) @ rot
+    w = g6[:, 1, 3:6]
+    angle = w.norm(dim=-1, keepdim=True)
+    k = w / angle.clamp(min=1e-9)
+    kx = torch.zeros(6, 3, 3)
+    kx[:, 0, 1], kx[:, 0, 2], kx[:, 1, 2] = -k[:, 2], k[:, 1], -k[:, 0]
+    kx = kx - kx.transpose(-1, -2)
+    exp = torch.eye(3) + angle[..., None].sin() * kx + (1 - angle[..., None].cos()) * kx @ kx
+    torch.testing.assert_close(exp, rel, atol=1e-4, rtol=0)
+    torch.testing.assert_close(g6[:, 1, :3], g[:, 1, :3] - state[:, 26:29])
+
+
+@pytest.mark.parametrize("frame", ["robot", "goal"])
+def test_teacher_is_invariant_to_the_order_of_the_candidates(frame):
     obs = random_obs(7)
-    actor = build("dq", "actor", obs)
+    actor = build("dq", "actor", obs, grasp_frame=frame)
     _update_norm(actor)
     perm = torch.randperm(K, generator=torch.Generator().manual_seed(3))
     permuted = obs.clone()
@@ -198,9 +228,10 @@ def test_teacher_is_invariant_to_the_order_of_the_candidates():
     torch.testing.assert_close(actor.attention_weights(permuted), actor.attention_weights(obs)[:, perm])
 
 
-def test_invalid_candidates_take_no_weight_in_the_teacher():
+@pytest.mark.parametrize("frame", ["robot", "goal"])
+def test_invalid_candidates_take_no_weight_in_the_teacher(frame):
     obs = random_obs(7)
-    actor = build("dq", "actor", obs)
+    actor = build("dq", "actor", obs, grasp_frame=frame)
     _update_norm(actor)
     g = obs["grasps"].view(7, K, GRASP_FEATURES)
     valid = g[..., 9] > 0.5
@@ -324,11 +355,13 @@ def test_runner_learns_saves_loads_and_exports(tmp_path):
     assert abs(actions - policy(obs)[:1].detach().numpy()).max() < 1e-5
 
 
-@pytest.mark.parametrize("variant", list(TEACHER_VARIANTS))
-@pytest.mark.parametrize("role", ["actor", "critic"])
-def test_torchscript_export_gives_the_same_outputs(variant, role, tmp_path):
+@pytest.mark.parametrize(
+    ("variant", "role", "frame"),
+    [(v, r, "robot") for v in TEACHER_VARIANTS for r in ("actor", "critic")] + [("dq", "actor", "goal")],
+)
+def test_torchscript_export_gives_the_same_outputs(variant, role, frame, tmp_path):
     obs = random_obs(16, seed=3)
-    model = build(variant, role, obs)
+    model = build(variant, role, obs, grasp_frame=frame)
     _update_norm(model, n=128, seed=4)  # non-trivial normaliser statistics
     with torch.no_grad():  # and weights away from their initialisation
         for p in model.parameters():

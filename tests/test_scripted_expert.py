@@ -7,14 +7,15 @@ import torch
 from tensordict import TensorDict
 
 from dqwarp.kernels import dqbench as kb
-from dqwarp.policies import scripted
+from dqwarp.models.gfm import rotation_vector as _rotation_vector
 from dqwarp.policies.scripted import (
     ExpertConfig,
     ScriptedExpert,
     _nearest_rpy,
-    _rotation_vector,
+    _own_frame_step,
     _rpy_from_axes,
     _turn_step,
+    expert_config_for,
 )
 
 
@@ -539,19 +540,24 @@ def test_tube_phases_leave_the_descent_out_of_the_tube_and_end_the_close_on_an_o
     assert ex.phase.tolist() == [2] and a[0, 6] > 0
 
 
-def test_smooth_turn_steps_reach_the_grasp_orientation_within_the_clip():
-    """From random goal orientations (pitch up to and past the gimbal lock) to random grasp frames (most top-down),
-    the damped steps stay within the clip and reach the frame; the rotation vector matches the matrix."""
-    g = torch.Generator().manual_seed(5)
-    n = 500
+def _random_turns(seed: int, n: int):
+    """Random grasp frames (half within 0.05 of top-down: x axis ``ax``, z axis ``az``, matrix ``frame``) and goal
+    orientations (rpy, pitch up to and past the gimbal lock)."""
+    g = torch.Generator().manual_seed(seed)
     ax = torch.randn(n, 3, generator=g)
     ax[: n // 2] = torch.tensor(DOWN) + 0.05 * torch.randn(n // 2, 3, generator=g)
     ax = torch.nn.functional.normalize(ax, dim=-1)
     az = torch.nn.functional.normalize(torch.cross(ax, torch.randn(n, 3, generator=g), dim=-1), dim=-1)
     goal = torch.stack([math.pi / 2 + torch.randn(n, generator=g), 1.6 * (2 * torch.rand(n, generator=g) - 1),
                         torch.randn(n, generator=g)], -1)
-    assert torch.allclose(scripted._rpy_matrix(goal), _rpy_matrix(goal), atol=1e-6)
-    frame = torch.stack([ax, torch.cross(az, ax, dim=-1), az], -1)
+    return ax, az, torch.stack([ax, torch.cross(az, ax, dim=-1), az], -1), goal
+
+
+def test_smooth_turn_steps_reach_the_grasp_orientation_within_the_clip():
+    """From random goal orientations (pitch up to and past the gimbal lock) to random grasp frames (most top-down),
+    the damped steps stay within the clip and reach the frame; the rotation vector matches the matrix."""
+    n = 500
+    ax, az, frame, goal = _random_turns(5, n)
     start = _rotation_vector(frame @ _rpy_matrix(goal).transpose(-1, -2)).norm(dim=-1)
     for _ in range(120):  # 12 rad of the largest component at the clip
         step = _turn_step(ax, az, goal, 0.1)
@@ -564,3 +570,30 @@ def test_smooth_turn_steps_reach_the_grasp_orientation_within_the_clip():
     k = torch.tensor([[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]], [-axis[1], axis[0], 0.0]])
     rot = torch.linalg.matrix_exp(0.3 * k)
     assert torch.allclose(_rotation_vector(rot), 0.3 * axis, atol=1e-5)
+
+
+def test_own_frame_steps_reach_the_grasp_orientation_within_the_clip():
+    """rot_frame="goal": turning the goal by each step in its own frame (R <- R exp(w), as the task does) reaches
+    the grasp frame from random goals (past the gimbal lock, most grasps top-down), within the clip; the step is
+    the rotation vector to the frame, scaled as a whole (its direction kept)."""
+    from dqwarp.models.gfm import matrix_to_rpy, rpy_to_matrix
+
+    n = 500
+    ax, az, frame, goal = _random_turns(6, n)
+    rot = rpy_to_matrix(goal)
+    first = _own_frame_step(ax, az, goal, 0.1)
+    w0 = _rotation_vector(rot.transpose(-1, -2) @ frame)
+    cos = torch.nn.functional.cosine_similarity(first, w0, dim=-1)
+    assert cos.min() > 0.999 and first.abs().amax(-1).max() <= 0.1 + 1e-6
+    for _ in range(60):  # pi rad along the largest component at 0.1 per step: 32 steps
+        step = _own_frame_step(ax, az, matrix_to_rpy(rot, lock_tol=1e-4), 0.1)
+        assert step.abs().max() <= 0.1 + 1e-6
+        rot = rot @ torch.linalg.matrix_exp(torch.stack([
+            torch.stack([torch.zeros(n), -step[:, 2], step[:, 1]], -1),
+            torch.stack([step[:, 2], torch.zeros(n), -step[:, 0]], -1),
+            torch.stack([-step[:, 1], step[:, 0], torch.zeros(n)], -1)], -2))
+    err = _rotation_vector(rot.transpose(-1, -2) @ frame).norm(dim=-1)
+    assert w0.norm(dim=-1).median() > 1.0 and err.max() < 1e-3
+    assert expert_config_for(type("C", (), {"rot_frame": "goal", "rot_clip": 0.2})(), hover=0.1).rot_clip == 0.2
+    with pytest.raises(ValueError, match="rot_frame"):
+        ExpertConfig(rot_frame="quat")

@@ -151,7 +151,8 @@ def probe(args: argparse.Namespace) -> dict:
     from dqwarp.grasps import quat_xyzw_to_matrix
     from dqwarp.imitation import action_scale, applied_actions
     from dqwarp.kernels import dqbench as kb
-    from dqwarp.policies.scripted import ExpertConfig, ScriptedExpert
+    from dqwarp.policies.scripted import ScriptedExpert, expert_config_for
+    from dqwarp.policies.teacher import action_task_fields
     from dqwarp.tasks.dqbench import EPISODE_FIELDS, BenchConfig, BenchTask, make_bench_cfg
     from dqwarp.terrain import make_terrain_cfg
 
@@ -168,6 +169,7 @@ def probe(args: argparse.Namespace) -> dict:
         llp_checkpoint=str(args.checkpoint) if args.checkpoint else None,
         low=low,
         harness=args.harness,
+        **(action_task_fields(args.teacher, "teacher") if args.teacher is not None else {}),
     )
     task = BenchTask(cfg)
     n, k = task.num_envs, task.num_grasps
@@ -175,7 +177,7 @@ def probe(args: argparse.Namespace) -> dict:
     if contacts is not None:
         task.on_low_step = contacts
     first_touch: list[dict | None] = [None] * n
-    expert = ScriptedExpert(n, k, ExpertConfig(**args.expert_overrides))
+    expert = ScriptedExpert(n, k, expert_config_for(cfg, **args.expert_overrides))
     obs = task.get_observations()
     teacher, scale = None, action_scale(task.cfg)
     if args.teacher is not None:

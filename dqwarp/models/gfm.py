@@ -37,10 +37,14 @@ __all__ = [
     "GRASP_FEATURES",
     "GraspFusion",
     "grasp_pose6",
+    "grasp_pose6_goal_frame",
     "matrix_to_rpy",
     "pose6_from_pose7",
+    "pose6_goal_frame",
     "quat_to_matrix",
     "repose_grasps",
+    "rotation_vector",
+    "rpy_to_matrix",
 ]
 
 GRASP_FEATURES = 11
@@ -96,6 +100,68 @@ def matrix_to_rpy(m: torch.Tensor, lock_tol: float = 0.05) -> torch.Tensor:
     roll = torch.where(lock, roll_lock, torch.atan2(m[..., 2, 1], m[..., 2, 2]))
     yaw = torch.where(lock, torch.zeros_like(r20), torch.atan2(m[..., 1, 0], m[..., 0, 0]))
     return torch.stack([roll, pitch, yaw], -1)
+
+
+def rpy_to_matrix(rpy: torch.Tensor) -> torch.Tensor:
+    """Rotation matrices (..., 3, 3) ``Rz(y) Ry(p) Rx(r)`` of (r, p, y) (..., 3) [rad]."""
+    r, p, y = rpy.unbind(-1)
+    cr, sr, cp, sp, cy, sy = r.cos(), r.sin(), p.cos(), p.sin(), y.cos(), y.sin()
+    row0 = torch.stack([cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr], -1)
+    row1 = torch.stack([sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr], -1)
+    row2 = torch.stack([-sp, cp * sr, cp * cr], -1)
+    return torch.stack([row0, row1, row2], -2)
+
+
+def rotation_vector(m: torch.Tensor) -> torch.Tensor:
+    """Rotation vectors (..., 3) (axis times angle [rad], angle in [0, pi]) of rotation matrices (..., 3, 3).
+
+    The axis is the skew part's direction, and within 0.14 rad of a half turn (where that part vanishes) the unit
+    column of ``(S - cos(angle) I) / (1 - cos(angle)) = a a^T`` (``S`` the symmetric part) with the largest
+    diagonal, signed along the skew part."""
+    v = torch.stack([m[..., 2, 1] - m[..., 1, 2], m[..., 0, 2] - m[..., 2, 0], m[..., 1, 0] - m[..., 0, 1]], -1)
+    cos = ((m[..., 0, 0] + m[..., 1, 1] + m[..., 2, 2] - 1.0) / 2.0).clamp(-1.0, 1.0)
+    s = 0.5 * torch.linalg.vector_norm(v, dim=-1)
+    angle = torch.atan2(s, cos)  # not arccos: in float32 it is off by up to 5e-4 rad near 0
+    k = torch.where(s > 1e-6, angle / (2.0 * s.clamp(min=1e-9)), torch.full_like(s, 0.5))
+    eye = torch.eye(3, dtype=m.dtype, device=m.device)
+    aat = (0.5 * (m + m.transpose(-1, -2)) - cos[..., None, None] * eye) / (1.0 - cos).clamp(min=1e-6)[..., None, None]
+    diag = torch.diagonal(aat, dim1=-2, dim2=-1)
+    j = diag.argmax(-1, keepdim=True)  # (..., 1)
+    col = torch.gather(aat, -1, j[..., None, :].expand(aat.shape[:-1] + (1,)))[..., 0]
+    axis = col / torch.gather(diag, -1, j).clamp(min=1e-12).sqrt()
+    axis = torch.where((axis * v).sum(-1, keepdim=True) < 0.0, -axis, axis)
+    return torch.where((angle > math.pi - 0.14)[..., None], axis * angle[..., None], v * k[..., None])
+
+
+def pose6_goal_frame(pose: torch.Tensor, goal_pos: torch.Tensor, goal_rot: torch.Tensor) -> torch.Tensor:
+    """Poses (..., 7) (position [m], quaternion (x, y, z, w), robot frame) relative to the EE goal, as 6-D poses
+    (..., 6): the position less the goal's (robot frame, [m]) and the rotation vector (goal frame, [rad]) of
+    ``R_goal^T R``, the turn from the goal orientation to the pose's.
+
+    Args:
+        pose: poses (B, ..., 7).
+        goal_pos: goal positions (B, 3).
+        goal_rot: goal rotation matrices (B, 3, 3).
+    """
+    extra = pose.dim() - 2  # dimensions between the batch and the pose
+    gp = goal_pos.reshape(goal_pos.shape[:1] + (1,) * extra + (3,))
+    gr = goal_rot.reshape(goal_rot.shape[:1] + (1,) * extra + (3, 3))
+    return _relative6(pose[..., :3], quat_to_matrix(pose[..., 3:7]), gp, gr)
+
+
+def _relative6(pos: torch.Tensor, rot: torch.Tensor, goal_pos: torch.Tensor, goal_rot: torch.Tensor) -> torch.Tensor:
+    return torch.cat([pos - goal_pos, rotation_vector(goal_rot.transpose(-1, -2) @ rot)], -1)
+
+
+def grasp_pose6_goal_frame(
+    grasps: torch.Tensor, goal_pos: torch.Tensor, goal_rot: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The task's grasp candidates (B, K, 11, as :func:`grasp_pose6`) as 6-D poses relative to the EE goal (B, K, 6)
+    (as :func:`pose6_goal_frame`: position less the goal's [m], rotation vector of ``R_goal^T R_grasp`` [rad]), and
+    their valid mask (B, K). ``goal_pos`` (B, 3) [m], ``goal_rot`` (B, 3, 3)."""
+    ax, az = grasps[..., 3:6], grasps[..., 6:9]
+    m = torch.stack([ax, torch.cross(az, ax, dim=-1), az], -1)
+    return _relative6(grasps[..., :3], m, goal_pos[:, None, :], goal_rot[:, None]), grasps[..., 9] > 0.5
 
 
 def pose6_from_pose7(pose: torch.Tensor) -> torch.Tensor:

@@ -66,10 +66,19 @@ from rsl_rl.utils import resolve_class
 from tensordict import TensorDict
 from torch import nn
 
-from dqwarp.models.gfm import GRASP_FEATURES, GraspFusion, grasp_pose6, pose6_from_pose7
+from dqwarp.models.gfm import (
+    GRASP_FEATURES,
+    GraspFusion,
+    grasp_pose6,
+    grasp_pose6_goal_frame,
+    pose6_from_pose7,
+    pose6_goal_frame,
+    rpy_to_matrix,
+)
 
 __all__ = [
     "CLASS_NAME",
+    "GRASP_FRAMES",
     "OBJECT_POSE",
     "OBJECT_VELOCITY",
     "OWN_ACTIONS",
@@ -121,6 +130,11 @@ class TeacherModelConfig:
         gfm_embed_dim: query / key / value width (64).
         gfm_out_dim: fused grasp width (6).
         scaled_attention: divide the GFM logits by sqrt(gfm_embed_dim) (the code) instead of none (the paper).
+        grasp_frame: the frame of the 6-D poses the GFM reads (the object's and the candidates'): ``"robot"``
+            (position and rpy in the robot frame, the paper's) or ``"goal"`` (relative to the EE goal: the position
+            less the goal's, robot frame, and the rotation vector of ``R_goal^T R``, goal frame; the goal from the
+            state's ``T_GOAL_POS`` and ``T_GOAL_RPY`` columns), the frame in which the task's ``rot_frame="goal"``
+            turns the goal: the turn to a candidate is then its pose's last three numbers.
     """
 
     hidden_dims: tuple[int, ...] = (512, 256, 128)
@@ -139,6 +153,19 @@ class TeacherModelConfig:
     gfm_embed_dim: int = 64
     gfm_out_dim: int = 6
     scaled_attention: bool = False
+    grasp_frame: str = "robot"
+
+    def __post_init__(self):
+        if self.grasp_frame not in GRASP_FRAMES:
+            raise ValueError(f"grasp_frame must be one of {GRASP_FRAMES}, got {self.grasp_frame!r}")
+
+
+GRASP_FRAMES = ("robot", "goal")
+"""Values of ``TeacherModelConfig.grasp_frame``."""
+GOAL_POS = slice(26, 29)
+GOAL_RPY = slice(29, 32)
+"""Columns of the EE goal's position [m] and rpy [rad] in the ``teacher`` group (``dqwarp.kernels.dqbench``'s
+``T_GOAL_POS``, ``T_GOAL_RPY``)."""
 
 
 TEACHER_VARIANTS: dict[str, dict] = {
@@ -231,6 +258,7 @@ class TeacherInput(nn.Module):
         self.num_grasps = num_grasps
         self.feature_in_dim = feature_in_dim
         self.grasp_features = GRASP_FEATURES
+        self.goal_frame = cfg.grasp_frame == "goal"
         norm = cfg.obs_normalization
         self.state_normalizer = EmpiricalNormalization(len(state_columns)) if norm else nn.Identity()
         self.feature_normalizer = EmpiricalNormalization(feature_in_dim) if norm else nn.Identity()
@@ -270,7 +298,13 @@ class TeacherInput(nn.Module):
 
     def _poses(self, state: torch.Tensor, grasps: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """The object's 6-D pose (B, 6), the candidates' (B, K, 6) and their valid mask (B, K), unnormalised."""
-        g6, valid = grasp_pose6(grasps.reshape(grasps.shape[0], self.num_grasps, self.grasp_features))
+        g = grasps.reshape(grasps.shape[0], self.num_grasps, self.grasp_features)
+        if self.goal_frame:
+            goal_pos = state[:, 26:29]  # GOAL_POS, GOAL_RPY (literals for TorchScript)
+            goal_rot = rpy_to_matrix(state[:, 29:32])
+            g6, valid = grasp_pose6_goal_frame(g, goal_pos, goal_rot)
+            return pose6_goal_frame(state[:, 0:7], goal_pos, goal_rot), g6, valid
+        g6, valid = grasp_pose6(g)
         return pose6_from_pose7(state[:, 0:7]), g6, valid
 
     @torch.jit.unused

@@ -22,6 +22,7 @@ import torch
 from dqwarp.grasps import GraspSamplerConfig
 from dqwarp.kernels import dqbench as kb
 from dqwarp.kernels import locomotion as kl
+from dqwarp.models.gfm import rotation_vector, rpy_to_matrix
 
 __all__ = ["ExpertConfig", "ScriptedExpert"]
 
@@ -188,8 +189,12 @@ class ExpertConfig:
     of the goal's rpy and the grasp's axes where the difference is not (its nearest-representation choice and the
     gimbal lock of top-down grasps): on random goals and grasps a [512, 256, 128] MLP fitted the clipped differences
     to 0.076 rad RMS (labels 0.098) and these steps to 0.041 (labels 0.080) (docs/log/teacher.md, 2026-12-20)."""
+    rot_frame: str = "rpy"
+    """The task's ``BenchConfig.rot_frame``, the space of the rotation actions: ``"rpy"`` (increments of the goal's
+    rpy) or ``"goal"`` (a rotation vector in the goal's own frame: the step is the rotation vector to the grasp
+    orientation scaled as a whole to ``rot_clip``, :func:`_own_frame_step`; ``smooth_turn`` does not apply)."""
     rot_clip: float = 0.1
-    """The task's largest rpy step per component [rad] (``BenchConfig.rot_clip``)."""
+    """The task's largest rotation step per component [rad] (``BenchConfig.rot_clip``)."""
     tube_radius: float = 0.04
     goal_tol: float = 0.01
     rechoose: bool = True
@@ -199,6 +204,16 @@ class ExpertConfig:
     which it was first chosen (for the DAgger warm start, :mod:`dqwarp.imitation`). Alone it changed little: level
     1, seen objects, 2 episodes each, tuning seeds 0 and 1, the same episodes: 59 of 120 against 58 without (log
     2026-12-20); with ``down_weight`` see there."""
+
+    def __post_init__(self):
+        if self.rot_frame not in ("rpy", "goal"):
+            raise ValueError(f"rot_frame must be 'rpy' or 'goal' (BenchConfig.rot_frame), got {self.rot_frame!r}")
+
+
+def expert_config_for(task_cfg, **overrides) -> ExpertConfig:
+    """An :class:`ExpertConfig` (``overrides`` its fields) whose rotation steps are in the action space of the task
+    ``task_cfg`` (a :class:`~dqwarp.tasks.dqbench.BenchConfig`: its ``rot_frame`` and ``rot_clip``)."""
+    return ExpertConfig(**{"rot_frame": task_cfg.rot_frame, "rot_clip": task_cfg.rot_clip, **overrides})
 
 
 def _rpy_from_axes(ax: torch.Tensor, az: torch.Tensor) -> torch.Tensor:
@@ -250,25 +265,6 @@ def _turn(ax: torch.Tensor, az: torch.Tensor, ref: torch.Tensor) -> torch.Tensor
     return _wrap(_nearest_rpy(_rpy_from_axes(ax, az), ref) - ref)
 
 
-def _rpy_matrix(rpy: torch.Tensor) -> torch.Tensor:
-    """Rotation matrices (..., 3, 3) ``Rz(y) Ry(p) Rx(r)`` of (r, p, y) (..., 3) [rad]."""
-    r, p, y = rpy.unbind(-1)
-    cr, sr, cp, sp, cy, sy = r.cos(), r.sin(), p.cos(), p.sin(), y.cos(), y.sin()
-    row0 = torch.stack([cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr], -1)
-    row1 = torch.stack([sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr], -1)
-    row2 = torch.stack([-sp, cp * sr, cp * cr], -1)
-    return torch.stack([row0, row1, row2], -2)
-
-
-def _rotation_vector(m: torch.Tensor) -> torch.Tensor:
-    """Rotation vectors (..., 3) (axis times angle [rad], angle in [0, pi]) of rotation matrices (..., 3, 3)."""
-    v = torch.stack([m[..., 2, 1] - m[..., 1, 2], m[..., 0, 2] - m[..., 2, 0], m[..., 1, 0] - m[..., 0, 1]], -1)
-    angle = torch.arccos(((m[..., 0, 0] + m[..., 1, 1] + m[..., 2, 2] - 1.0) / 2.0).clamp(-1.0, 1.0))
-    s = 0.5 * v.norm(dim=-1)
-    k = torch.where(s > 1e-6, angle / (2.0 * s.clamp(min=1e-9)), torch.full_like(s, 0.5))
-    return v * k[..., None]
-
-
 def _turn_step(ax: torch.Tensor, az: torch.Tensor, ref: torch.Tensor, clip: float = 0.1, damping: float = 0.05):
     """The goal's rpy step (..., 3) [rad] toward the frame with x axis ``ax`` and z axis ``az`` from the goal
     orientation ``ref`` (..., 3): the damped least-squares solution ``(E^T E + damping^2 I)^-1 E^T w`` of
@@ -276,7 +272,7 @@ def _turn_step(ax: torch.Tensor, az: torch.Tensor, ref: torch.Tensor, clip: floa
     rpy rates to angular velocity of ``R = Rz(y) Ry(p) Rx(r)``, scaled as a whole so that no component exceeds
     ``clip`` (the direction is kept; the task clips each component)."""
     m = torch.stack([ax, torch.cross(az, ax, dim=-1), az], -1)
-    w = _rotation_vector(m @ _rpy_matrix(ref).transpose(-1, -2))
+    w = rotation_vector(m @ rpy_to_matrix(ref).transpose(-1, -2))
     p, y = ref[..., 1], ref[..., 2]
     zero = torch.zeros_like(p)
     e = torch.stack(
@@ -290,6 +286,15 @@ def _turn_step(ax: torch.Tensor, az: torch.Tensor, ref: torch.Tensor, clip: floa
     et = e.transpose(-1, -2)
     d = torch.linalg.solve(et @ e + damping**2 * torch.eye(3), (et @ w[..., None]))[..., 0]
     return d * (clip / d.abs().amax(-1).clamp(min=1e-9)).clamp(max=1.0)[..., None]
+
+
+def _own_frame_step(ax: torch.Tensor, az: torch.Tensor, ref: torch.Tensor, clip: float = 0.1) -> torch.Tensor:
+    """The goal's rotation step (..., 3) [rad] toward the frame with x axis ``ax`` and z axis ``az`` as the task's
+    ``rot_frame="goal"`` applies it: the rotation vector of ``R(ref)^T R_target`` (the goal orientation's own
+    frame), scaled as a whole so that no component exceeds ``clip``."""
+    m = torch.stack([ax, torch.cross(az, ax, dim=-1), az], -1)
+    w = rotation_vector(rpy_to_matrix(ref).transpose(-1, -2) @ m)
+    return w * (clip / w.abs().amax(-1).clamp(min=1e-9)).clamp(max=1.0)[..., None]
 
 
 def _quat_axes(q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -567,12 +572,15 @@ class ScriptedExpert:
         d_in_clipped = d_in.clamp(-c.descent_step, c.descent_step)
         dp = torch.where((ph == 2)[:, None], dp + (d_in_clipped - d_in) * ax, dp)
         act[:, 0:3] = dp
-        def step_to(a, z, r):  # the goal's rpy step toward the frame (a, z)
+        def step_to(a, z, r):  # the goal's rotation step toward the frame (a, z)
+            if c.rot_frame == "goal":
+                return _own_frame_step(a, z, r, c.rot_clip)
             if c.smooth_turn:
                 return _turn_step(a, z, r, c.rot_clip)
             return _turn(a, z, r)  # the task clips each component
 
-        dr = torch.where((ph >= 1)[:, None], _turn_step(ax, az, goal_r, c.rot_clip) if c.smooth_turn else turn, 0.0)
+        plain = c.rot_frame == "rpy" and not c.smooth_turn
+        dr = torch.where((ph >= 1)[:, None], turn if plain else step_to(ax, az, goal_r), 0.0)
         if c.pre_turn:
             # on the way (after the settling), turn the goal toward the orientation of the grasp the robot would
             # pick standing ``stand_off`` in front of the object, facing it: the task turns the goal by at most

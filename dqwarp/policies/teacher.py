@@ -11,7 +11,14 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-__all__ = ["TeacherPolicy", "load_run_model", "run_config", "teacher_run_config"]
+__all__ = [
+    "ACTION_TASK_FIELDS",
+    "TeacherPolicy",
+    "action_task_fields",
+    "load_run_model",
+    "run_config",
+    "teacher_run_config",
+]
 
 
 def run_config(checkpoint: str | Path, stage: str) -> dict:
@@ -36,6 +43,18 @@ def run_config(checkpoint: str | Path, stage: str) -> dict:
 def teacher_run_config(checkpoint: str | Path) -> dict:
     """The ``config.json`` of a teacher checkpoint's run folder (:func:`run_config` of stage ``teacher``)."""
     return run_config(checkpoint, "teacher")
+
+
+ACTION_TASK_FIELDS = ("pos_clip", "rot_clip", "rot_frame", "vx_max", "yaw_max")
+"""The task fields (:class:`~dqwarp.tasks.dqbench.BenchConfig`) that define what a high-level action does: a
+trained policy is evaluated with its training run's values."""
+
+
+def action_task_fields(checkpoint: str | Path, stage: str) -> dict:
+    """The :data:`ACTION_TASK_FIELDS` a ``stage`` checkpoint's run was trained with (those its ``config.json``
+    records; a field it lacks keeps the task's default)."""
+    task = run_config(checkpoint, stage).get("task", {})
+    return {k: task[k] for k in ACTION_TASK_FIELDS if k in task}
 
 
 RUN_MODELS = {"teacher": ("actor", "actor_state_dict"), "student": ("student", "student_state_dict")}

@@ -48,6 +48,7 @@ __all__ = [
     "EPISODE_COUNTS",
     "EPISODE_FIELDS",
     "HL_REWARD_TERMS",
+    "ROT_FRAMES",
     "llp_task_fields",
     "make_bench_cfg",
 ]
@@ -110,7 +111,12 @@ class BenchConfig:
     """Largest EE-goal position increment per high-level step [m] (VBC's static table: 0.02; the platform moves up
     to 0.3 m/s, 0.045 m per step, so 0.02 could not follow it)."""
     rot_clip: float = 0.1
-    """Largest EE-goal rpy increment per step [rad]."""
+    """Largest EE-goal rotation increment per step and component [rad]."""
+    rot_frame: str = "rpy"
+    """How actions 3-5 turn the EE goal: ``"rpy"`` adds them to its roll, pitch and yaw (the original's); ``"goal"``
+    turns it by them as a rotation vector in its own frame, ``R <- R exp(w)`` (the goal's rpy stays the Euler
+    triple nearest to the previous one): the same step turns the goal the same way whatever its orientation, with
+    no gimbal lock at the top-down grasps (the teacher's option, ``docs/teacher.md``)."""
     goal_lo: tuple[float, float, float] = (0.0, -0.7, -0.6)
     goal_hi: tuple[float, float, float] = (0.8, 0.7, 0.6)
     """Workspace box of the EE goal in the goal frame [m] (the original's, x up to 0.8)."""
@@ -209,6 +215,10 @@ class BenchConfig:
     """Harness wrench: kp_lin [N/m], kd_lin [N s/m], kp_ang [N m/rad], kd_ang [N m s/rad], max force [N]."""
 
 
+ROT_FRAMES = ("rpy", "goal")
+"""Values of ``BenchConfig.rot_frame``."""
+
+
 def make_bench_cfg(**overrides) -> BenchConfig:
     """Default benchmark configuration with keyword overrides."""
     cfg = dataclasses.replace(BenchConfig(), **overrides)
@@ -219,6 +229,8 @@ def make_bench_cfg(**overrides) -> BenchConfig:
         raise ValueError(f"levels must be a non-empty tuple of 0..4, got {cfg.levels}")
     if not cfg.ll_steps or min(cfg.ll_steps) < 1:
         raise ValueError(f"ll_steps must be positive, got {cfg.ll_steps}")
+    if cfg.rot_frame not in ROT_FRAMES:
+        raise ValueError(f"rot_frame must be one of {ROT_FRAMES}, got {cfg.rot_frame!r}")
     reward_weights(cfg.reward_terms, HL_REWARD_TERMS)  # raises on an unknown or repeated term
     from dqwarp.models.pointnet import load_object_features
 
@@ -682,6 +694,7 @@ class BenchTask:
                 self._actions,
                 c.pos_clip,
                 c.rot_clip,
+                c.rot_frame == "goal",
                 wp.vec3(*c.goal_lo),
                 wp.vec3(*c.goal_hi),
                 c.vx_max,
