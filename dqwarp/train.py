@@ -85,6 +85,8 @@ TEACHER_PRESETS = {
 warm start from the scripted expert (:mod:`dqwarp.imitation`, ``--warm-start scripted``); ``critic_warmup``: the
 first PPO iterations after it train the critic only (the actor frozen), so that a random critic's advantages do
 not undo the clone. Both count within ``iterations`` only for the critic warm-up."""
+MODEL_KEYS = ("grasp_frame", "hidden_dims", "scaled_attention", "use_own_actions", "obs_normalization")
+"""The teacher's model settings a resumed run keeps from its ``config.json`` (its variant gives the others)."""
 TEACHER_LEVELS = (4,)
 """Platform levels the teacher trains on (the paper: level 4 only; ``--set levels=[1,2,3,4]`` mixes them)."""
 TEACHER_YAW_LIMIT_DEG = 70.0
@@ -478,23 +480,26 @@ def train_llp(args: argparse.Namespace) -> Path:
     return last
 
 
-def teacher_run_cfg(variant: str, preset: dict, ppo: dict | None = None, rot_frame: str = "rpy") -> dict:
+def teacher_run_cfg(
+    variant: str, preset: dict, ppo: dict | None = None, rot_frame: str = "rpy", model: dict | None = None
+) -> dict:
     """The teacher stage's rsl-rl ``OnPolicyRunner`` config: the authors' PPO settings
     (:func:`~dqwarp.models.teacher.teacher_train_cfg`) at the preset's rollout length and checkpoint interval,
     ``ppo`` changes, TensorBoard, and the actor's initial std :data:`TEACHER_INIT_STD`. With the task's
     ``rot_frame="goal"`` (its rotation actions in the EE goal's frame) actor and critic read the grasps in that
-    frame too (``grasp_frame="goal"``)."""
+    frame too (``grasp_frame="goal"``) unless ``model`` (:class:`~dqwarp.models.teacher.TeacherModelConfig` fields
+    for both) says otherwise."""
     from dqwarp.models.teacher import make_teacher_model_cfg, teacher_train_cfg
 
     cfg = teacher_train_cfg(variant, **(ppo or {}))
     cfg["num_steps_per_env"] = preset["num_steps_per_env"]
     cfg["save_interval"] = preset["save_interval"]
     cfg["logger"] = "tensorboard"
-    frame = {"grasp_frame": "goal"} if rot_frame == "goal" else {}
-    actor = make_teacher_model_cfg("actor", variant, **frame)
+    fields = {**({"grasp_frame": "goal"} if rot_frame == "goal" else {}), **(model or {})}
+    actor = make_teacher_model_cfg("actor", variant, **fields)
     actor["distribution_cfg"] = {**actor["distribution_cfg"], "init_std": TEACHER_INIT_STD}
     cfg["actor"] = actor
-    cfg["critic"] = make_teacher_model_cfg("critic", variant, **frame)
+    cfg["critic"] = make_teacher_model_cfg("critic", variant, **fields)
     return cfg
 
 
@@ -503,7 +508,7 @@ def train_teacher(args: argparse.Namespace) -> Path:
     import torch
 
     from dqwarp.imitation import DaggerConfig
-    from dqwarp.models.teacher import TEACHER_VARIANTS
+    from dqwarp.models.teacher import TEACHER_VARIANTS, TeacherModelConfig
     from dqwarp.policies.scripted import ExpertConfig, expert_config_for
     from dqwarp.tasks.dqbench import HL_REWARD_TERMS, BenchConfig, BenchTask, make_bench_cfg
     from dqwarp.terrain import make_terrain_cfg
@@ -530,7 +535,13 @@ def train_teacher(args: argparse.Namespace) -> Path:
         task_cfg = make_bench_cfg(num_envs=preset["num_envs"], device=args.device, seed=args.seed, low=low, **fields)
     except ValueError as e:
         raise SystemExit(f"--set: {e}") from None
-    train_cfg = teacher_run_cfg(variant, preset, args.ppo_all, task_cfg.rot_frame)
+    saved_model = {k: v for k, v in previous.get("train", {}).get("actor", {}).items() if k in MODEL_KEYS}
+    model = {**saved_model, **parse_overrides(args.model, TeacherModelConfig, flag="--model")}
+    model = {k: tuple(v) if isinstance(v, list) else v for k, v in model.items()}
+    try:
+        train_cfg = teacher_run_cfg(variant, preset, args.ppo_all, task_cfg.rot_frame, model)
+    except ValueError as e:
+        raise SystemExit(f"--model: {e}") from None
     warm_start = args.warm_start or previous.get("warm_start", {}).get("policy", "scripted")
     saved_expert = previous.get("warm_start", {}).get("dagger", {}).get("expert", {})
     expert = {**{k: tuple(v) if isinstance(v, list) else v for k, v in saved_expert.items()},
@@ -735,6 +746,13 @@ def _parser() -> argparse.ArgumentParser:
         help="teacher: 'scripted' clones the scripted expert by DAgger before PPO (dqwarp.imitation; the preset's "
         "rounds and critic warm-up), 'none' starts PPO from a random actor as the paper (default: scripted, or the "
         "resumed run's)",
+    )
+    ap.add_argument(
+        "--model",
+        action="append",
+        metavar="KEY=VALUE",
+        help="teacher: change a model setting of actor and critic (dqwarp.models.teacher.TeacherModelConfig, e.g. "
+        "--model grasp_frame=mixed); repeatable; a resume keeps the run's",
     )
     ap.add_argument(
         "--expert",

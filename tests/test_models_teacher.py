@@ -216,7 +216,19 @@ def test_goal_frame_poses_are_relative_to_the_ee_goal():
     torch.testing.assert_close(g6[:, 1, :3], g[:, 1, :3] - state[:, 26:29])
 
 
-@pytest.mark.parametrize("frame", ["robot", "goal"])
+def test_mixed_frame_attends_as_the_robot_frame_and_fuses_goal_frame_values():
+    """grasp_frame="mixed": with the same weights as a robot-frame model the attention is the same (query and keys
+    read robot-frame poses) and the output is not (the values read goal-frame ones)."""
+    obs = random_obs(6, seed=4)
+    robot = build("dq", "actor", obs)
+    mixed = build("dq", "actor", obs, grasp_frame="mixed")
+    missing = mixed.load_state_dict(robot.state_dict(), strict=False).missing_keys
+    assert missing and all(k.startswith("input.value_normalizer") for k in missing)
+    torch.testing.assert_close(mixed.attention_weights(obs), robot.attention_weights(obs))
+    assert (mixed(obs) - robot(obs)).abs().max() > 1e-4
+
+
+@pytest.mark.parametrize("frame", ["robot", "goal", "mixed"])
 def test_teacher_is_invariant_to_the_order_of_the_candidates(frame):
     obs = random_obs(7)
     actor = build("dq", "actor", obs, grasp_frame=frame)
@@ -228,7 +240,7 @@ def test_teacher_is_invariant_to_the_order_of_the_candidates(frame):
     torch.testing.assert_close(actor.attention_weights(permuted), actor.attention_weights(obs)[:, perm])
 
 
-@pytest.mark.parametrize("frame", ["robot", "goal"])
+@pytest.mark.parametrize("frame", ["robot", "goal", "mixed"])
 def test_invalid_candidates_take_no_weight_in_the_teacher(frame):
     obs = random_obs(7)
     actor = build("dq", "actor", obs, grasp_frame=frame)
@@ -357,7 +369,8 @@ def test_runner_learns_saves_loads_and_exports(tmp_path):
 
 @pytest.mark.parametrize(
     ("variant", "role", "frame"),
-    [(v, r, "robot") for v in TEACHER_VARIANTS for r in ("actor", "critic")] + [("dq", "actor", "goal")],
+    [(v, r, "robot") for v in TEACHER_VARIANTS for r in ("actor", "critic")]
+    + [("dq", "actor", "goal"), ("dq", "critic", "mixed")],
 )
 def test_torchscript_export_gives_the_same_outputs(variant, role, frame, tmp_path):
     obs = random_obs(16, seed=3)

@@ -174,6 +174,30 @@ def test_lead_uses_the_platform_velocity_not_the_object():
     assert abs(float(ex.plat_v[0, 0]) - expect) < 1e-5 and float(ex.plat_v[0, 1].abs()) < 1e-6
 
 
+def test_lead_velocity_object_leads_by_the_observed_object_velocity():
+    """lead_velocity="object": the grasp target moves by the observed object velocity times lead_s, whatever the
+    platform's position history (the label is a function of the observation)."""
+    p = (0.45, 0.0, -0.2)
+    g = [[_grasp(p, DOWN, Y)]]
+    labels = []
+    for lead in ("object", "platform"):
+        cfg = ExpertConfig(settle_steps=0, lead_velocity=lead, tube_phases=True)
+        ex = ScriptedExpert(1, 1, cfg)
+        o = _obs(g, ee_p=(p[0], p[1], p[2] + cfg.pre_grasp - cfg.grasp_depth), plat_p=(0.45, 0.0, -0.26))
+        o["teacher"][:, 7:10] = torch.tensor([0.2, -0.1, 0.0])
+        ex(o)
+        o2 = _obs(g, ee_p=(p[0], p[1], p[2] + cfg.pre_grasp - cfg.grasp_depth), plat_p=(0.5, 0.0, -0.26))
+        o2["teacher"][:, 7:10] = torch.tensor([0.2, -0.1, 0.0])
+        labels.append(ex(o2)[0, 0:2])
+    # the goal starts at the EE; the pre-grasp point is the grasp point raised by pre_grasp, led sideways, the fixed
+    # jaw kept clear along the closing axis (y)
+    lead = cfg.lead_s * torch.tensor([0.2, -0.1]) - torch.tensor([0.0, cfg.jaw_clearance])
+    torch.testing.assert_close(labels[0], lead, atol=2e-3, rtol=0)
+    assert (labels[1] - labels[0]).abs().max() > 0.005  # the platform's jump of 5 cm leads the other way
+    with pytest.raises(ValueError, match="lead_velocity"):
+        ExpertConfig(lead_velocity="ee")
+
+
 def _at_lift(cfg):
     """An expert in the lift phase on a top-down grasp, the EE on it."""
     ex = ScriptedExpert(1, 1, cfg)
@@ -597,3 +621,26 @@ def test_own_frame_steps_reach_the_grasp_orientation_within_the_clip():
     assert expert_config_for(type("C", (), {"rot_frame": "goal", "rot_clip": 0.2})(), hover=0.1).rot_clip == 0.2
     with pytest.raises(ValueError, match="rot_frame"):
         ExpertConfig(rot_frame="quat")
+
+
+def test_hover_blend_makes_the_pre_grasp_label_continuous_across_the_hover_radius():
+    """hover_blend: moving the EE up through the hover radius changes the pre-grasp step by millimetres per
+    millimetre (without the blend it jumps by centimetres); inside ``hover_radius - hover_blend`` no hover."""
+    p = (0.45, 0.0, -0.2)
+    g = [[_grasp(p, FWD, Y, width=0.085)]]  # a side grasp: the pre-grasp point 10 cm behind it, no jaw clearance
+
+    def label(cfg, ee):
+        o = _obs(g, ee_p=ee)
+        o["teacher"][:, kb.T_GOAL_POS] = torch.tensor([p[0] - cfg.pre_grasp, 0.0, p[2]])
+        return ScriptedExpert(1, 1, cfg)(o)[0, 0:3]
+
+    base = dict(settle_steps=0, grasp_depth=0.0, tube_phases=True)
+    blend, plain = ExpertConfig(**base, hover_blend=0.08), ExpertConfig(**base)
+    path = [(p[0] - blend.pre_grasp, 0.0, p[2] + h) for h in torch.linspace(0.0, 0.2, 201).tolist()]
+    jumps = {}
+    for name, cfg in (("blend", blend), ("plain", plain)):
+        steps = torch.stack([label(cfg, ee) for ee in path])
+        jumps[name] = float((steps[1:] - steps[:-1]).norm(dim=-1).max())
+    assert jumps["blend"] < 0.002 and jumps["plain"] > 0.04, jumps
+    near = label(blend, (p[0] - blend.pre_grasp, 0.0, p[2] + 0.03))  # the goal at the pre-grasp point
+    torch.testing.assert_close(near, torch.zeros(3), atol=1e-6, rtol=0)

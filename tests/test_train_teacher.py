@@ -24,7 +24,7 @@ def test_teacher_smoke_training_through_the_runner_and_resume(tmp_path, capsys):
     run = tmp_path / "teacher"
     cmd = ["--stage", "teacher", "--preset", "smoke", "--run-dir", str(run), "--no-progress"]
     first = [*cmd, "--iterations", "1", "--seed", "2", "--weight", "base_orn=0.1", "--ppo", "desired_kl=0.02",
-             "--set", "rot_frame=goal", "--expert", "tube_phases=true"]
+             "--set", "rot_frame=goal", "--expert", "tube_phases=true", "--model", "grasp_frame=mixed"]
     assert train.main(first) == 0
     out = capsys.readouterr().out
     assert (run / "config.json").is_file() and (run / "model_0.pt").is_file()
@@ -36,9 +36,9 @@ def test_teacher_smoke_training_through_the_runner_and_resume(tmp_path, capsys):
     assert saved["task"]["levels"] == [4] and saved["task"]["yaw_limit_deg"] == 70.0
     assert saved["train"]["actor"]["class_name"] == "dqwarp.models.teacher:GFMTeacher"
     assert saved["train"]["actor"]["distribution_cfg"]["init_std"] == train.TEACHER_INIT_STD
-    # the rotation actions in the goal's frame: the models read the grasps in it, the expert turns in it
+    # the rotation actions in the goal's frame: the expert turns in it; the models read the grasps as --model says
     assert saved["task"]["rot_frame"] == "goal"
-    assert saved["train"]["actor"]["grasp_frame"] == saved["train"]["critic"]["grasp_frame"] == "goal"
+    assert saved["train"]["actor"]["grasp_frame"] == saved["train"]["critic"]["grasp_frame"] == "mixed"
     expert = saved["warm_start"]["dagger"]["expert"]
     assert expert["rot_frame"] == "goal" and expert["tube_phases"] is True
     ckpt = torch.load(run / "model_0.pt", weights_only=False)
@@ -63,6 +63,7 @@ def test_teacher_smoke_training_through_the_runner_and_resume(tmp_path, capsys):
     assert saved["task"]["num_envs"] == train.TEACHER_PRESETS["smoke"]["num_envs"]
     assert saved["train"]["algorithm"]["desired_kl"] == 0.02
     assert saved["task"]["rot_frame"] == "goal" and saved["warm_start"]["dagger"]["expert"]["tube_phases"] is True
+    assert saved["train"]["actor"]["grasp_frame"] == "mixed"
     assert len(saved["commands"]) == 2
 
 
@@ -73,4 +74,6 @@ def test_teacher_stage_refuses_options_it_cannot_honour(tmp_path, capsys):
     _refused(train.main, [*base, "--weight", "track_yaw=1"], "expected name=weight", capsys)  # an LLP term
     _refused(train.main, [*base, "--set", "levels=[7]"], "levels", capsys)
     _refused(train.main, [*base, "--expert", "nope=1"], "--expert", capsys)
+    _refused(train.main, [*base, "--model", "nope=1"], "--model", capsys)
+    _refused(train.main, [*base, "--model", "grasp_frame=world"], "grasp_frame", capsys)
     _refused(train.main, [*base, "--set", "rot_frame=quat"], "rot_frame", capsys)

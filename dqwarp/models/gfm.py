@@ -238,16 +238,23 @@ class GraspFusion(nn.Module):
         self.logit_scale = 1.0 / math.sqrt(embed_dim) if scaled else 1.0
 
     def forward(
-        self, feature: torch.Tensor, pose: torch.Tensor, grasps: torch.Tensor, valid: torch.Tensor
+        self,
+        feature: torch.Tensor,
+        pose: torch.Tensor,
+        grasps: torch.Tensor,
+        valid: torch.Tensor,
+        values: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """Fuse the candidates.
 
         Args:
             feature: object features (B, feature_dim).
             pose: object poses (B, pose_dim).
-            grasps: candidates (B, K, grasp_dim).
+            grasps: candidates (B, K, grasp_dim), the keys' input (and the values').
             valid: mask (B, K) bool; invalid candidates get weight 0. A row without any valid candidate gets all
                 weights 0 (its fused value is 0, the output the bias of ``out``).
+            values: the same candidates (B, K, grasp_dim) in another frame as the values' input (default
+                ``grasps``).
 
         Returns:
             The fused grasp (B, out_dim) and the attention weights (B, K) (each row sums to 1, or 0 without valid
@@ -255,7 +262,7 @@ class GraspFusion(nn.Module):
         """
         q = self.query(torch.cat([feature, pose], -1))  # (B, E)
         k = self.key(grasps)  # (B, K, E)
-        v = self.value(grasps)
+        v = self.value(grasps if values is None else values)
         logits = (k * q[:, None, :]).sum(-1) * self.logit_scale  # (B, K)
         any_valid = valid.any(dim=-1, keepdim=True)
         logits = torch.where(valid, logits, torch.full_like(logits, -math.inf))

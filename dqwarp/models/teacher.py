@@ -131,10 +131,12 @@ class TeacherModelConfig:
         gfm_out_dim: fused grasp width (6).
         scaled_attention: divide the GFM logits by sqrt(gfm_embed_dim) (the code) instead of none (the paper).
         grasp_frame: the frame of the 6-D poses the GFM reads (the object's and the candidates'): ``"robot"``
-            (position and rpy in the robot frame, the paper's) or ``"goal"`` (relative to the EE goal: the position
+            (position and rpy in the robot frame, the paper's), ``"goal"`` (relative to the EE goal: the position
             less the goal's, robot frame, and the rotation vector of ``R_goal^T R``, goal frame; the goal from the
             state's ``T_GOAL_POS`` and ``T_GOAL_RPY`` columns), the frame in which the task's ``rot_frame="goal"``
-            turns the goal: the turn to a candidate is then its pose's last three numbers.
+            turns the goal: the turn to a candidate is then its pose's last three numbers; or ``"mixed"``: the
+            query and keys read the robot-frame poses (in which the expert's preference for top-down grasps is
+            linear), the values the goal-frame ones (what the step to the chosen grasp needs).
     """
 
     hidden_dims: tuple[int, ...] = (512, 256, 128)
@@ -160,7 +162,7 @@ class TeacherModelConfig:
             raise ValueError(f"grasp_frame must be one of {GRASP_FRAMES}, got {self.grasp_frame!r}")
 
 
-GRASP_FRAMES = ("robot", "goal")
+GRASP_FRAMES = ("robot", "goal", "mixed")
 """Values of ``TeacherModelConfig.grasp_frame``."""
 GOAL_POS = slice(26, 29)
 GOAL_RPY = slice(29, 32)
@@ -259,6 +261,7 @@ class TeacherInput(nn.Module):
         self.feature_in_dim = feature_in_dim
         self.grasp_features = GRASP_FEATURES
         self.goal_frame = cfg.grasp_frame == "goal"
+        self.mixed_frame = cfg.grasp_frame == "mixed"
         norm = cfg.obs_normalization
         self.state_normalizer = EmpiricalNormalization(len(state_columns)) if norm else nn.Identity()
         self.feature_normalizer = EmpiricalNormalization(feature_in_dim) if norm else nn.Identity()
@@ -276,6 +279,7 @@ class TeacherInput(nn.Module):
         gfm_norm = norm and cfg.use_gfm
         self.pose_normalizer = EmpiricalNormalization(6) if gfm_norm else nn.Identity()
         self.grasp_normalizer = EmpiricalNormalization(6) if gfm_norm else nn.Identity()
+        self.value_normalizer = EmpiricalNormalization(6) if gfm_norm and self.mixed_frame else nn.Identity()
         self.latent_dim = len(state_columns) + cfg.feature_dim + (cfg.gfm_out_dim if cfg.use_gfm else 0)
 
     def forward(self, state: torch.Tensor, grasps: torch.Tensor, feature: torch.Tensor) -> torch.Tensor:
@@ -293,19 +297,26 @@ class TeacherInput(nn.Module):
         if self.gfm is None:
             return torch.cat([s, f], -1), None
         pose, g6, valid = self._poses(state, grasps)
-        fused, alpha = self.gfm(f, self.pose_normalizer(pose), self.grasp_normalizer(g6), valid)
+        values: torch.Tensor | None = None
+        if self.mixed_frame:
+            values = self.value_normalizer(self._goal_poses(state, grasps)[1])
+        fused, alpha = self.gfm(f, self.pose_normalizer(pose), self.grasp_normalizer(g6), valid, values)
         return torch.cat([s, f, fused], -1), alpha
 
     def _poses(self, state: torch.Tensor, grasps: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """The object's 6-D pose (B, 6), the candidates' (B, K, 6) and their valid mask (B, K), unnormalised."""
-        g = grasps.reshape(grasps.shape[0], self.num_grasps, self.grasp_features)
         if self.goal_frame:
-            goal_pos = state[:, 26:29]  # GOAL_POS, GOAL_RPY (literals for TorchScript)
-            goal_rot = rpy_to_matrix(state[:, 29:32])
-            g6, valid = grasp_pose6_goal_frame(g, goal_pos, goal_rot)
-            return pose6_goal_frame(state[:, 0:7], goal_pos, goal_rot), g6, valid
-        g6, valid = grasp_pose6(g)
+            return self._goal_poses(state, grasps)
+        g6, valid = grasp_pose6(grasps.reshape(grasps.shape[0], self.num_grasps, self.grasp_features))
         return pose6_from_pose7(state[:, 0:7]), g6, valid
+
+    def _goal_poses(self, state: torch.Tensor, grasps: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """As :meth:`_poses`, relative to the EE goal (``grasp_frame="goal"``)."""
+        g = grasps.reshape(grasps.shape[0], self.num_grasps, self.grasp_features)
+        goal_pos = state[:, 26:29]  # GOAL_POS, GOAL_RPY (literals for TorchScript)
+        goal_rot = rpy_to_matrix(state[:, 29:32])
+        g6, valid = grasp_pose6_goal_frame(g, goal_pos, goal_rot)
+        return pose6_goal_frame(state[:, 0:7], goal_pos, goal_rot), g6, valid
 
     @torch.jit.unused
     def update_normalization(self, state: torch.Tensor, grasps: torch.Tensor, feature: torch.Tensor) -> None:
@@ -318,6 +329,8 @@ class TeacherInput(nn.Module):
             self.pose_normalizer.update(pose)
             if bool(valid.any()):
                 self.grasp_normalizer.update(g6[valid])
+                if self.mixed_frame:
+                    self.value_normalizer.update(self._goal_poses(state, grasps)[1][valid])
 
 
 class GFMTeacher(MLPModel):

@@ -49,6 +49,12 @@ class ExpertConfig:
     the object along the closing axis and the descent's gate held the descent for 7-16 steps at a time (level 1, 32
     worlds: 229 of 661 grasp-phase steps held). Level 1, seen, 64 episodes each (seeds 0 1): 0.0 28, 0.08 29, 0.15
     35, 0.2 28, 0.3 25 successes; seeds 2 3 (held out): 0.15 42, 0.3 31."""
+    lead_velocity: str = "platform"
+    """The velocity the lead (and, while reaching, the base's follow) uses: ``"platform"``, the platform's relative
+    to the robot, estimated from its position's finite difference (the expert's memory, ``vel_smoothing``), or
+    ``"object"``, the object's velocity as the teacher observes it (the world velocity in the robot frame, the
+    ``teacher`` group's 7:10): a function of the current observation, for the DAgger warm start (the lead made 2.9
+    cm RMS of the pre-grasp labels that the observation did not explain, docs/log/teacher.md 2026-12-21)."""
     hl_dt: float = 0.15
     """High-level step [s] (7.5 low-level steps of 20 ms on average)."""
     vel_smoothing: float = 0.5
@@ -195,6 +201,10 @@ class ExpertConfig:
     orientation scaled as a whole to ``rot_clip``, :func:`_own_frame_step`; ``smooth_turn`` does not apply)."""
     rot_clip: float = 0.1
     """The task's largest rotation step per component [rad] (``BenchConfig.rot_clip``)."""
+    hover_blend: float = 0.0
+    """The hover fades in over this distance [m] below ``hover_radius`` (0: it switches on at ``hover_radius``),
+    so that the pre-grasp label is continuous in the EE's position (the switch moved it by 8 cm; for the DAgger
+    warm start)."""
     tube_radius: float = 0.04
     goal_tol: float = 0.01
     rechoose: bool = True
@@ -208,6 +218,8 @@ class ExpertConfig:
     def __post_init__(self):
         if self.rot_frame not in ("rpy", "goal"):
             raise ValueError(f"rot_frame must be 'rpy' or 'goal' (BenchConfig.rot_frame), got {self.rot_frame!r}")
+        if self.lead_velocity not in ("platform", "object"):
+            raise ValueError(f"lead_velocity must be 'platform' or 'object', got {self.lead_velocity!r}")
 
 
 def expert_config_for(task_cfg, **overrides) -> ExpertConfig:
@@ -445,6 +457,8 @@ class ScriptedExpert:
         # really moves: at rest the estimate is the trunk's sway
         w_z = t[:, kb.T_BASE_ANG_VEL][:, 2]
         follow = self.plat_v[:, 0] + t[:, kb.T_BASE_VEL][:, 0] - w_z * pp[:, 1]
+        if c.lead_velocity == "object":
+            follow = t[:, kb.T_OBJ_VEL][:, 0]
         follow = torch.where(reaching, follow, t[:, kb.T_OBJ_VEL][:, 0])
         follow = torch.where(reaching & (follow.abs() < c.follow_band), torch.zeros_like(follow), follow)
         vx = c.vx_gain * off + follow
@@ -467,7 +481,7 @@ class ScriptedExpert:
         sel = g[torch.arange(n), idx]
         ax, az = sel[:, 3:6], sel[:, 6:9]
         clear = (0.5 * (MAX_OPENING_M - sel[:, 10])).clamp(0.0, c.jaw_clearance)  # (N,) [m]
-        lead = self.plat_v * c.lead_s
+        lead = (t[:, kb.T_OBJ_VEL] if c.lead_velocity == "object" else self.plat_v) * c.lead_s
         target = sel[:, 0:3] + lead + c.grasp_depth * ax - clear[:, None] * az
         pre = target - c.pre_grasp * ax
         turn = _turn(ax, az, goal_r)  # (N, 3) [rad] the goal's way to the grasp orientation
@@ -539,7 +553,11 @@ class ScriptedExpert:
         self.no_progress = torch.where(retry, 0, self.no_progress)
         # on the way to the pre-grasp, pass above it (the arm must not sweep the object off the platform)
         up = torch.tensor([0.0, 0.0, c.hover])
-        pre_goal = torch.where((err_pre > c.hover_radius)[:, None], pre + up, pre)
+        if c.hover_blend > 0:
+            lift = ((err_pre - c.hover_radius + c.hover_blend) / c.hover_blend).clamp(0.0, 1.0)
+            pre_goal = pre + lift[:, None] * up
+        else:
+            pre_goal = torch.where((err_pre > c.hover_radius)[:, None], pre + up, pre)
         self.timer = torch.where(ph == 3, self.timer + 1, torch.zeros_like(self.timer))
         gq = t[:, kb.T_GRIPPER_Q]
         settled = (gq - self.grip_q).abs() < c.grip_settle  # False on the first step (NaN)
