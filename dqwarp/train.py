@@ -85,7 +85,9 @@ TEACHER_PRESETS = {
 warm start from the scripted expert (:mod:`dqwarp.imitation`, ``--warm-start scripted``); ``critic_warmup``: the
 first PPO iterations after it train the critic only (the actor frozen), so that a random critic's advantages do
 not undo the clone. Both count within ``iterations`` only for the critic warm-up."""
-MODEL_KEYS = ("grasp_frame", "hidden_dims", "scaled_attention", "use_own_actions", "obs_normalization")
+MODEL_KEYS = (
+    "grasp_frame", "pose_repr", "gfm_out_dim", "hidden_dims", "scaled_attention", "use_own_actions", "obs_normalization"
+)
 """The teacher's model settings a resumed run keeps from its ``config.json`` (its variant gives the others)."""
 TEACHER_LEVELS = (4,)
 """Platform levels the teacher trains on (the paper: level 4 only; ``--set levels=[1,2,3,4]`` mixes them)."""

@@ -216,6 +216,39 @@ def test_goal_frame_poses_are_relative_to_the_ee_goal():
     torch.testing.assert_close(g6[:, 1, :3], g[:, 1, :3] - state[:, 26:29])
 
 
+@pytest.mark.parametrize(("frame", "dim"), [("robot", 9), ("goal", 12)])
+def test_axes_poses_hold_the_axes_and_the_turn(frame, dim, tmp_path):
+    """pose_repr="axes": the candidates' poses are [position or offset from the goal, approach and closing axes
+    (robot frame), the turn from the goal (goal frame)]; order-invariant and exported as the module."""
+    from dqwarp.models.gfm import rotation_vector, rpy_to_matrix
+
+    obs = random_obs(6, seed=7)
+    actor = build("dq", "actor", obs, grasp_frame=frame, pose_repr="axes", gfm_out_dim=12)
+    pose, cand, valid = actor.input._poses(obs["teacher"], obs["grasps"])
+    g = obs["grasps"].view(6, K, GRASP_FEATURES)
+    assert pose.shape == (6, dim) and cand.shape == (6, K, dim)
+    torch.testing.assert_close(cand[..., 3:9], g[..., 3:9])
+    if frame == "goal":
+        torch.testing.assert_close(cand[..., 0:3], g[..., 0:3] - obs["teacher"][:, None, 26:29])
+        ax, az = g[:, 2, 3:6], g[:, 2, 6:9]
+        rot = torch.stack([ax, torch.cross(az, ax, dim=-1), az], -1)
+        turn = rotation_vector(rpy_to_matrix(obs["teacher"][:, 29:32]).transpose(-1, -2) @ rot)
+        torch.testing.assert_close(cand[:, 2, 9:12], turn)
+    else:
+        torch.testing.assert_close(cand[..., 0:3], g[..., 0:3])
+    _update_norm(actor)
+    perm = torch.randperm(K, generator=torch.Generator().manual_seed(2))
+    permuted = obs.clone()
+    permuted["grasps"] = g[:, perm].reshape(6, -1)
+    torch.testing.assert_close(actor(permuted), actor(obs), rtol=1e-5, atol=1e-6)
+    scripted = torch.jit.script(actor.as_jit())
+    with torch.no_grad():
+        out = scripted(obs["teacher"], obs["grasps"], obs["object_feature"])
+    assert (out - actor(obs)).abs().max() < 1e-5
+    with pytest.raises(ValueError, match="axes"):
+        TeacherModelConfig(grasp_frame="mixed", pose_repr="axes")
+
+
 def test_mixed_frame_attends_as_the_robot_frame_and_fuses_goal_frame_values():
     """grasp_frame="mixed": with the same weights as a robot-frame model the attention is the same (query and keys
     read robot-frame poses) and the output is not (the values read goal-frame ones)."""

@@ -151,7 +151,7 @@ def probe(args: argparse.Namespace) -> dict:
     from dqwarp.grasps import quat_xyzw_to_matrix
     from dqwarp.imitation import action_scale, applied_actions
     from dqwarp.kernels import dqbench as kb
-    from dqwarp.policies.scripted import ScriptedExpert, expert_config_for
+    from dqwarp.policies.scripted import ExpertConfig, ScriptedExpert, expert_config_for
     from dqwarp.policies.teacher import action_task_fields
     from dqwarp.tasks.dqbench import EPISODE_FIELDS, BenchConfig, BenchTask, make_bench_cfg
     from dqwarp.terrain import make_terrain_cfg
@@ -177,7 +177,14 @@ def probe(args: argparse.Namespace) -> dict:
     if contacts is not None:
         task.on_low_step = contacts
     first_touch: list[dict | None] = [None] * n
-    expert = ScriptedExpert(n, k, expert_config_for(cfg, **args.expert_overrides))
+    labeller = {}  # a teacher's run labels with the expert its DAgger warm start cloned
+    if args.teacher is not None:
+        from dqwarp.policies.teacher import teacher_run_config
+
+        saved = teacher_run_config(args.teacher).get("warm_start", {}).get("dagger", {}).get("expert", {})
+        known = {f.name for f in dataclasses.fields(ExpertConfig)}
+        labeller = {k: tuple(v) if isinstance(v, list) else v for k, v in saved.items() if k in known}
+    expert = ScriptedExpert(n, k, expert_config_for(cfg, **{**labeller, **args.expert_overrides}))
     obs = task.get_observations()
     teacher, scale = None, action_scale(task.cfg)
     if args.teacher is not None:
@@ -324,7 +331,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--physics", choices=("mujoco_warp", "mujoco_c"), default=None, help="physics (default: CPU's)")
     ap.add_argument(
         "--teacher", type=Path, default=None,
-        help="a teacher checkpoint (its run folder's model_*.pt or dagger.pt) drives; the expert labels its states",
+        help="a teacher checkpoint (its run folder's model_*.pt or dagger.pt) drives; the expert labels its states "
+        "(with the settings of the expert its run's DAgger warm start cloned; --expert changes them)",
     )
     ap.add_argument("--trace", action="store_true", help="record every step's state and diagnostics in the JSON")
     ap.add_argument("--phases", action="store_true", help="print each world's phase per step (one character each)")

@@ -73,6 +73,8 @@ from dqwarp.models.gfm import (
     grasp_pose6_goal_frame,
     pose6_from_pose7,
     pose6_goal_frame,
+    quat_to_matrix,
+    rotation_vector,
     rpy_to_matrix,
 )
 
@@ -137,6 +139,12 @@ class TeacherModelConfig:
             turns the goal: the turn to a candidate is then its pose's last three numbers; or ``"mixed"``: the
             query and keys read the robot-frame poses (in which the expert's preference for top-down grasps is
             linear), the values the goal-frame ones (what the step to the chosen grasp needs).
+        pose_repr: how the GFM's poses give an orientation: ``"euler"`` (the paper's 6-D pose: rpy in the robot
+            frame, the rotation vector in the goal frame) or ``"axes"``: the position (or with
+            ``grasp_frame="goal"`` its offset from the goal), the rotation's x and z axes in the robot frame (for a
+            grasp its approach and closing axes, in which the pre-grasp offset is linear; the continuous
+            representation of Zhou et al. 2019), and with ``grasp_frame="goal"`` also the rotation vector of
+            ``R_goal^T R`` (the turn): 9 or 12 numbers instead of 6.
     """
 
     hidden_dims: tuple[int, ...] = (512, 256, 128)
@@ -156,14 +164,21 @@ class TeacherModelConfig:
     gfm_out_dim: int = 6
     scaled_attention: bool = False
     grasp_frame: str = "robot"
+    pose_repr: str = "euler"
 
     def __post_init__(self):
         if self.grasp_frame not in GRASP_FRAMES:
             raise ValueError(f"grasp_frame must be one of {GRASP_FRAMES}, got {self.grasp_frame!r}")
+        if self.pose_repr not in POSE_REPRS:
+            raise ValueError(f"pose_repr must be one of {POSE_REPRS}, got {self.pose_repr!r}")
+        if self.pose_repr == "axes" and self.grasp_frame == "mixed":
+            raise ValueError("pose_repr='axes' holds both frames; use it with grasp_frame 'robot' or 'goal'")
 
 
 GRASP_FRAMES = ("robot", "goal", "mixed")
 """Values of ``TeacherModelConfig.grasp_frame``."""
+POSE_REPRS = ("euler", "axes")
+"""Values of ``TeacherModelConfig.pose_repr``."""
 GOAL_POS = slice(26, 29)
 GOAL_RPY = slice(29, 32)
 """Columns of the EE goal's position [m] and rpy [rad] in the ``teacher`` group (``dqwarp.kernels.dqbench``'s
@@ -262,6 +277,8 @@ class TeacherInput(nn.Module):
         self.grasp_features = GRASP_FEATURES
         self.goal_frame = cfg.grasp_frame == "goal"
         self.mixed_frame = cfg.grasp_frame == "mixed"
+        self.axes = cfg.pose_repr == "axes"
+        dim = (12 if self.goal_frame else 9) if self.axes else 6
         norm = cfg.obs_normalization
         self.state_normalizer = EmpiricalNormalization(len(state_columns)) if norm else nn.Identity()
         self.feature_normalizer = EmpiricalNormalization(feature_in_dim) if norm else nn.Identity()
@@ -270,15 +287,15 @@ class TeacherInput(nn.Module):
         if cfg.use_gfm:
             self.gfm = GraspFusion(
                 feature_dim=cfg.feature_dim,
-                pose_dim=6,
-                grasp_dim=6,
+                pose_dim=dim,
+                grasp_dim=dim,
                 embed_dim=cfg.gfm_embed_dim,
                 out_dim=cfg.gfm_out_dim,
                 scaled=cfg.scaled_attention,
             )
         gfm_norm = norm and cfg.use_gfm
-        self.pose_normalizer = EmpiricalNormalization(6) if gfm_norm else nn.Identity()
-        self.grasp_normalizer = EmpiricalNormalization(6) if gfm_norm else nn.Identity()
+        self.pose_normalizer = EmpiricalNormalization(dim) if gfm_norm else nn.Identity()
+        self.grasp_normalizer = EmpiricalNormalization(dim) if gfm_norm else nn.Identity()
         self.value_normalizer = EmpiricalNormalization(6) if gfm_norm and self.mixed_frame else nn.Identity()
         self.latent_dim = len(state_columns) + cfg.feature_dim + (cfg.gfm_out_dim if cfg.use_gfm else 0)
 
@@ -304,7 +321,10 @@ class TeacherInput(nn.Module):
         return torch.cat([s, f, fused], -1), alpha
 
     def _poses(self, state: torch.Tensor, grasps: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """The object's 6-D pose (B, 6), the candidates' (B, K, 6) and their valid mask (B, K), unnormalised."""
+        """The object's pose (B, D), the candidates' (B, K, D) and their valid mask (B, K), unnormalised (D = 6, or
+        9 / 12 with ``pose_repr="axes"``)."""
+        if self.axes:
+            return self._axes_poses(state, grasps)
         if self.goal_frame:
             return self._goal_poses(state, grasps)
         g6, valid = grasp_pose6(grasps.reshape(grasps.shape[0], self.num_grasps, self.grasp_features))
@@ -317,6 +337,24 @@ class TeacherInput(nn.Module):
         goal_rot = rpy_to_matrix(state[:, 29:32])
         g6, valid = grasp_pose6_goal_frame(g, goal_pos, goal_rot)
         return pose6_goal_frame(state[:, 0:7], goal_pos, goal_rot), g6, valid
+
+    def _axes_poses(self, state: torch.Tensor, grasps: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """As :meth:`_poses` with ``pose_repr="axes"``: position (or offset from the goal), robot-frame x and z axes,
+        and in the goal frame the rotation vector of ``R_goal^T R``."""
+        g = grasps.reshape(grasps.shape[0], self.num_grasps, self.grasp_features)
+        ax, az = g[..., 3:6], g[..., 6:9]
+        rot_g = torch.stack([ax, torch.cross(az, ax, dim=-1), az], -1)  # (B, K, 3, 3)
+        rot_o = quat_to_matrix(state[:, 3:7])  # (B, 3, 3)
+        pos_g, pos_o = g[..., 0:3], state[:, 0:3]
+        pose = torch.cat([pos_o, rot_o[..., 0], rot_o[..., 2]], -1)
+        cand = torch.cat([pos_g, ax, az], -1)
+        if self.goal_frame:
+            goal_pos = state[:, 26:29]  # GOAL_POS, GOAL_RPY
+            goal_rot_t = rpy_to_matrix(state[:, 29:32]).transpose(-1, -2)
+            pose = torch.cat([pos_o - goal_pos, pose[:, 3:], rotation_vector(goal_rot_t @ rot_o)], -1)
+            turn = rotation_vector(goal_rot_t[:, None] @ rot_g)
+            cand = torch.cat([pos_g - goal_pos[:, None], cand[..., 3:], turn], -1)
+        return pose, cand, g[..., 9] > 0.5
 
     @torch.jit.unused
     def update_normalization(self, state: torch.Tensor, grasps: torch.Tensor, feature: torch.Tensor) -> None:
