@@ -24,7 +24,6 @@ After the rounds the actor's standard deviation is set per dimension to ``std_fr
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import time
 from dataclasses import asdict, dataclass
@@ -132,14 +131,11 @@ def dagger_warm_start(task, actor, cfg: DaggerConfig, *, expert=None, progress: 
     """
     from tqdm import tqdm
 
-    from dqwarp.policies.scripted import ScriptedExpert
+    from dqwarp.policies.scripted import ScriptedExpert, expert_config_for
 
     scale = action_scale(task.cfg)
     if expert is None:
-        expert = ScriptedExpert(
-            task.num_envs, task.num_grasps,
-            dataclasses.replace(cfg.expert, rot_frame=task.cfg.rot_frame, rot_clip=task.cfg.rot_clip),
-        )
+        expert = ScriptedExpert(task.num_envs, task.num_grasps, expert_config_for(task.cfg, cfg.expert))
     model_cfg = getattr(actor, "cfg", None)
     use_attention = cfg.attention_weight > 0.0 and bool(getattr(model_cfg, "use_gfm", False))
     obs = task.get_observations()

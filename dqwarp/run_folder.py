@@ -30,6 +30,7 @@ __all__ = [
     "newest_intact_checkpoint",
     "prune_checkpoints",
     "retained_iterations",
+    "config_fields",
     "saved_task_fields",
 ]
 
@@ -215,9 +216,15 @@ def saved_task_fields(config_json: Path, exclude=(), cfg_cls=None) -> dict:
     if not path.is_file():
         return {}
     task = json.loads(path.read_text()).get("task", {})
-    known = {f.name for f in dataclasses.fields(cfg_cls or LocomotionConfig)} - {"terrain", "low", *exclude}
+    return config_fields(task, cfg_cls or LocomotionConfig, exclude=("terrain", "low", *exclude))
+
+
+def config_fields(section: dict, cfg_cls, exclude=()) -> dict:
+    """The entries of a ``config.json`` section (a dict) that are fields of the dataclass ``cfg_cls``, less
+    ``exclude``, as its keyword arguments: JSON lists as tuples (two levels deep)."""
+    known = {f.name for f in dataclasses.fields(cfg_cls)} - set(exclude)
     out = {}
-    for key, val in task.items():
+    for key, val in section.items():
         if key in known:
             if isinstance(val, list):
                 val = tuple(tuple(v) if isinstance(v, list) else v for v in val)

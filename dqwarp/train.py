@@ -43,6 +43,7 @@ from dqwarp.policies.llp import SYMMETRY, llp_train_cfg
 from dqwarp.run_folder import (
     RetentionConfig,
     close_writer,
+    config_fields,
     list_checkpoints,
     manage_checkpoints,
     newest_intact_checkpoint,
@@ -537,17 +538,16 @@ def train_teacher(args: argparse.Namespace) -> Path:
         task_cfg = make_bench_cfg(num_envs=preset["num_envs"], device=args.device, seed=args.seed, low=low, **fields)
     except ValueError as e:
         raise SystemExit(f"--set: {e}") from None
-    saved_model = {k: v for k, v in previous.get("train", {}).get("actor", {}).items() if k in MODEL_KEYS}
-    model = {**saved_model, **parse_overrides(args.model, TeacherModelConfig, flag="--model")}
-    model = {k: tuple(v) if isinstance(v, list) else v for k, v in model.items()}
+    saved_model = config_fields(previous.get("train", {}).get("actor", {}), TeacherModelConfig)
+    model = {k: v for k, v in saved_model.items() if k in MODEL_KEYS}
+    model.update(parse_overrides(args.model, TeacherModelConfig, flag="--model"))
     try:
         train_cfg = teacher_run_cfg(variant, preset, args.ppo_all, task_cfg.rot_frame, model)
     except ValueError as e:
         raise SystemExit(f"--model: {e}") from None
     warm_start = args.warm_start or previous.get("warm_start", {}).get("policy", "scripted")
-    saved_expert = previous.get("warm_start", {}).get("dagger", {}).get("expert", {})
-    expert = {**{k: tuple(v) if isinstance(v, list) else v for k, v in saved_expert.items()},
-              **parse_overrides(args.expert, ExpertConfig, flag="--expert")}
+    expert = config_fields(previous.get("warm_start", {}).get("dagger", {}).get("expert", {}), ExpertConfig)
+    expert.update(parse_overrides(args.expert, ExpertConfig, flag="--expert"))
     dagger_cfg = DaggerConfig(rounds=preset["dagger_rounds"], steps=preset["dagger_steps"],
                               expert=expert_config_for(task_cfg, **expert))
     resolved = {

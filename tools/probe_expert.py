@@ -180,10 +180,10 @@ def probe(args: argparse.Namespace) -> dict:
     labeller = {}  # a teacher's run labels with the expert its DAgger warm start cloned
     if args.teacher is not None:
         from dqwarp.policies.teacher import teacher_run_config
+        from dqwarp.run_folder import config_fields
 
         saved = teacher_run_config(args.teacher).get("warm_start", {}).get("dagger", {}).get("expert", {})
-        known = {f.name for f in dataclasses.fields(ExpertConfig)}
-        labeller = {k: tuple(v) if isinstance(v, list) else v for k, v in saved.items() if k in known}
+        labeller = config_fields(saved, ExpertConfig)
     expert = ScriptedExpert(n, k, expert_config_for(cfg, **{**labeller, **args.expert_overrides}))
     obs = task.get_observations()
     teacher, scale = None, action_scale(task.cfg)

@@ -36,6 +36,7 @@ from torch import nn
 __all__ = [
     "GRASP_FEATURES",
     "GraspFusion",
+    "frame_from_axes",
     "grasp_pose6",
     "grasp_pose6_goal_frame",
     "matrix_to_rpy",
@@ -102,6 +103,12 @@ def matrix_to_rpy(m: torch.Tensor, lock_tol: float = 0.05) -> torch.Tensor:
     return torch.stack([roll, pitch, yaw], -1)
 
 
+def frame_from_axes(ax: torch.Tensor, az: torch.Tensor) -> torch.Tensor:
+    """Rotation matrices (..., 3, 3) whose columns are the x axis ``ax``, ``az`` cross ``ax`` and the z axis ``az``
+    (..., 3), e.g. a grasp's approach and closing axes."""
+    return torch.stack([ax, torch.cross(az, ax, dim=-1), az], -1)
+
+
 def rpy_to_matrix(rpy: torch.Tensor) -> torch.Tensor:
     """Rotation matrices (..., 3, 3) ``Rz(y) Ry(p) Rx(r)`` of (r, p, y) (..., 3) [rad]."""
     r, p, y = rpy.unbind(-1)
@@ -159,8 +166,7 @@ def grasp_pose6_goal_frame(
     """The task's grasp candidates (B, K, 11, as :func:`grasp_pose6`) as 6-D poses relative to the EE goal (B, K, 6)
     (as :func:`pose6_goal_frame`: position less the goal's [m], rotation vector of ``R_goal^T R_grasp`` [rad]), and
     their valid mask (B, K). ``goal_pos`` (B, 3) [m], ``goal_rot`` (B, 3, 3)."""
-    ax, az = grasps[..., 3:6], grasps[..., 6:9]
-    m = torch.stack([ax, torch.cross(az, ax, dim=-1), az], -1)
+    m = frame_from_axes(grasps[..., 3:6], grasps[..., 6:9])
     return _relative6(grasps[..., :3], m, goal_pos[:, None, :], goal_rot[:, None]), grasps[..., 9] > 0.5
 
 
@@ -180,8 +186,7 @@ def grasp_pose6(grasps: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     Returns:
         6-D poses (..., K, 6) (position [m], rpy [rad]) and the valid mask (..., K) bool (flag > 0.5).
     """
-    ax, az = grasps[..., 3:6], grasps[..., 6:9]
-    m = torch.stack([ax, torch.cross(az, ax, dim=-1), az], -1)  # columns: x, y = z cross x, z
+    m = frame_from_axes(grasps[..., 3:6], grasps[..., 6:9])
     return torch.cat([grasps[..., :3], matrix_to_rpy(m)], -1), grasps[..., 9] > 0.5
 
 

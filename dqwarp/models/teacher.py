@@ -69,6 +69,7 @@ from torch import nn
 from dqwarp.models.gfm import (
     GRASP_FEATURES,
     GraspFusion,
+    frame_from_axes,
     grasp_pose6,
     grasp_pose6_goal_frame,
     pose6_from_pose7,
@@ -179,10 +180,6 @@ GRASP_FRAMES = ("robot", "goal", "mixed")
 """Values of ``TeacherModelConfig.grasp_frame``."""
 POSE_REPRS = ("euler", "axes")
 """Values of ``TeacherModelConfig.pose_repr``."""
-GOAL_POS = slice(26, 29)
-GOAL_RPY = slice(29, 32)
-"""Columns of the EE goal's position [m] and rpy [rad] in the ``teacher`` group (``dqwarp.kernels.dqbench``'s
-``T_GOAL_POS``, ``T_GOAL_RPY``)."""
 
 
 TEACHER_VARIANTS: dict[str, dict] = {
@@ -333,7 +330,7 @@ class TeacherInput(nn.Module):
     def _goal_poses(self, state: torch.Tensor, grasps: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """As :meth:`_poses`, relative to the EE goal (``grasp_frame="goal"``)."""
         g = grasps.reshape(grasps.shape[0], self.num_grasps, self.grasp_features)
-        goal_pos = state[:, 26:29]  # GOAL_POS, GOAL_RPY (literals for TorchScript)
+        goal_pos = state[:, 26:29]  # kb.T_GOAL_POS, kb.T_GOAL_RPY (literals for TorchScript)
         goal_rot = rpy_to_matrix(state[:, 29:32])
         g6, valid = grasp_pose6_goal_frame(g, goal_pos, goal_rot)
         return pose6_goal_frame(state[:, 0:7], goal_pos, goal_rot), g6, valid
@@ -343,13 +340,13 @@ class TeacherInput(nn.Module):
         and in the goal frame the rotation vector of ``R_goal^T R``."""
         g = grasps.reshape(grasps.shape[0], self.num_grasps, self.grasp_features)
         ax, az = g[..., 3:6], g[..., 6:9]
-        rot_g = torch.stack([ax, torch.cross(az, ax, dim=-1), az], -1)  # (B, K, 3, 3)
+        rot_g = frame_from_axes(ax, az)  # (B, K, 3, 3)
         rot_o = quat_to_matrix(state[:, 3:7])  # (B, 3, 3)
         pos_g, pos_o = g[..., 0:3], state[:, 0:3]
         pose = torch.cat([pos_o, rot_o[..., 0], rot_o[..., 2]], -1)
         cand = torch.cat([pos_g, ax, az], -1)
         if self.goal_frame:
-            goal_pos = state[:, 26:29]  # GOAL_POS, GOAL_RPY
+            goal_pos = state[:, 26:29]  # kb.T_GOAL_POS, kb.T_GOAL_RPY
             goal_rot_t = rpy_to_matrix(state[:, 29:32]).transpose(-1, -2)
             pose = torch.cat([pos_o - goal_pos, pose[:, 3:], rotation_vector(goal_rot_t @ rot_o)], -1)
             turn = rotation_vector(goal_rot_t[:, None] @ rot_g)

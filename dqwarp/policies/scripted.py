@@ -14,6 +14,7 @@ A date in the settings' reasons ("log 2026-12-16") names the entry of ``docs/log
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -22,7 +23,7 @@ import torch
 from dqwarp.grasps import GraspSamplerConfig
 from dqwarp.kernels import dqbench as kb
 from dqwarp.kernels import locomotion as kl
-from dqwarp.models.gfm import rotation_vector, rpy_to_matrix
+from dqwarp.models.gfm import frame_from_axes, rotation_vector, rpy_to_matrix
 
 __all__ = ["ExpertConfig", "ScriptedExpert"]
 
@@ -222,10 +223,13 @@ class ExpertConfig:
             raise ValueError(f"lead_velocity must be 'platform' or 'object', got {self.lead_velocity!r}")
 
 
-def expert_config_for(task_cfg, **overrides) -> ExpertConfig:
-    """An :class:`ExpertConfig` (``overrides`` its fields) whose rotation steps are in the action space of the task
-    ``task_cfg`` (a :class:`~dqwarp.tasks.dqbench.BenchConfig`: its ``rot_frame`` and ``rot_clip``)."""
-    return ExpertConfig(**{"rot_frame": task_cfg.rot_frame, "rot_clip": task_cfg.rot_clip, **overrides})
+def expert_config_for(task_cfg, base: ExpertConfig | None = None, **overrides) -> ExpertConfig:
+    """``base`` (default :class:`ExpertConfig()`) with ``overrides`` and the rotation steps in the action space of
+    the task ``task_cfg`` (a :class:`~dqwarp.tasks.dqbench.BenchConfig`: its ``rot_frame`` and ``rot_clip``, which
+    win over both)."""
+    return dataclasses.replace(
+        base or ExpertConfig(), **{**overrides, "rot_frame": task_cfg.rot_frame, "rot_clip": task_cfg.rot_clip}
+    )
 
 
 def _rpy_from_axes(ax: torch.Tensor, az: torch.Tensor) -> torch.Tensor:
@@ -283,7 +287,7 @@ def _turn_step(ax: torch.Tensor, az: torch.Tensor, ref: torch.Tensor, clip: floa
     ``E(ref) drpy = w``, ``w`` the rotation vector (robot frame) from the goal to that frame and ``E`` the map from
     rpy rates to angular velocity of ``R = Rz(y) Ry(p) Rx(r)``, scaled as a whole so that no component exceeds
     ``clip`` (the direction is kept; the task clips each component)."""
-    m = torch.stack([ax, torch.cross(az, ax, dim=-1), az], -1)
+    m = frame_from_axes(ax, az)
     w = rotation_vector(m @ rpy_to_matrix(ref).transpose(-1, -2))
     p, y = ref[..., 1], ref[..., 2]
     zero = torch.zeros_like(p)
@@ -296,17 +300,20 @@ def _turn_step(ax: torch.Tensor, az: torch.Tensor, ref: torch.Tensor, clip: floa
         -1,
     )
     et = e.transpose(-1, -2)
-    d = torch.linalg.solve(et @ e + damping**2 * torch.eye(3), (et @ w[..., None]))[..., 0]
-    return d * (clip / d.abs().amax(-1).clamp(min=1e-9)).clamp(max=1.0)[..., None]
+    return _scaled_to(torch.linalg.solve(et @ e + damping**2 * torch.eye(3), (et @ w[..., None]))[..., 0], clip)
 
 
 def _own_frame_step(ax: torch.Tensor, az: torch.Tensor, ref: torch.Tensor, clip: float = 0.1) -> torch.Tensor:
     """The goal's rotation step (..., 3) [rad] toward the frame with x axis ``ax`` and z axis ``az`` as the task's
     ``rot_frame="goal"`` applies it: the rotation vector of ``R(ref)^T R_target`` (the goal orientation's own
     frame), scaled as a whole so that no component exceeds ``clip``."""
-    m = torch.stack([ax, torch.cross(az, ax, dim=-1), az], -1)
-    w = rotation_vector(rpy_to_matrix(ref).transpose(-1, -2) @ m)
-    return w * (clip / w.abs().amax(-1).clamp(min=1e-9)).clamp(max=1.0)[..., None]
+    m = frame_from_axes(ax, az)
+    return _scaled_to(rotation_vector(rpy_to_matrix(ref).transpose(-1, -2) @ m), clip)
+
+
+def _scaled_to(d: torch.Tensor, clip: float) -> torch.Tensor:
+    """Steps (..., 3) scaled as a whole so that no component exceeds ``clip`` (the direction kept)."""
+    return d * (clip / d.abs().amax(-1).clamp(min=1e-9)).clamp(max=1.0)[..., None]
 
 
 def _quat_axes(q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
