@@ -65,6 +65,7 @@ class DaggerConfig:
     learning_rate: float = 1e-3
     std_fraction: float = 0.2
     attention_weight: float = 0.5
+    phase_weight: float = 0.5
     expert: ExpertConfig = ExpertConfig()
 
     def __post_init__(self):
@@ -72,8 +73,8 @@ class DaggerConfig:
             raise ValueError(f"rounds, steps, epochs and batch_size must be at least 1: {self}")
         if not 0.0 <= self.beta_decay <= 1.0 or not self.std_fraction > 0.0 or not self.learning_rate > 0.0:
             raise ValueError(f"beta_decay in [0, 1], std_fraction and learning_rate above 0: {self}")
-        if self.attention_weight < 0.0:
-            raise ValueError(f"attention_weight must be at least 0: {self}")
+        if self.attention_weight < 0.0 or self.phase_weight < 0.0:
+            raise ValueError(f"attention_weight and phase_weight must be at least 0: {self}")
 
     def beta(self, r: int) -> float:
         """The expert's share of the actions in round ``r``."""
@@ -127,6 +128,8 @@ def dagger_warm_start(task, actor, cfg: DaggerConfig, *, expert=None, progress: 
         the round, ``loss`` (the last epoch's mean normalised MSE), per-dimension ``rmse`` of the last epoch in the
         actions' units, ``attention_ce`` and ``attention_match`` (the last epoch's cross-entropy and the share of
         samples whose largest attention weight is on the expert's grasp, over the samples with one; NaN without),
+        ``phase_accuracy`` (with ``phase_heads``: the share of samples whose most likely phase is the expert's;
+        NaN without),
         ``seconds``; and ``std`` (9,), the actor's std afterwards.
     """
     from tqdm import tqdm
@@ -138,6 +141,7 @@ def dagger_warm_start(task, actor, cfg: DaggerConfig, *, expert=None, progress: 
         expert = ScriptedExpert(task.num_envs, task.num_grasps, expert_config_for(task.cfg, cfg.expert))
     model_cfg = getattr(actor, "cfg", None)
     use_attention = cfg.attention_weight > 0.0 and bool(getattr(model_cfg, "use_gfm", False))
+    phase_heads = int(getattr(model_cfg, "phase_heads", 0))
     obs = task.get_observations()
     groups = [g for g in actor.obs_groups if g != "object_feature"]
     features = obs["object_feature"].clone() if "object_feature" in actor.obs_groups else None
@@ -146,6 +150,7 @@ def dagger_warm_start(task, actor, cfg: DaggerConfig, *, expert=None, progress: 
     worlds: list[torch.Tensor] = []
     labels: list[torch.Tensor] = []
     targets: list[torch.Tensor] = []
+    phases: list[torch.Tensor] = []
     optimizer = torch.optim.Adam(actor.parameters(), lr=cfg.learning_rate)
     gen = torch.Generator().manual_seed(int(task.cfg.seed))
     summary = {"cfg": asdict(cfg), "rounds": []}
@@ -168,6 +173,8 @@ def dagger_warm_start(task, actor, cfg: DaggerConfig, *, expert=None, progress: 
             worlds.append(torch.arange(n))
             labels.append(label.clone())
             targets.append(getattr(expert, "target_grasp", torch.full((n,), -1)).clone())
+            if phase_heads:
+                phases.append(expert.phase.clamp(max=phase_heads - 1).clone())
             obs, _, dones, _ = task.step(act)
             expert.reset(dones)
             episodes += int(dones.sum())
@@ -185,24 +192,32 @@ def dagger_warm_start(task, actor, cfg: DaggerConfig, *, expert=None, progress: 
         full_w = torch.cat(worlds)
         y = torch.cat(labels)
         aim = torch.cat(targets)
+        phase = torch.cat(phases) if phase_heads else None
         m = y.shape[0]
         for _ in range(cfg.epochs):
             perm = torch.randperm(m, generator=gen)
             total, sq = 0.0, torch.zeros(y.shape[1])
-            ce_sum, hits, aimed = 0.0, 0, 0
+            ce_sum, hits, aimed, phase_hits = 0.0, 0, 0, 0
             for i in range(0, m, cfg.batch_size):
                 idx = perm[i : i + cfg.batch_size]
                 batch = {g: full[g][idx] for g in groups}
                 if features is not None:
                     batch["object_feature"] = features[full_w[idx]]
                 td = TensorDict(batch, batch_size=[idx.shape[0]])
-                if use_attention:
+                if phase_heads:
+                    outs, logits, att_all = actor.phase_outputs(td)
+                    ph = phase[idx]
+                    pred = outs.gather(1, ph[:, None, None].expand(-1, 1, outs.shape[-1])).squeeze(1)
+                elif use_attention:
                     pred, att_all = actor.mean_and_attention(td)
                 else:
                     pred = actor(td)
                 err = pred - y[idx]
                 mse = ((err / scale) ** 2).mean()
                 loss = mse
+                if phase_heads:
+                    loss = loss + cfg.phase_weight * torch.nn.functional.cross_entropy(logits, ph)
+                    phase_hits += int((logits.detach().argmax(1) == ph).sum())
                 if use_attention:
                     tg = aim[idx]
                     has = tg >= 0
@@ -229,6 +244,7 @@ def dagger_warm_start(task, actor, cfg: DaggerConfig, *, expert=None, progress: 
             "rmse": (sq / m).sqrt().tolist(),
             "attention_ce": ce_sum / aimed if aimed else math.nan,
             "attention_match": hits / aimed if aimed else math.nan,
+            "phase_accuracy": phase_hits / m if phase_heads else math.nan,
             "seconds": time.time() - t0,
         }
         summary["rounds"].append(rnd)
@@ -236,6 +252,7 @@ def dagger_warm_start(task, actor, cfg: DaggerConfig, *, expert=None, progress: 
         log(
             f"[dqwarp.train] dagger round {r + 1}/{cfg.rounds}: expert share {beta:.3f}, successes {rate}, "
             f"{m} samples, loss {rnd['loss']:.4f}, attention on the expert's grasp {rnd['attention_match']:.2f}, "
+            f"phase accuracy {rnd['phase_accuracy']:.2f}, "
             f"{rnd['seconds']:.0f} s"
         )
     bar.close()

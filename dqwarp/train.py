@@ -87,7 +87,8 @@ warm start from the scripted expert (:mod:`dqwarp.imitation`, ``--warm-start scr
 first PPO iterations after it train the critic only (the actor frozen), so that a random critic's advantages do
 not undo the clone. Both count within ``iterations`` only for the critic warm-up."""
 MODEL_KEYS = (
-    "grasp_frame", "pose_repr", "gfm_out_dim", "hidden_dims", "scaled_attention", "use_own_actions", "obs_normalization"
+    "grasp_frame", "pose_repr", "gfm_out_dim", "hidden_dims", "scaled_attention", "use_own_actions",
+    "obs_normalization", "phase_heads",
 )
 """The teacher's model settings a resumed run keeps from its ``config.json`` (its variant gives the others)."""
 TEACHER_LEVELS = (4,)
@@ -502,7 +503,8 @@ def teacher_run_cfg(
     actor = make_teacher_model_cfg("actor", variant, **fields)
     actor["distribution_cfg"] = {**actor["distribution_cfg"], "init_std": TEACHER_INIT_STD}
     cfg["actor"] = actor
-    cfg["critic"] = make_teacher_model_cfg("critic", variant, **fields)
+    critic_fields = {k: v for k, v in fields.items() if k != "phase_heads"}  # fitted to the expert: actor only
+    cfg["critic"] = make_teacher_model_cfg("critic", variant, **critic_fields)
     return cfg
 
 

@@ -17,7 +17,7 @@ def test_beta_schedule_starts_with_the_expert_and_ends_with_the_actor():
     assert [cfg.beta(r) for r in range(4)] == [1.0, 0.5, 0.25, 0.0]
     assert DaggerConfig(rounds=1).beta(0) == 1.0  # one round: behaviour cloning only
     for bad in ({"rounds": 0}, {"steps": 0}, {"beta_decay": 1.5}, {"std_fraction": 0.0}, {"learning_rate": -1.0},
-                {"attention_weight": -0.1}):
+                {"attention_weight": -0.1}, {"phase_weight": -1.0}):
         with pytest.raises(ValueError):
             DaggerConfig(**bad)
 
@@ -161,3 +161,36 @@ def test_dagger_without_gfm_ignores_the_attention_target():
         task, actor, DaggerConfig(rounds=1, steps=4), expert=expert, progress=False, log=lambda _: None
     )
     assert math.isnan(summary["rounds"][0]["attention_ce"])
+
+
+class PhasedExpert(Expert):
+    """Two phases told apart by an observation column, with opposite EE steps: one output layer must average them
+    where the column is near its threshold, the phase heads need not."""
+
+    def __call__(self, obs):
+        t = obs["teacher"]
+        self.phase = (t[:, 50] > 0).long()
+        a = torch.zeros(t.shape[0], 9)
+        a[:, 0] = torch.where(self.phase == 1, 0.04, -0.04)
+        a[:, 6] = torch.where(self.phase == 1, -1.0, 1.0)
+        return a
+
+
+def test_dagger_fits_phase_heads_to_the_experts_phases():
+    torch.manual_seed(0)
+    task, expert = LinearExpertTask(), PhasedExpert()
+    cfg = make_teacher_model_cfg("actor", "dq", phase_heads=2)
+    cfg.pop("class_name")
+    actor = GFMTeacher(task.get_observations(), teacher_obs_groups("dq"), "actor", 9, **cfg)
+    dagger = DaggerConfig(rounds=2, steps=40, epochs=20, batch_size=64)
+    summary = dagger_warm_start(task, actor, dagger, expert=expert, progress=False, log=lambda _: None)
+    assert summary["rounds"][-1]["phase_accuracy"] > 0.9
+    test = random_obs(256, seed=999)
+    test["object_feature"] = task.obs["object_feature"][torch.arange(256) % 16]
+    label = expert(test)
+    with torch.no_grad():
+        _, logits, _ = actor.phase_outputs(test)
+        pred = actor(test)
+    assert (logits.argmax(1) == expert.phase).float().mean() > 0.85
+    # the EE step's sign follows the phase on unseen observations
+    assert ((pred[:, 0] > 0) == (label[:, 0] > 0)).float().mean() > 0.85

@@ -403,11 +403,12 @@ def test_runner_learns_saves_loads_and_exports(tmp_path):
 @pytest.mark.parametrize(
     ("variant", "role", "frame"),
     [(v, r, "robot") for v in TEACHER_VARIANTS for r in ("actor", "critic")]
-    + [("dq", "actor", "goal"), ("dq", "critic", "mixed")],
+    + [("dq", "actor", "goal"), ("dq", "critic", "mixed"), ("dq", "actor", "phases")],
 )
 def test_torchscript_export_gives_the_same_outputs(variant, role, frame, tmp_path):
     obs = random_obs(16, seed=3)
-    model = build(variant, role, obs, grasp_frame=frame)
+    extra = {"phase_heads": 5} if frame == "phases" else {"grasp_frame": frame}
+    model = build(variant, role, obs, **extra)
     _update_norm(model, n=128, seed=4)  # non-trivial normaliser statistics
     with torch.no_grad():  # and weights away from their initialisation
         for p in model.parameters():
@@ -474,3 +475,29 @@ def test_teacher_runs_on_the_bench_task():
     with torch.no_grad():
         obs, rewards, dones, _ = task.step(actor(obs))
     assert torch.isfinite(obs["teacher"]).all()
+
+
+def test_phase_heads_output_the_layer_of_the_most_likely_phase():
+    obs = random_obs(32, seed=5)
+    actor = build("dq", "actor", obs, phase_heads=5)
+    with torch.no_grad():
+        for p in actor.parameters():
+            p.add_(0.05 * torch.randn_like(p))
+        outs, logits, alpha = actor.phase_outputs(obs)
+        assert outs.shape == (32, 5, ACTIONS) and logits.shape == (32, 5) and alpha.shape == (32, 30)
+        mean = actor(obs)
+        pick = logits.argmax(1)
+        assert len(set(pick.tolist())) > 1  # the check below compares different layers
+        torch.testing.assert_close(mean, outs[torch.arange(32), pick])
+        # one more output layer's width per phase, and the logits
+        plain = build("dq", "actor", obs)
+        last = [m for m in actor.mlp.modules() if isinstance(m, torch.nn.Linear)][-1]
+        last_plain = [m for m in plain.mlp.modules() if isinstance(m, torch.nn.Linear)][-1]
+        assert last.out_features == 5 * last_plain.out_features + 5
+    with pytest.raises(RuntimeError, match="one output layer"):
+        build("dq", "actor", obs).phase_outputs(obs)
+    for bad in (1, -2):
+        with pytest.raises(ValueError, match="phase_heads"):
+            TeacherModelConfig(phase_heads=bad, distribution_cfg={"class_name": "GaussianDistribution"})
+    with pytest.raises(ValueError, match="actor option"):
+        TeacherModelConfig(phase_heads=5)

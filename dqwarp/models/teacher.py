@@ -86,6 +86,7 @@ __all__ = [
     "OBJECT_VELOCITY",
     "OWN_ACTIONS",
     "PLATFORM_POSITION",
+    "PhaseHeads",
     "TEACHER_STATE_DIM",
     "TEACHER_VARIANTS",
     "GFMTeacher",
@@ -166,6 +167,7 @@ class TeacherModelConfig:
     scaled_attention: bool = False
     grasp_frame: str = "robot"
     pose_repr: str = "euler"
+    phase_heads: int = 0
 
     def __post_init__(self):
         if self.grasp_frame not in GRASP_FRAMES:
@@ -174,6 +176,10 @@ class TeacherModelConfig:
             raise ValueError(f"pose_repr must be one of {POSE_REPRS}, got {self.pose_repr!r}")
         if self.pose_repr == "axes" and self.grasp_frame == "mixed":
             raise ValueError("pose_repr='axes' holds both frames; use it with grasp_frame 'robot' or 'goal'")
+        if self.phase_heads < 0 or self.phase_heads == 1:
+            raise ValueError(f"phase_heads must be 0 (one output layer) or at least 2, got {self.phase_heads}")
+        if self.phase_heads and self.distribution_cfg is None:
+            raise ValueError("phase_heads is an actor option (its logits are fitted to the expert's phase)")
 
 
 GRASP_FRAMES = ("robot", "goal", "mixed")
@@ -419,7 +425,10 @@ class GFMTeacher(MLPModel):
         else:
             self.distribution = None
             mlp_output_dim = output_dim
-        self.mlp = MLP(self._get_latent_dim(), mlp_output_dim, list(cfg.hidden_dims), cfg.activation)
+        if cfg.phase_heads:
+            self.mlp = PhaseHeads(self._get_latent_dim(), mlp_output_dim, cfg.phase_heads, cfg)
+        else:
+            self.mlp = MLP(self._get_latent_dim(), mlp_output_dim, list(cfg.hidden_dims), cfg.activation)
         if self.distribution is not None:
             self.distribution.init_mlp_weights(self.mlp)
 
@@ -459,6 +468,22 @@ class GFMTeacher(MLPModel):
         assert alpha is not None
         return out, alpha
 
+    def phase_outputs(self, obs: TensorDict) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+        """With ``phase_heads``: every phase's output (B, P, output_dim) (the actor's mean under each phase), the
+        phase logits (B, P) and the GFM's attention weights (B, K) (``None`` without GFM), from one pass.
+
+        Raises:
+            RuntimeError: without ``phase_heads``.
+        """
+        if not isinstance(self.mlp, PhaseHeads):
+            raise RuntimeError("this teacher has one output layer (phase_heads=0)")
+        latent, alpha = self.input.latent_and_attention(*self.export_inputs(obs))
+        outs, logits = self.mlp.split(latent)
+        if self.distribution is not None:
+            b, p, d = outs.shape
+            outs = self.distribution.deterministic_output(outs.reshape(b * p, d)).reshape(b, p, -1)
+        return outs, logits, alpha
+
     def update_normalization(self, obs: TensorDict) -> None:
         """Update the input normalisers from a batch of observations (PPO calls it once per iteration)."""
         if self.obs_normalization:
@@ -474,6 +499,40 @@ class GFMTeacher(MLPModel):
     def as_onnx(self) -> nn.Module:
         """An ONNX-ready copy with ``get_dummy_inputs``, ``input_names`` and ``output_names``."""
         return _ExportTeacher(self)
+
+
+class PhaseHeads(nn.Module):
+    """The MLP head with one output layer per phase (``TeacherModelConfig.phase_heads``).
+
+    The hidden layers (``hidden_dims``, ``activation``) are shared; the last layer has ``phases * out_dim +
+    phases`` outputs: every phase's output and the phase logits. ``forward`` returns the output of the phase with
+    the largest logit (B, out_dim), the same shape as a plain MLP head's, so that rsl-rl's forward, distribution and
+    export use it unchanged; :meth:`split` gives all of them for the fit.
+
+    Args:
+        in_dim: latent width.
+        out_dim: output width per phase.
+        phases: P, at least 2.
+        cfg: the model settings (``hidden_dims``, ``activation``).
+    """
+
+    def __init__(self, in_dim: int, out_dim: int, phases: int, cfg: TeacherModelConfig):
+        super().__init__()
+        self.out_dim = out_dim
+        self.phases = phases
+        self.mlp = MLP(in_dim, phases * out_dim + phases, list(cfg.hidden_dims), cfg.activation)
+
+    def split(self, latent: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Every phase's output (B, P, out_dim) and the phase logits (B, P)."""
+        y = self.mlp(latent)
+        n = self.phases * self.out_dim
+        return y[:, :n].reshape(-1, self.phases, self.out_dim), y[:, n:]
+
+    def forward(self, latent: torch.Tensor) -> torch.Tensor:
+        """The most likely phase's output (B, out_dim)."""
+        outs, logits = self.split(latent)
+        pick = logits.argmax(-1)
+        return outs.gather(1, pick[:, None, None].expand(-1, 1, self.out_dim)).squeeze(1)
 
 
 class _ExportTeacher(nn.Module):
