@@ -14,7 +14,9 @@ and the last round is driven by the actor alone (``beta = 0``), so that its succ
 The labels are the expert's actions as the task applies them (:func:`applied_actions`: the EE increments and base
 commands clipped to the task's ranges, the gripper as +-1), and the loss is the mean squared error of each action
 dimension divided by its range (:func:`action_scale`), so that a 0.05 m EE step weighs as much as a 0.45 m/s
-command. With a GFM teacher, the cross-entropy of the GFM's attention against the grasp the expert aims at (its
+command; with ``clip_aware`` an output beyond a clip the expert's action exceeds counts as right
+(:func:`action_errors`). With a teacher of ``phase_heads`` the cross-entropy of its phase logits against the
+expert's phase is added (``phase_weight``) and the action loss fits the output of the expert's phase. With a GFM teacher, the cross-entropy of the GFM's attention against the grasp the expert aims at (its
 chosen grasp, or on the way the one it turns toward) is added with weight ``attention_weight``: the fused grasp the
 MLP head reads is then the expert's grasp rather than an average of candidates (a mean-squared fit of the
 actions alone averaged the expert's grasp-dependent steps near the object into a stall, ``docs/log/teacher.md``).
@@ -33,7 +35,7 @@ from tensordict import TensorDict
 
 from dqwarp.policies.scripted import ExpertConfig
 
-__all__ = ["DaggerConfig", "action_scale", "applied_actions", "dagger_warm_start", "set_action_std"]
+__all__ = ["DaggerConfig", "action_errors", "action_scale", "applied_actions", "dagger_warm_start", "set_action_std"]
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -51,6 +53,14 @@ class DaggerConfig:
         attention_weight: weight of the GFM attention's cross-entropy against the grasp the expert aims at
             (``ScriptedExpert.target_grasp``), added to the action loss where the expert aims at one; 0 (and any
             teacher without GFM) fits the actions alone.
+        lr_decay: the learning rate of round ``r`` is ``learning_rate * lr_decay ** r``: the later rounds, whose
+            data set holds the earlier ones, refine rather than refit (Adam's steps at a fixed rate limit how
+            closely the small EE steps near a grasp are fitted).
+        clip_aware: compare with the expert's action as the task applies it only where the clip matters: in a
+            dimension the expert's action exceeds the task's clip, any output beyond the same clip is right (a
+            one-sided loss, :func:`action_errors`); inside it, the squared error as before. The actor may then
+            output the expert's unclipped EE step, a linear function of the aimed grasp's offset from the goal,
+            rather than fit the clip's kink (60 % of the pre-grasp labels have an axis at it).
         expert: the labelling expert's settings (by default the oracle's, whose grasp choice, re-chosen at every
             pre-grasp step with top-down grasps preferred, the teacher's observation determines and the GFM's
             attention can express: ``ExpertConfig.rechoose``, ``ExpertConfig.down_weight``); its ``rot_frame``
@@ -66,6 +76,8 @@ class DaggerConfig:
     std_fraction: float = 0.2
     attention_weight: float = 0.5
     phase_weight: float = 0.5
+    clip_aware: bool = False
+    lr_decay: float = 1.0
     expert: ExpertConfig = ExpertConfig()
 
     def __post_init__(self):
@@ -73,6 +85,8 @@ class DaggerConfig:
             raise ValueError(f"rounds, steps, epochs and batch_size must be at least 1: {self}")
         if not 0.0 <= self.beta_decay <= 1.0 or not self.std_fraction > 0.0 or not self.learning_rate > 0.0:
             raise ValueError(f"beta_decay in [0, 1], std_fraction and learning_rate above 0: {self}")
+        if not 0.0 < self.lr_decay <= 1.0:
+            raise ValueError(f"lr_decay must lie in (0, 1]: {self}")
         if self.attention_weight < 0.0 or self.phase_weight < 0.0:
             raise ValueError(f"attention_weight and phase_weight must be at least 0: {self}")
 
@@ -97,6 +111,24 @@ def applied_actions(actions: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
     out = torch.maximum(torch.minimum(actions, scale), -scale)
     out[:, 6] = torch.where(actions[:, 6] < 0.0, -1.0, 1.0)
     return out
+
+
+def action_errors(pred: torch.Tensor, raw: torch.Tensor, scale: torch.Tensor, clip_aware: bool) -> torch.Tensor:
+    """The errors (N, 9) of predicted actions against the expert's ``raw`` actions, in units of each dimension's
+    range ``scale`` (9,), that the DAgger loss squares.
+
+    Without ``clip_aware``: ``(pred - applied_actions(raw)) / scale``. With it, where ``raw`` lies beyond
+    ``+-scale`` (the task clips it) the error is how far ``pred`` falls short of that clip (0 beyond it), elsewhere
+    as without; the gripper (dimension 6) is compared with its applied +-1 either way.
+    """
+    label = applied_actions(raw, scale)
+    err = pred - label
+    if clip_aware:
+        hi = scale.expand_as(raw)
+        short = torch.where(raw >= hi, torch.relu(hi - pred), torch.relu(pred + hi))
+        err = torch.where(raw.abs() >= hi, short, err)
+        err[:, 6] = pred[:, 6] - label[:, 6]
+    return err / scale
 
 
 def set_action_std(actor, std: torch.Tensor) -> None:
@@ -162,7 +194,8 @@ def dagger_warm_start(task, actor, cfg: DaggerConfig, *, expert=None, progress: 
         actor.eval()
         for _ in range(cfg.steps):
             with torch.inference_mode():
-                label = applied_actions(expert(obs), scale)
+                raw = expert(obs)
+                label = applied_actions(raw, scale)
                 act = label
                 if beta < 1.0:
                     own = actor(obs)
@@ -171,7 +204,7 @@ def dagger_warm_start(task, actor, cfg: DaggerConfig, *, expert=None, progress: 
             for g in groups:
                 data[g].append(obs[g].clone())
             worlds.append(torch.arange(n))
-            labels.append(label.clone())
+            labels.append(raw.clone())
             targets.append(getattr(expert, "target_grasp", torch.full((n,), -1)).clone())
             if phase_heads:
                 phases.append(expert.phase.clamp(max=phase_heads - 1).clone())
@@ -194,6 +227,8 @@ def dagger_warm_start(task, actor, cfg: DaggerConfig, *, expert=None, progress: 
         aim = torch.cat(targets)
         phase = torch.cat(phases) if phase_heads else None
         m = y.shape[0]
+        for group in optimizer.param_groups:
+            group["lr"] = cfg.learning_rate * cfg.lr_decay**r
         for _ in range(cfg.epochs):
             perm = torch.randperm(m, generator=gen)
             total, sq = 0.0, torch.zeros(y.shape[1])
@@ -212,8 +247,8 @@ def dagger_warm_start(task, actor, cfg: DaggerConfig, *, expert=None, progress: 
                     pred, att_all = actor.mean_and_attention(td)
                 else:
                     pred = actor(td)
-                err = pred - y[idx]
-                mse = ((err / scale) ** 2).mean()
+                err = action_errors(pred, y[idx], scale, cfg.clip_aware)
+                mse = (err**2).mean()
                 loss = mse
                 if phase_heads:
                     loss = loss + cfg.phase_weight * torch.nn.functional.cross_entropy(logits, ph)
@@ -233,7 +268,7 @@ def dagger_warm_start(task, actor, cfg: DaggerConfig, *, expert=None, progress: 
                 torch.nn.utils.clip_grad_norm_(actor.parameters(), 1.0)
                 optimizer.step()
                 total += float(mse.detach()) * idx.shape[0]
-                sq += (err.detach() ** 2).sum(0)
+                sq += ((err.detach() * scale) ** 2).sum(0)
         rnd = {
             "round": r,
             "beta": beta,

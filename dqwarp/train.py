@@ -88,9 +88,11 @@ first PPO iterations after it train the critic only (the actor frozen), so that 
 not undo the clone. Both count within ``iterations`` only for the critic warm-up."""
 MODEL_KEYS = (
     "grasp_frame", "pose_repr", "gfm_out_dim", "hidden_dims", "scaled_attention", "use_own_actions",
-    "obs_normalization", "phase_heads",
+    "obs_normalization", "phase_heads", "output_scale",
 )
 """The teacher's model settings a resumed run keeps from its ``config.json`` (its variant gives the others)."""
+ACTOR_ONLY_KEYS = ("phase_heads", "output_scale")
+"""Model settings of the actor alone (``--model`` gives the others to actor and critic)."""
 TEACHER_LEVELS = (4,)
 """Platform levels the teacher trains on (the paper: level 4 only; ``--set levels=[1,2,3,4]`` mixes them)."""
 TEACHER_YAW_LIMIT_DEG = 70.0
@@ -503,7 +505,7 @@ def teacher_run_cfg(
     actor = make_teacher_model_cfg("actor", variant, **fields)
     actor["distribution_cfg"] = {**actor["distribution_cfg"], "init_std": TEACHER_INIT_STD}
     cfg["actor"] = actor
-    critic_fields = {k: v for k, v in fields.items() if k != "phase_heads"}  # fitted to the expert: actor only
+    critic_fields = {k: v for k, v in fields.items() if k not in ACTOR_ONLY_KEYS}
     cfg["critic"] = make_teacher_model_cfg("critic", variant, **critic_fields)
     return cfg
 
@@ -512,7 +514,7 @@ def train_teacher(args: argparse.Namespace) -> Path:
     """Train (or resume) the privileged teacher with PPO on the benchmark task; returns the last checkpoint."""
     import torch
 
-    from dqwarp.imitation import DaggerConfig
+    from dqwarp.imitation import DaggerConfig, action_scale
     from dqwarp.models.teacher import TEACHER_VARIANTS, TeacherModelConfig
     from dqwarp.policies.scripted import ExpertConfig, expert_config_for
     from dqwarp.tasks.dqbench import HL_REWARD_TERMS, BenchConfig, BenchTask, make_bench_cfg
@@ -543,6 +545,8 @@ def train_teacher(args: argparse.Namespace) -> Path:
     saved_model = config_fields(previous.get("train", {}).get("actor", {}), TeacherModelConfig)
     model = {k: v for k, v in saved_model.items() if k in MODEL_KEYS}
     model.update(parse_overrides(args.model, TeacherModelConfig, flag="--model"))
+    if model.get("output_scale") == "task":  # the task's action ranges
+        model["output_scale"] = tuple(round(f, 6) for f in action_scale(task_cfg).tolist())
     try:
         train_cfg = teacher_run_cfg(variant, preset, args.ppo_all, task_cfg.rot_frame, model)
     except ValueError as e:
@@ -550,8 +554,15 @@ def train_teacher(args: argparse.Namespace) -> Path:
     warm_start = args.warm_start or previous.get("warm_start", {}).get("policy", "scripted")
     expert = config_fields(previous.get("warm_start", {}).get("dagger", {}).get("expert", {}), ExpertConfig)
     expert.update(parse_overrides(args.expert, ExpertConfig, flag="--expert"))
-    dagger_cfg = DaggerConfig(rounds=preset["dagger_rounds"], steps=preset["dagger_steps"],
-                              expert=expert_config_for(task_cfg, **expert))
+    dagger = {"rounds": preset["dagger_rounds"], "steps": preset["dagger_steps"]}
+    saved_dagger = previous.get("warm_start", {}).get("dagger", {})
+    dagger.update(config_fields(saved_dagger, DaggerConfig, exclude=("expert",)))
+    dagger.update(parse_overrides(args.dagger, DaggerConfig, flag="--dagger"))
+    dagger.pop("expert", None)
+    try:
+        dagger_cfg = DaggerConfig(**dagger, expert=expert_config_for(task_cfg, **expert))
+    except ValueError as e:
+        raise SystemExit(f"--dagger: {e}") from None
     resolved = {
         "stage": "teacher",
         "preset": args.preset,
@@ -764,6 +775,13 @@ def _parser() -> argparse.ArgumentParser:
         metavar="KEY=VALUE",
         help="teacher: change a field of the scripted expert the DAgger warm start clones "
         "(dqwarp.policies.scripted.ExpertConfig, e.g. --expert tube_phases=true); repeatable; a resume keeps the run's",
+    )
+    ap.add_argument(
+        "--dagger",
+        action="append",
+        metavar="KEY=VALUE",
+        help="teacher: change a setting of the DAgger warm start (dqwarp.imitation.DaggerConfig, e.g. --dagger "
+        "epochs=20; rounds and steps default to the preset's); repeatable; a resume keeps the run's",
     )
     ap.add_argument(
         "--ppo",

@@ -7,7 +7,14 @@ import torch
 from tensordict import TensorDict
 from test_models_teacher import random_obs
 
-from dqwarp.imitation import DaggerConfig, action_scale, applied_actions, dagger_warm_start, set_action_std
+from dqwarp.imitation import (
+    DaggerConfig,
+    action_errors,
+    action_scale,
+    applied_actions,
+    dagger_warm_start,
+    set_action_std,
+)
 from dqwarp.models.teacher import GFMTeacher, make_teacher_model_cfg, teacher_obs_groups
 from dqwarp.tasks.dqbench import BenchConfig
 
@@ -17,7 +24,7 @@ def test_beta_schedule_starts_with_the_expert_and_ends_with_the_actor():
     assert [cfg.beta(r) for r in range(4)] == [1.0, 0.5, 0.25, 0.0]
     assert DaggerConfig(rounds=1).beta(0) == 1.0  # one round: behaviour cloning only
     for bad in ({"rounds": 0}, {"steps": 0}, {"beta_decay": 1.5}, {"std_fraction": 0.0}, {"learning_rate": -1.0},
-                {"attention_weight": -0.1}, {"phase_weight": -1.0}):
+                {"attention_weight": -0.1}, {"phase_weight": -1.0}, {"lr_decay": 0.0}, {"lr_decay": 1.5}):
         with pytest.raises(ValueError):
             DaggerConfig(**bad)
 
@@ -29,6 +36,19 @@ def test_labels_are_the_actions_as_the_task_applies_them():
     out = applied_actions(a, scale)
     assert out[0].tolist() == pytest.approx([0.05, -0.01, -0.05, 0.05, 0.1, -0.1, -1.0, 0.45, -0.1])
     assert out[1].tolist() == pytest.approx([0.0] * 6 + [1.0, -0.45, 0.6])
+
+
+def test_clip_aware_errors_accept_any_output_beyond_a_clipped_label():
+    scale = action_scale(BenchConfig())
+    raw = torch.tensor([[0.2, -0.3, 0.01, 0.0, 0.0, 0.0, -0.2, 0.0, 0.0]])
+    pred = torch.tensor([[0.5, -0.01, 0.03, 0.0, 0.0, 0.0, -1.0, 0.0, 0.0]])
+    plain = action_errors(pred, raw, scale, clip_aware=False) * scale
+    aware = action_errors(pred, raw, scale, clip_aware=True) * scale
+    assert plain[0, :3].tolist() == pytest.approx([0.45, 0.04, 0.02])
+    # x: label +0.2 beyond the 0.05 clip, output 0.5 beyond it too: no error; y: label beyond -0.05, the output
+    # -0.01 falls 0.04 short of the clip; z: inside the clip, the plain error
+    assert aware[0, :3].tolist() == pytest.approx([0.0, 0.04, 0.02])
+    assert aware[0, 6] == plain[0, 6] == 0.0  # the gripper against its applied -1
 
 
 class LinearExpertTask:

@@ -501,3 +501,20 @@ def test_phase_heads_output_the_layer_of_the_most_likely_phase():
             TeacherModelConfig(phase_heads=bad, distribution_cfg={"class_name": "GaussianDistribution"})
     with pytest.raises(ValueError, match="actor option"):
         TeacherModelConfig(phase_heads=5)
+
+
+def test_output_scale_multiplies_the_heads_outputs():
+    obs = random_obs(8, seed=6)
+    factors = tuple(float(f) for f in torch.linspace(0.05, 0.6, ACTIONS))
+    for extra in ({}, {"phase_heads": 3}):
+        torch.manual_seed(0)
+        plain = build("dq", "actor", obs, **extra)
+        torch.manual_seed(0)
+        scaled = build("dq", "actor", obs, output_scale=factors, **extra)
+        with torch.no_grad():
+            torch.testing.assert_close(scaled(obs), plain(obs) * torch.tensor(factors))
+        assert torch.jit.script(scaled.as_jit())(obs["teacher"], obs["grasps"], obs["object_feature"]).shape == (8, 9)
+    with pytest.raises(ValueError, match="factors"):
+        build("dq", "actor", obs, output_scale=(1.0, 2.0))
+    with pytest.raises(ValueError, match="positive"):
+        TeacherModelConfig(output_scale=(0.0,))

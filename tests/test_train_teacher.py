@@ -24,7 +24,9 @@ def test_teacher_smoke_training_through_the_runner_and_resume(tmp_path, capsys):
     run = tmp_path / "teacher"
     cmd = ["--stage", "teacher", "--preset", "smoke", "--run-dir", str(run), "--no-progress"]
     first = [*cmd, "--iterations", "1", "--seed", "2", "--weight", "base_orn=0.1", "--ppo", "desired_kl=0.02",
-             "--set", "rot_frame=goal", "--expert", "tube_phases=true", "--model", "grasp_frame=mixed"]
+             "--set", "rot_frame=goal", "--expert", "tube_phases=true", "--model", "grasp_frame=mixed",
+             "--model", "phase_heads=5", "--model", "output_scale=task", "--dagger", "clip_aware=true",
+             "--dagger", "epochs=2"]
     assert train.main(first) == 0
     out = capsys.readouterr().out
     assert (run / "config.json").is_file() and (run / "model_0.pt").is_file()
@@ -41,6 +43,11 @@ def test_teacher_smoke_training_through_the_runner_and_resume(tmp_path, capsys):
     assert saved["train"]["actor"]["grasp_frame"] == saved["train"]["critic"]["grasp_frame"] == "mixed"
     expert = saved["warm_start"]["dagger"]["expert"]
     assert expert["rot_frame"] == "goal" and expert["tube_phases"] is True
+    # the actor-only settings: output_scale=task is the task's action ranges
+    actor, critic = saved["train"]["actor"], saved["train"]["critic"]
+    assert actor["phase_heads"] == 5 and critic["phase_heads"] == 0 and critic["output_scale"] == []
+    assert actor["output_scale"] == pytest.approx([0.05] * 3 + [0.1] * 3 + [1.0, 0.45, 0.6])
+    assert saved["warm_start"]["dagger"]["clip_aware"] is True and saved["warm_start"]["dagger"]["epochs"] == 2
     ckpt = torch.load(run / "model_0.pt", weights_only=False)
     std = ckpt["actor_state_dict"]["distribution.log_std_param"].exp()
     # the DAgger warm start ran, and set the std per action dimension (the critic warm-up left it alone)
@@ -50,7 +57,9 @@ def test_teacher_smoke_training_through_the_runner_and_resume(tmp_path, capsys):
     torch.testing.assert_close(std, torch.tensor(dagger["std"]))
     assert "critic warm-up" in out
     clone = torch.load(run / "dagger.pt", weights_only=False)["actor_state_dict"]
-    torch.testing.assert_close(clone["mlp.0.weight"], ckpt["actor_state_dict"]["mlp.0.weight"])  # actor frozen
+    for key in clone:  # the actor's weights frozen (its normalisers' statistics go on updating)
+        if "normalizer" not in key:
+            torch.testing.assert_close(clone[key], ckpt["actor_state_dict"][key])
     _refused(train.main, cmd, "--resume", capsys)
     # a bare --resume continues with the run's own task config, weights, seed and PPO changes
     assert train.main([*cmd, "--resume"]) == 0  # to the smoke preset's 2 iterations
@@ -63,7 +72,8 @@ def test_teacher_smoke_training_through_the_runner_and_resume(tmp_path, capsys):
     assert saved["task"]["num_envs"] == train.TEACHER_PRESETS["smoke"]["num_envs"]
     assert saved["train"]["algorithm"]["desired_kl"] == 0.02
     assert saved["task"]["rot_frame"] == "goal" and saved["warm_start"]["dagger"]["expert"]["tube_phases"] is True
-    assert saved["train"]["actor"]["grasp_frame"] == "mixed"
+    assert saved["train"]["actor"]["grasp_frame"] == "mixed" and saved["train"]["actor"]["phase_heads"] == 5
+    assert saved["warm_start"]["dagger"]["clip_aware"] is True
     assert len(saved["commands"]) == 2
 
 
@@ -75,5 +85,7 @@ def test_teacher_stage_refuses_options_it_cannot_honour(tmp_path, capsys):
     _refused(train.main, [*base, "--set", "levels=[7]"], "levels", capsys)
     _refused(train.main, [*base, "--expert", "nope=1"], "--expert", capsys)
     _refused(train.main, [*base, "--model", "nope=1"], "--model", capsys)
+    _refused(train.main, [*base, "--dagger", "nope=1"], "--dagger", capsys)
+    _refused(train.main, [*base, "--dagger", "lr_decay=2"], "--dagger", capsys)
     _refused(train.main, [*base, "--model", "grasp_frame=world"], "grasp_frame", capsys)
     _refused(train.main, [*base, "--set", "rot_frame=quat"], "rot_frame", capsys)

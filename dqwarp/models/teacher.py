@@ -86,6 +86,7 @@ __all__ = [
     "OBJECT_VELOCITY",
     "OWN_ACTIONS",
     "PLATFORM_POSITION",
+    "OutputScale",
     "PhaseHeads",
     "TEACHER_STATE_DIM",
     "TEACHER_VARIANTS",
@@ -168,6 +169,7 @@ class TeacherModelConfig:
     grasp_frame: str = "robot"
     pose_repr: str = "euler"
     phase_heads: int = 0
+    output_scale: tuple[float, ...] = ()
 
     def __post_init__(self):
         if self.grasp_frame not in GRASP_FRAMES:
@@ -180,6 +182,8 @@ class TeacherModelConfig:
             raise ValueError(f"phase_heads must be 0 (one output layer) or at least 2, got {self.phase_heads}")
         if self.phase_heads and self.distribution_cfg is None:
             raise ValueError("phase_heads is an actor option (its logits are fitted to the expert's phase)")
+        if any(not f > 0.0 for f in self.output_scale):
+            raise ValueError(f"output_scale factors must be positive, got {self.output_scale}")
 
 
 GRASP_FRAMES = ("robot", "goal", "mixed")
@@ -425,10 +429,14 @@ class GFMTeacher(MLPModel):
         else:
             self.distribution = None
             mlp_output_dim = output_dim
+        if cfg.output_scale and len(cfg.output_scale) != mlp_output_dim:
+            raise ValueError(f"output_scale needs {mlp_output_dim} factors (the head's outputs), got {cfg.output_scale}")
         if cfg.phase_heads:
             self.mlp = PhaseHeads(self._get_latent_dim(), mlp_output_dim, cfg.phase_heads, cfg)
         else:
             self.mlp = MLP(self._get_latent_dim(), mlp_output_dim, list(cfg.hidden_dims), cfg.activation)
+            if cfg.output_scale:
+                self.mlp.append(OutputScale(cfg.output_scale))
         if self.distribution is not None:
             self.distribution.init_mlp_weights(self.mlp)
 
@@ -501,6 +509,17 @@ class GFMTeacher(MLPModel):
         return _ExportTeacher(self)
 
 
+class OutputScale(nn.Module):
+    """Multiplies the last dimension by fixed factors (``TeacherModelConfig.output_scale``)."""
+
+    def __init__(self, factors: tuple[float, ...]):
+        super().__init__()
+        self.register_buffer("factors", torch.tensor(factors, dtype=torch.float32))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return x * self.factors
+
+
 class PhaseHeads(nn.Module):
     """The MLP head with one output layer per phase (``TeacherModelConfig.phase_heads``).
 
@@ -521,12 +540,13 @@ class PhaseHeads(nn.Module):
         self.out_dim = out_dim
         self.phases = phases
         self.mlp = MLP(in_dim, phases * out_dim + phases, list(cfg.hidden_dims), cfg.activation)
+        self.scale = OutputScale(cfg.output_scale) if cfg.output_scale else nn.Identity()
 
     def split(self, latent: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Every phase's output (B, P, out_dim) and the phase logits (B, P)."""
+        """Every phase's output (B, P, out_dim) (times ``output_scale``) and the phase logits (B, P)."""
         y = self.mlp(latent)
         n = self.phases * self.out_dim
-        return y[:, :n].reshape(-1, self.phases, self.out_dim), y[:, n:]
+        return self.scale(y[:, :n].reshape(-1, self.phases, self.out_dim)), y[:, n:]
 
     def forward(self, latent: torch.Tensor) -> torch.Tensor:
         """The most likely phase's output (B, out_dim)."""
