@@ -430,7 +430,7 @@ class GFMTeacher(MLPModel):
             self.distribution = None
             mlp_output_dim = output_dim
         if cfg.output_scale and len(cfg.output_scale) != mlp_output_dim:
-            raise ValueError(f"output_scale needs {mlp_output_dim} factors (the head's outputs), got {cfg.output_scale}")
+            raise ValueError(f"output_scale needs {mlp_output_dim} factors (one per output), got {cfg.output_scale}")
         if cfg.phase_heads:
             self.mlp = PhaseHeads(self._get_latent_dim(), mlp_output_dim, cfg.phase_heads, cfg)
         else:
