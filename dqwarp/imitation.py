@@ -16,10 +16,11 @@ commands clipped to the task's ranges, the gripper as +-1), and the loss is the 
 dimension divided by its range (:func:`action_scale`), so that a 0.05 m EE step weighs as much as a 0.45 m/s
 command; with ``clip_aware`` an output beyond a clip the expert's action exceeds counts as right
 (:func:`action_errors`). With a teacher of ``phase_heads`` the cross-entropy of its phase logits against the
-expert's phase is added (``phase_weight``) and the action loss fits the output of the expert's phase. With a
-GFM teacher, the cross-entropy of the GFM's attention against the grasp the expert aims at (its chosen grasp, or on the way the one it turns toward) is added with weight ``attention_weight``: the fused grasp the
-MLP head reads is then the expert's grasp rather than an average of candidates (a mean-squared fit of the
-actions alone averaged the expert's grasp-dependent steps near the object into a stall, ``docs/log/teacher.md``).
+expert's phase is added (``phase_weight``) and the action loss fits the output of the expert's phase. With a GFM
+teacher, the cross-entropy of the GFM's attention against the grasp the expert aims at (its chosen grasp, or on the
+way the one it turns toward) is added with weight ``attention_weight``: the fused grasp the MLP head reads is then
+the expert's grasp rather than an average of candidates (a mean-squared fit of the actions alone averaged the
+expert's grasp-dependent steps near the object into a stall, ``docs/log/teacher.md``).
 After the rounds the actor's standard deviation is set per dimension to ``std_fraction`` of that range
 (PPO's exploration: one scalar std for every dimension would be as wide on a 5 cm EE step as on a 0.45 m/s command).
 """
