@@ -36,7 +36,15 @@ from tensordict import TensorDict
 
 from dqwarp.policies.scripted import ExpertConfig
 
-__all__ = ["DaggerConfig", "action_errors", "action_scale", "applied_actions", "dagger_warm_start", "set_action_std"]
+__all__ = [
+    "DaggerConfig",
+    "action_errors",
+    "action_scale",
+    "applied_actions",
+    "dagger_warm_start",
+    "phase_class_weights",
+    "set_action_std",
+]
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -54,6 +62,9 @@ class DaggerConfig:
         attention_weight: weight of the GFM attention's cross-entropy against the grasp the expert aims at
             (``ScriptedExpert.target_grasp``), added to the action loss where the expert aims at one; 0 (and any
             teacher without GFM) fits the actions alone.
+        phase_balance: weight each phase's cross-entropy by the inverse of its share of the aggregated samples
+            (so that every phase weighs alike): the close phase is about 5 % of the samples, and a clone that
+            misses its onset lifts with open jaws.
         lr_decay: the learning rate of round ``r`` is ``learning_rate * lr_decay ** r``: the later rounds, whose
             data set holds the earlier ones, refine rather than refit (Adam's steps at a fixed rate limit how
             closely the small EE steps near a grasp are fitted).
@@ -77,6 +88,7 @@ class DaggerConfig:
     std_fraction: float = 0.2
     attention_weight: float = 0.5
     phase_weight: float = 0.5
+    phase_balance: bool = False
     clip_aware: bool = False
     lr_decay: float = 1.0
     expert: ExpertConfig = ExpertConfig()
@@ -130,6 +142,13 @@ def action_errors(pred: torch.Tensor, raw: torch.Tensor, scale: torch.Tensor, cl
         err = torch.where(raw.abs() >= hi, short, err)
         err[:, 6] = pred[:, 6] - label[:, 6]
     return err / scale
+
+
+def phase_class_weights(phases: torch.Tensor, num: int) -> torch.Tensor:
+    """Cross-entropy weights (num,) of the phase classes for the samples' ``phases`` (M,): each phase's inverse
+    share of them, divided by ``num``, so that every phase present weighs alike in total; 0 for a phase absent."""
+    counts = torch.bincount(phases, minlength=num).float()
+    return torch.where(counts > 0, phases.shape[0] / (num * counts.clamp(min=1.0)), 0.0)
 
 
 def set_action_std(actor, std: torch.Tensor) -> None:
@@ -228,6 +247,7 @@ def dagger_warm_start(task, actor, cfg: DaggerConfig, *, expert=None, progress: 
         aim = torch.cat(targets)
         phase = torch.cat(phases) if phase_heads else None
         m = y.shape[0]
+        phase_w = phase_class_weights(phase, phase_heads) if phase_heads and cfg.phase_balance else None
         for group in optimizer.param_groups:
             group["lr"] = cfg.learning_rate * cfg.lr_decay**r
         for _ in range(cfg.epochs):
@@ -252,7 +272,7 @@ def dagger_warm_start(task, actor, cfg: DaggerConfig, *, expert=None, progress: 
                 mse = (err**2).mean()
                 loss = mse
                 if phase_heads:
-                    loss = loss + cfg.phase_weight * torch.nn.functional.cross_entropy(logits, ph)
+                    loss = loss + cfg.phase_weight * torch.nn.functional.cross_entropy(logits, ph, weight=phase_w)
                     phase_hits += int((logits.detach().argmax(1) == ph).sum())
                 if use_attention:
                     tg = aim[idx]

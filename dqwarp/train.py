@@ -88,7 +88,7 @@ first PPO iterations after it train the critic only (the actor frozen), so that 
 not undo the clone. Both count within ``iterations`` only for the critic warm-up."""
 MODEL_KEYS = (
     "grasp_frame", "pose_repr", "gfm_out_dim", "hidden_dims", "scaled_attention", "use_own_actions",
-    "obs_normalization", "phase_heads", "output_scale",
+    "obs_normalization", "ee_offset", "phase_heads", "output_scale",
 )
 """The teacher's model settings a resumed run keeps from its ``config.json`` (its variant gives the others)."""
 ACTOR_ONLY_KEYS = ("phase_heads", "output_scale")

@@ -13,6 +13,7 @@ from dqwarp.imitation import (
     action_scale,
     applied_actions,
     dagger_warm_start,
+    phase_class_weights,
     set_action_std,
 )
 from dqwarp.models.teacher import GFMTeacher, make_teacher_model_cfg, teacher_obs_groups
@@ -49,6 +50,14 @@ def test_clip_aware_errors_accept_any_output_beyond_a_clipped_label():
     # -0.01 falls 0.04 short of the clip; z: inside the clip, the plain error
     assert aware[0, :3].tolist() == pytest.approx([0.0, 0.04, 0.02])
     assert aware[0, 6] == plain[0, 6] == 0.0  # the gripper against its applied -1
+
+
+def test_phase_class_weights_make_every_phase_weigh_alike():
+    phases = torch.tensor([0] * 6 + [1] * 3 + [3] * 1)
+    w = phase_class_weights(phases, 4)
+    assert w.tolist() == pytest.approx([10 / 24, 10 / 12, 0.0, 10 / 4])
+    totals = torch.bincount(phases, minlength=4).float() * w
+    assert totals[[0, 1, 3]].tolist() == pytest.approx([2.5] * 3)
 
 
 class LinearExpertTask:
@@ -196,13 +205,14 @@ class PhasedExpert(Expert):
         return a
 
 
-def test_dagger_fits_phase_heads_to_the_experts_phases():
+@pytest.mark.parametrize("balance", [False, True])
+def test_dagger_fits_phase_heads_to_the_experts_phases(balance):
     torch.manual_seed(0)
     task, expert = LinearExpertTask(), PhasedExpert()
     cfg = make_teacher_model_cfg("actor", "dq", phase_heads=2)
     cfg.pop("class_name")
     actor = GFMTeacher(task.get_observations(), teacher_obs_groups("dq"), "actor", 9, **cfg)
-    dagger = DaggerConfig(rounds=2, steps=40, epochs=20, batch_size=64)
+    dagger = DaggerConfig(rounds=2, steps=40, epochs=20, batch_size=64, phase_balance=balance)
     summary = dagger_warm_start(task, actor, dagger, expert=expert, progress=False, log=lambda _: None)
     assert summary["rounds"][-1]["phase_accuracy"] > 0.9
     test = random_obs(256, seed=999)

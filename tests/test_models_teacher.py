@@ -216,17 +216,21 @@ def test_goal_frame_poses_are_relative_to_the_ee_goal():
     torch.testing.assert_close(g6[:, 1, :3], g[:, 1, :3] - state[:, 26:29])
 
 
-@pytest.mark.parametrize(("frame", "dim"), [("robot", 9), ("goal", 12)])
-def test_axes_poses_hold_the_axes_and_the_turn(frame, dim, tmp_path):
+@pytest.mark.parametrize(("frame", "dim", "ee"), [("robot", 9, False), ("goal", 12, False), ("goal", 15, True)])
+def test_axes_poses_hold_the_axes_and_the_turn(frame, dim, ee, tmp_path):
     """pose_repr="axes": the candidates' poses are [position or offset from the goal, approach and closing axes
-    (robot frame), the turn from the goal (goal frame)]; order-invariant and exported as the module."""
+    (robot frame), the turn from the goal (goal frame)], with ee_offset also the offset from the EE;
+    order-invariant and exported as the module."""
     from dqwarp.models.gfm import rotation_vector, rpy_to_matrix
 
     obs = random_obs(6, seed=7)
-    actor = build("dq", "actor", obs, grasp_frame=frame, pose_repr="axes", gfm_out_dim=12)
+    actor = build("dq", "actor", obs, grasp_frame=frame, pose_repr="axes", gfm_out_dim=12, ee_offset=ee)
     pose, cand, valid = actor.input._poses(obs["teacher"], obs["grasps"])
     g = obs["grasps"].view(6, K, GRASP_FEATURES)
     assert pose.shape == (6, dim) and cand.shape == (6, K, dim)
+    if ee:
+        torch.testing.assert_close(cand[..., 12:15], g[..., 0:3] - obs["teacher"][:, None, 19:22])
+        torch.testing.assert_close(pose[:, 12:15], obs["teacher"][:, 0:3] - obs["teacher"][:, 19:22])
     torch.testing.assert_close(cand[..., 3:9], g[..., 3:9])
     if frame == "goal":
         torch.testing.assert_close(cand[..., 0:3], g[..., 0:3] - obs["teacher"][:, None, 26:29])
@@ -247,6 +251,8 @@ def test_axes_poses_hold_the_axes_and_the_turn(frame, dim, tmp_path):
     assert (out - actor(obs)).abs().max() < 1e-5
     with pytest.raises(ValueError, match="axes"):
         TeacherModelConfig(grasp_frame="mixed", pose_repr="axes")
+    with pytest.raises(ValueError, match="ee_offset"):
+        TeacherModelConfig(ee_offset=True)
 
 
 def test_mixed_frame_attends_as_the_robot_frame_and_fuses_goal_frame_values():

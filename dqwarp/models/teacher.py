@@ -168,6 +168,7 @@ class TeacherModelConfig:
     scaled_attention: bool = False
     grasp_frame: str = "robot"
     pose_repr: str = "euler"
+    ee_offset: bool = False
     phase_heads: int = 0
     output_scale: tuple[float, ...] = ()
 
@@ -178,6 +179,8 @@ class TeacherModelConfig:
             raise ValueError(f"pose_repr must be one of {POSE_REPRS}, got {self.pose_repr!r}")
         if self.pose_repr == "axes" and self.grasp_frame == "mixed":
             raise ValueError("pose_repr='axes' holds both frames; use it with grasp_frame 'robot' or 'goal'")
+        if self.ee_offset and self.pose_repr != "axes":
+            raise ValueError("ee_offset is part of pose_repr='axes'")
         if self.phase_heads < 0 or self.phase_heads == 1:
             raise ValueError(f"phase_heads must be 0 (one output layer) or at least 2, got {self.phase_heads}")
         if self.phase_heads and self.distribution_cfg is None:
@@ -285,7 +288,8 @@ class TeacherInput(nn.Module):
         self.goal_frame = cfg.grasp_frame == "goal"
         self.mixed_frame = cfg.grasp_frame == "mixed"
         self.axes = cfg.pose_repr == "axes"
-        dim = (12 if self.goal_frame else 9) if self.axes else 6
+        self.ee_offset = cfg.ee_offset
+        dim = (12 if self.goal_frame else 9) + (3 if cfg.ee_offset else 0) if self.axes else 6
         norm = cfg.obs_normalization
         self.state_normalizer = EmpiricalNormalization(len(state_columns)) if norm else nn.Identity()
         self.feature_normalizer = EmpiricalNormalization(feature_in_dim) if norm else nn.Identity()
@@ -361,6 +365,10 @@ class TeacherInput(nn.Module):
             pose = torch.cat([pos_o - goal_pos, pose[:, 3:], rotation_vector(goal_rot_t @ rot_o)], -1)
             turn = rotation_vector(goal_rot_t[:, None] @ rot_g)
             cand = torch.cat([pos_g - goal_pos[:, None], cand[..., 3:], turn], -1)
+        if self.ee_offset:
+            ee_pos = state[:, 19:22]  # kb.T_EE_POS
+            pose = torch.cat([pose, pos_o - ee_pos], -1)
+            cand = torch.cat([cand, pos_g - ee_pos[:, None]], -1)
         return pose, cand, g[..., 9] > 0.5
 
     @torch.jit.unused
