@@ -894,17 +894,20 @@ class _StageLog:
 MAIN_JOB_BENCH = {"levels": (1,), "objects": ("003_cracker_box", "077_rubiks_cube", "006_mustard_bottle", "065-b_cups"),
                   "episodes_per_object": 1, "seeds": (100,)}
 """The main job's small benchmark: level 1, four seen objects, one episode each, reporting seed 100."""
+COMMITTED_TEACHER = ("checkpoints", "teacher", "dagger_ps", "dagger.pt")
+"""The committed teacher the main job benchmarks, relative to the repository (``checkpoints/teacher/dagger_ps``:
+the best so far, a DAgger clone; its ``REPORT.md``)."""
 
 
 def _main_job_bench(args: argparse.Namespace, root: Path, last: dict) -> None:
-    """The main job's end: the scripted oracle and the committed teacher (``checkpoints/teacher/cpu_dq``) on a small
+    """The main job's end: the scripted oracle and the committed teacher (:data:`COMMITTED_TEACHER`) on a small
     benchmark (:data:`MAIN_JOB_BENCH`), results under ``DIR/bench/<row>/``, and a table of the run."""
     from dqwarp.b1z1_constants import REPO_DIR
     from dqwarp.evaluation import evaluate_bench, source_commit
     from dqwarp.metrics import summarize, write_reports
 
     rows = [("scripted oracle", "scripted", None)]
-    committed = REPO_DIR / "checkpoints" / "teacher" / "cpu_dq" / "model.pt"
+    committed = REPO_DIR.joinpath(*COMMITTED_TEACHER)
     if committed.is_file():
         rows.append(("committed teacher", "teacher", committed))
     commit = source_commit()
