@@ -680,7 +680,9 @@ def train_student(args: argparse.Namespace) -> Path:
     print(f"[dqwarp.train] task ready in {time.time() - t0:.1f} s (rendering the cameras)", flush=True)
 
     def load_teacher(runner) -> int:
-        runner.load(str(teacher))  # a PPO checkpoint: rsl-rl loads the teacher from actor_state_dict only
+        # a PPO checkpoint or a DAgger clone (``dagger.pt``, without the runner's ``infos``): the distillation
+        # algorithm loads the teacher from ``actor_state_dict`` only
+        runner.alg.load(torch.load(teacher, map_location="cpu", weights_only=False), None, True)
         return 0
 
     return _learn(args, "student", env, train_cfg, run_dir, preset, t0, previous, resolved,

@@ -132,6 +132,22 @@ def test_student_smoke_distillation_through_the_runner_and_resume(tmp_path, caps
     assert e.value.code == 2
 
 
+def test_a_dagger_clone_is_a_teacher_to_distil(tmp_path):
+    """The committed teacher is a DAgger clone (``dagger.pt``: the actor's weights and the DAgger summary, not a
+    PPO checkpoint with the runner's ``infos``); the student stage loads it as its teacher."""
+    from dqwarp.b1z1_constants import REPO_DIR
+
+    teacher = REPO_DIR.joinpath(*train.COMMITTED_TEACHER)
+    run = tmp_path / "student"
+    argv = ["--stage", "student", "--teacher", str(teacher), "--preset", "smoke", "--run-dir", str(run),
+            "--iterations", "1", "--no-progress"]
+    assert train.main(argv) == 0
+    ckpt = torch.load(run / "model_0.pt", weights_only=False)
+    clone = torch.load(teacher, weights_only=False)["actor_state_dict"]
+    for key, value in clone.items():
+        torch.testing.assert_close(ckpt["teacher_state_dict"][key], value)
+
+
 def test_the_main_job_runs_every_stage_and_prints_its_table(tmp_path, capsys):
     """``python -m dqwarp.train --device cpu``: LLP, teacher and student at smoke scale into one folder (rsl-rl's
     per-iteration log in ``<stage>.log``), then the oracle and the committed teacher on a small benchmark, a table,
