@@ -199,3 +199,21 @@ def test_bench_ppo_update_tiny(tmp_path):
     assert rep["parameters"] == 2 * (512 * 256 + 256 + 256 * 128 + 128) + 737 * 512 + 512 + 758 * 512 + 512 + (
         128 * 12 + 12) + (128 + 1)
     assert all(v > 0 for v in [*rep["fwd_bwd_ms"].values(), *rep["adam_step_ms"].values()])
+
+
+def test_plot_dagger_draws_the_rounds_of_a_teacher_run(tmp_path):
+    import json
+
+    import pytest
+
+    sys.path.insert(0, str(REPO / "tools"))
+    from plot_training import plot_dagger
+
+    with pytest.raises(FileNotFoundError, match="dagger.json"):
+        plot_dagger(tmp_path, tmp_path / "d.png")
+    rounds = [{"round": r, "beta": 0.5**r, "successes": 10 - r, "episodes": 20, "phase_accuracy": 0.9,
+               "attention_match": 0.6} for r in range(3)]
+    rounds.append({"round": 3, "beta": 0.0, "successes": 0, "episodes": 0})  # no episode finished
+    (tmp_path / "dagger.json").write_text(json.dumps({"rounds": rounds}))
+    out = plot_dagger(tmp_path, tmp_path / "plots" / "d.png")
+    assert out.is_file() and out.stat().st_size > 10_000
