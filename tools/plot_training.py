@@ -78,7 +78,8 @@ def plot_dagger(run_dir: Path, out: Path) -> Path:
     rounds = json.loads(path.read_text())["rounds"]
     r = [x["round"] + 1 for x in rounds]
     rate = [x["successes"] / x["episodes"] if x["episodes"] else math.nan for x in rounds]
-    se = [math.sqrt(p * (1 - p) / x["episodes"]) if x["episodes"] else math.nan for p, x in zip(rate, rounds, strict=True)]
+    se = [math.sqrt(p * (1 - p) / x["episodes"]) if x["episodes"] else math.nan
+          for p, x in zip(rate, rounds, strict=True)]
     fig, axes = plt.subplots(1, 2, figsize=(11, 4))
     axes[0].errorbar(r, [100 * p for p in rate], yerr=[100 * e for e in se], marker="o", capsize=3,
                      label="successes / episodes finished in the round")
