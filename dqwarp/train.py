@@ -896,8 +896,8 @@ class _StageLog:
 MAIN_JOB_BENCH = {"levels": (1,), "objects": ("003_cracker_box", "077_rubiks_cube", "006_mustard_bottle", "065-b_cups"),
                   "episodes_per_object": 1, "seeds": (100,)}
 """The main job's small benchmark: level 1, four seen objects, one episode each, reporting seed 100."""
-COMMITTED_TEACHER = ("checkpoints", "teacher", "dagger_ps", "dagger.pt")
-"""The committed teacher the main job benchmarks, relative to the repository (``checkpoints/teacher/dagger_ps``:
+COMMITTED_TEACHER = ("checkpoints", "teacher", "dagger_ee", "dagger.pt")
+"""The committed teacher the main job benchmarks, relative to the repository (``checkpoints/teacher/dagger_ee``:
 the best so far, a DAgger clone; its ``REPORT.md``)."""
 
 
