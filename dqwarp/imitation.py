@@ -186,6 +186,7 @@ def dagger_warm_start(task, actor, cfg: DaggerConfig, *, expert=None, progress: 
     """
     from tqdm import tqdm
 
+    from dqwarp.models.teacher import select_phase
     from dqwarp.policies.scripted import ScriptedExpert, expert_config_for
 
     scale = action_scale(task.cfg)
@@ -263,7 +264,7 @@ def dagger_warm_start(task, actor, cfg: DaggerConfig, *, expert=None, progress: 
                 if phase_heads:
                     outs, logits, att_all = actor.phase_outputs(td)
                     ph = phase[idx]
-                    pred = outs.gather(1, ph[:, None, None].expand(-1, 1, outs.shape[-1])).squeeze(1)
+                    pred = select_phase(outs, ph)
                 elif use_attention:
                     pred, att_all = actor.mean_and_attention(td)
                 else:

@@ -94,6 +94,7 @@ __all__ = [
     "TeacherModelConfig",
     "TeacherInput",
     "make_teacher_model_cfg",
+    "select_phase",
     "teacher_obs_groups",
     "teacher_train_cfg",
 ]
@@ -559,8 +560,12 @@ class PhaseHeads(nn.Module):
     def forward(self, latent: torch.Tensor) -> torch.Tensor:
         """The most likely phase's output (B, out_dim)."""
         outs, logits = self.split(latent)
-        pick = logits.argmax(-1)
-        return outs.gather(1, pick[:, None, None].expand(-1, 1, self.out_dim)).squeeze(1)
+        return select_phase(outs, logits.argmax(-1))
+
+
+def select_phase(outs: torch.Tensor, phase: torch.Tensor) -> torch.Tensor:
+    """Each sample's output (B, D) of its ``phase`` (B,) from every phase's outputs ``outs`` (B, P, D)."""
+    return outs.gather(1, phase[:, None, None].expand(-1, 1, outs.shape[-1])).squeeze(1)
 
 
 class _ExportTeacher(nn.Module):
