@@ -305,13 +305,15 @@ def _learn(
     resolved: dict,
     warm_start=None,
     runner_cls=None,
+    preload=None,
 ) -> Path:
     """Run (or resume) rsl-rl's ``OnPolicyRunner`` on ``env`` up to ``preset["iterations"]``, checkpointing every
     ``save_interval`` iterations (kept by ``--keep-last`` / ``--keep-every``, saved atomically); returns the last
     checkpoint. The run folder and its ``config.json`` (``resolved``, :func:`_write_config`) are written once the
     checkpoint to resume from has loaded: a failed start leaves no empty folder and adds no command to the config.
     ``warm_start(runner) -> iterations`` runs on a fresh start (not on a resume) before PPO, and returns the PPO
-    iterations it already ran. ``runner_cls``: rsl-rl's runner class (default ``OnPolicyRunner``; the student's
+    iterations it already ran; ``preload(runner)`` on a fresh start before the folder is written (a clone that
+    does not load leaves none). ``runner_cls``: rsl-rl's runner class (default ``OnPolicyRunner``; the student's
     ``DistillationRunner``)."""
     from rsl_rl.runners import OnPolicyRunner
     from tqdm import tqdm
@@ -335,6 +337,8 @@ def _learn(
         start = runner.current_learning_iteration + 1
         runner.current_learning_iteration = start
         print(f"[dqwarp.train] resumed from {ckpt} (iteration {start})", flush=True)
+    if preload is not None and not args.resume:
+        preload(runner)
     _write_config(run_dir, previous, resolved)
     first = True
     if warm_start is not None and not args.resume:
@@ -552,13 +556,20 @@ def train_teacher(args: argparse.Namespace) -> Path:
     except ValueError as e:
         raise SystemExit(f"--model: {e}") from None
     warm_start = args.warm_start or previous.get("warm_start", {}).get("policy", "scripted")
+    clone = None
+    if warm_start not in ("scripted", "none", "clone"):  # the path of a clone to start PPO from
+        clone = Path(warm_start)
+        if not clone.is_file():
+            raise SystemExit(f"--warm-start {warm_start!r}: expected scripted, none or the path of a clone (dagger.pt)")
+        warm_start = "clone"
     expert = config_fields(previous.get("warm_start", {}).get("dagger", {}).get("expert", {}), ExpertConfig)
     expert.update(parse_overrides(args.expert, ExpertConfig, flag="--expert"))
     dagger = {"rounds": preset["dagger_rounds"], "steps": preset["dagger_steps"]}
     saved_dagger = previous.get("warm_start", {}).get("dagger", {})
     dagger.update(config_fields(saved_dagger, DaggerConfig, exclude=("expert",)))
     dagger.update(parse_overrides(args.dagger, DaggerConfig, flag="--dagger"))
-    dagger.pop("expert", None)
+    if "expert" in dagger:
+        raise SystemExit("--dagger expert=...: set the expert's fields with --expert KEY=VALUE")
     try:
         dagger_cfg = DaggerConfig(**dagger, expert=expert_config_for(task_cfg, **expert))
     except ValueError as e:
@@ -570,6 +581,8 @@ def train_teacher(args: argparse.Namespace) -> Path:
         "variant": variant,
         "warm_start": {
             "policy": warm_start,
+            **({"clone": str(clone), "clone_sha256": _sha256(clone)} if clone else
+               {k: v for k, v in previous.get("warm_start", {}).items() if k in ("clone", "clone_sha256")}),
             "dagger": dataclasses.asdict(dagger_cfg),
             "critic_warmup": preset["critic_warmup"],
         },
@@ -583,24 +596,62 @@ def train_teacher(args: argparse.Namespace) -> Path:
     t0 = time.time()
     env = BenchTask(task_cfg)
     print(f"[dqwarp.train] task ready in {time.time() - t0:.1f} s", flush=True)
-    warm = None
-    if warm_start == "scripted":
-        warm = functools.partial(_teacher_warm_start, args, env, run_dir, preset, dagger_cfg)
-    return _learn(args, "teacher", env, train_cfg, run_dir, preset, t0, previous, resolved, warm_start=warm)
+    warm = preload = None
+    if warm_start in ("scripted", "clone"):
+        warm = functools.partial(_teacher_warm_start, args, env, run_dir, preset, dagger_cfg, clone=clone)
+    if clone is not None:
+        preload = functools.partial(_load_clone, clone, dagger_cfg, env)
+    return _learn(args, "teacher", env, train_cfg, run_dir, preset, t0, previous, resolved, warm_start=warm,
+                  preload=preload)
 
 
-def _teacher_warm_start(args, env, run_dir: Path, preset: dict, dagger_cfg, runner) -> int:
+def _load_clone(clone: Path, dagger_cfg, env, runner) -> None:
+    """Copy the actor of ``clone`` (a ``dagger.pt``, or any checkpoint with an ``actor_state_dict`` of the same
+    model) into the runner's actor, with the std ``dagger_cfg.std_fraction`` of each action's range."""
+    import torch
+
+    from dqwarp.imitation import action_scale, set_action_std
+
+    state = torch.load(clone, map_location="cpu", weights_only=False)
+    try:
+        runner.alg.actor.load_state_dict(state["actor_state_dict"])
+    except (KeyError, RuntimeError, TypeError) as e:
+        raise UsageError(
+            f"--warm-start {clone}: not an actor of this run's model (give the clone's --model, --set and "
+            f"--variant settings; its config.json): {type(e).__name__}: {str(e)[:300]}"
+        ) from None
+    std = dagger_cfg.std_fraction * action_scale(env.cfg)
+    set_action_std(runner.alg.actor, std)
+    print(f"[dqwarp.train] warm start from the clone {clone}, action std {[round(x, 4) for x in std.tolist()]}",
+          flush=True)
+
+
+def _sha256(path: Path) -> str:
+    import hashlib
+
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def _teacher_warm_start(args, env, run_dir: Path, preset: dict, dagger_cfg, runner, clone: Path | None = None) -> int:
     """The teacher's warm start: DAgger from the scripted expert (:func:`dqwarp.imitation.dagger_warm_start`; the
-    clone saved as ``dagger.pt`` with its summary ``dagger.json``), then ``critic_warmup`` PPO iterations with the
-    actor frozen. Returns the PPO iterations run."""
+    clone saved as ``dagger.pt`` with its summary ``dagger.json``), or, with ``clone`` (loaded by
+    :func:`_load_clone`), the clone and its ``dagger.json`` copied into the run; then ``critic_warmup`` PPO
+    iterations with the actor frozen. Returns the PPO iterations run."""
+    import shutil
+
     import torch
 
     from dqwarp.imitation import dagger_warm_start
 
     actor = runner.alg.actor
-    summary = dagger_warm_start(env, actor, dagger_cfg, progress=not args.no_progress)
-    torch.save({"actor_state_dict": actor.state_dict(), "iter": -1, "dagger": summary}, run_dir / "dagger.pt")
-    (run_dir / "dagger.json").write_text(json.dumps(summary, indent=1) + "\n")
+    if clone is None:
+        summary = dagger_warm_start(env, actor, dagger_cfg, progress=not args.no_progress)
+        torch.save({"actor_state_dict": actor.state_dict(), "iter": -1, "dagger": summary}, run_dir / "dagger.pt")
+        (run_dir / "dagger.json").write_text(json.dumps(summary, indent=1) + "\n")
+    elif clone.resolve() != (run_dir / "dagger.pt").resolve():  # loaded by _load_clone: kept with the run
+        shutil.copyfile(clone, run_dir / "dagger.pt")
+        if (clone.parent / "dagger.json").is_file():
+            shutil.copyfile(clone.parent / "dagger.json", run_dir / "dagger.json")
     warmup = min(preset["critic_warmup"], preset["iterations"])
     if warmup <= 0:
         return 0
@@ -758,11 +809,12 @@ def _parser() -> argparse.ArgumentParser:
     )
     ap.add_argument(
         "--warm-start",
-        choices=("scripted", "none"),
+        metavar="scripted|none|CLONE",
         default=None,
         help="teacher: 'scripted' clones the scripted expert by DAgger before PPO (dqwarp.imitation; the preset's "
-        "rounds and critic warm-up), 'none' starts PPO from a random actor as the paper (default: scripted, or the "
-        "resumed run's)",
+        "rounds and critic warm-up), 'none' starts PPO from a random actor as the paper, a path (an earlier run's "
+        "dagger.pt, with that run's --model and --set settings) starts PPO from that clone with the std of "
+        "--dagger std_fraction=F and the critic warm-up (default: scripted, or the resumed run's)",
     )
     ap.add_argument(
         "--model",

@@ -60,6 +60,26 @@ def test_teacher_smoke_training_through_the_runner_and_resume(tmp_path, capsys):
     for key in clone:  # the actor's weights frozen (its normalisers' statistics go on updating)
         if "normalizer" not in key:
             torch.testing.assert_close(clone[key], ckpt["actor_state_dict"][key])
+    # PPO from that clone in a new run: its actor copied in (frozen through the critic warm-up), the std given
+    from_clone = [a if a != str(run) else str(tmp_path / "from_clone") for a in first if a != "--dagger"]
+    from_clone = [a for a in from_clone if a not in ("clip_aware=true", "epochs=2")]
+    assert train.main([*from_clone, "--warm-start", str(run / "dagger.pt"), "--dagger", "std_fraction=0.05"]) == 0
+    assert "warm start from the clone" in capsys.readouterr().out
+    tuned = torch.load(tmp_path / "from_clone" / "model_0.pt", weights_only=False)["actor_state_dict"]
+    for key in clone:
+        if "normalizer" not in key and "std" not in key:
+            torch.testing.assert_close(clone[key], tuned[key])
+    scale = torch.tensor(saved["train"]["actor"]["output_scale"])
+    torch.testing.assert_close(tuned["distribution.log_std_param"].exp(), 0.05 * scale)
+    resumed = json.loads((tmp_path / "from_clone" / "config.json").read_text())["warm_start"]
+    assert resumed["policy"] == "clone" and resumed["clone"] == str(run / "dagger.pt")
+    assert len(resumed["clone_sha256"]) == 64
+    assert (tmp_path / "from_clone" / "dagger.pt").read_bytes() == (run / "dagger.pt").read_bytes()
+    # a clone of another model is refused with the reason
+    other = [*cmd[:5], str(tmp_path / "other"), "--no-progress", "--iterations", "1",
+             "--warm-start", str(run / "dagger.pt")]
+    _refused(train.main, other, "not an actor of this run's model", capsys)
+    assert not (tmp_path / "other").exists()  # nothing written
     _refused(train.main, cmd, "--resume", capsys)
     # a bare --resume continues with the run's own task config, weights, seed and PPO changes
     assert train.main([*cmd, "--resume"]) == 0  # to the smoke preset's 2 iterations
@@ -87,5 +107,7 @@ def test_teacher_stage_refuses_options_it_cannot_honour(tmp_path, capsys):
     _refused(train.main, [*base, "--model", "nope=1"], "--model", capsys)
     _refused(train.main, [*base, "--dagger", "nope=1"], "--dagger", capsys)
     _refused(train.main, [*base, "--dagger", "lr_decay=2"], "--dagger", capsys)
+    _refused(train.main, [*base, "--dagger", "expert=x"], "--expert KEY=VALUE", capsys)
+    _refused(train.main, [*base, "--warm-start", str(tmp_path / "missing.pt")], "path of a clone", capsys)
     _refused(train.main, [*base, "--model", "grasp_frame=world"], "grasp_frame", capsys)
     _refused(train.main, [*base, "--set", "rot_frame=quat"], "rot_frame", capsys)
