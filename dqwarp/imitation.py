@@ -32,15 +32,18 @@ import time
 from dataclasses import asdict, dataclass
 
 import torch
+from rsl_rl.algorithms import PPO
 from tensordict import TensorDict
 
 from dqwarp.policies.scripted import ExpertConfig
 
 __all__ = [
     "DaggerConfig",
+    "DaggerPPO",
     "action_errors",
     "action_scale",
     "applied_actions",
+    "dagger_loss",
     "dagger_warm_start",
     "phase_class_weights",
     "set_action_std",
@@ -73,6 +76,11 @@ class DaggerConfig:
             one-sided loss, :func:`action_errors`); inside it, the squared error as before. The actor may then
             output the expert's unclipped EE step, a linear function of the aimed grasp's offset from the goal,
             rather than fit the clip's kink (60 % of the pre-grasp labels have an axis at it).
+        ppo_epochs: with more than 0, PPO goes on fitting the DAgger loss (:class:`DaggerPPO`): after each PPO
+            update, this many passes over the rollout's states (which the PPO policy visited) labelled by the
+            expert, with the loss above; 0 (the default): PPO alone.
+        ppo_mini_batches: mini-batches per pass of that fit.
+        ppo_learning_rate: Adam's rate of that fit (its own optimiser: PPO's adaptive rate is unrelated).
         expert: the labelling expert's settings (by default the oracle's, whose grasp choice, re-chosen at every
             pre-grasp step with top-down grasps preferred, the teacher's observation determines and the GFM's
             attention can express: ``ExpertConfig.rechoose``, ``ExpertConfig.down_weight``); its ``rot_frame``
@@ -91,6 +99,9 @@ class DaggerConfig:
     phase_balance: bool = False
     clip_aware: bool = False
     lr_decay: float = 1.0
+    ppo_epochs: int = 0
+    ppo_mini_batches: int = 6
+    ppo_learning_rate: float = 1e-4
     expert: ExpertConfig = ExpertConfig()
 
     def __post_init__(self):
@@ -100,6 +111,8 @@ class DaggerConfig:
             raise ValueError(f"beta_decay in [0, 1], std_fraction and learning_rate above 0: {self}")
         if not 0.0 < self.lr_decay <= 1.0:
             raise ValueError(f"lr_decay must lie in (0, 1]: {self}")
+        if self.ppo_epochs < 0 or self.ppo_mini_batches < 1 or not self.ppo_learning_rate > 0.0:
+            raise ValueError(f"ppo_epochs at least 0, ppo_mini_batches at least 1, ppo_learning_rate above 0: {self}")
         if self.attention_weight < 0.0 or self.phase_weight < 0.0:
             raise ValueError(f"attention_weight and phase_weight must be at least 0: {self}")
 
@@ -144,6 +157,47 @@ def action_errors(pred: torch.Tensor, raw: torch.Tensor, scale: torch.Tensor, cl
     return err / scale
 
 
+def dagger_loss(actor, td: TensorDict, raw: torch.Tensor, scale: torch.Tensor, cfg: DaggerConfig, *,
+                phase: torch.Tensor | None = None, phase_weights: torch.Tensor | None = None,
+                aim: torch.Tensor | None = None):
+    """The DAgger loss of ``actor`` on a batch: the mean squared :func:`action_errors` of its mean action against
+    the expert's ``raw`` actions (B, 9), plus ``cfg.phase_weight`` times the cross-entropy of its phase logits
+    against the expert's ``phase`` (B,) (with ``phase_heads``; the action is then the output of the expert's
+    phase, weighted by ``phase_weights`` (num,) or not), plus ``cfg.attention_weight`` times the cross-entropy of
+    the GFM's attention against the grasp ``aim`` (B,) the expert aims at (-1: none) where given.
+
+    Returns:
+        ``(loss, mse, err, logits, attention)``: the scalar loss with its gradient, the action term (detached), the
+        errors (B, 9) (detached, in units of ``scale``), the phase logits (B, P) (detached; None without phase),
+        and the detached attention (A, K) of the A samples with an aimed grasp (None without ``aim``).
+    """
+    from dqwarp.models.teacher import select_phase
+
+    logits = att = None
+    if phase is not None:
+        outs, logits, att_all = actor.phase_outputs(td)
+        pred = select_phase(outs, phase)
+    elif aim is not None:
+        pred, att_all = actor.mean_and_attention(td)
+    else:
+        pred = actor(td)
+    err = action_errors(pred, raw, scale, cfg.clip_aware)
+    mse = (err**2).mean()
+    loss = mse
+    if phase is not None:
+        loss = loss + cfg.phase_weight * torch.nn.functional.cross_entropy(logits, phase, weight=phase_weights)
+    if aim is not None:
+        has = aim >= 0
+        if bool(has.any()):
+            a = att_all[has]
+            ce = -torch.log(a.gather(1, aim[has, None]).clamp(min=1e-8)).mean()
+            loss = loss + cfg.attention_weight * ce * has.float().mean()
+            att = a.detach()
+        else:
+            att = att_all[:0].detach()
+    return loss, mse.detach(), err.detach(), None if logits is None else logits.detach(), att
+
+
 def phase_class_weights(phases: torch.Tensor, num: int) -> torch.Tensor:
     """Cross-entropy weights (num,) of the phase classes for the samples' ``phases`` (M,): each phase's inverse
     share of them, divided by ``num``, so that every phase present weighs alike in total; 0 for a phase absent."""
@@ -186,7 +240,6 @@ def dagger_warm_start(task, actor, cfg: DaggerConfig, *, expert=None, progress: 
     """
     from tqdm import tqdm
 
-    from dqwarp.models.teacher import select_phase
     from dqwarp.policies.scripted import ScriptedExpert, expert_config_for
 
     scale = action_scale(task.cfg)
@@ -261,36 +314,24 @@ def dagger_warm_start(task, actor, cfg: DaggerConfig, *, expert=None, progress: 
                 if features is not None:
                     batch["object_feature"] = features[full_w[idx]]
                 td = TensorDict(batch, batch_size=[idx.shape[0]])
+                ph = phase[idx] if phase_heads else None
+                tg = aim[idx] if use_attention else None
+                loss, mse, err, logits, att = dagger_loss(
+                    actor, td, y[idx], scale, cfg, phase=ph, phase_weights=phase_w, aim=tg
+                )
                 if phase_heads:
-                    outs, logits, att_all = actor.phase_outputs(td)
-                    ph = phase[idx]
-                    pred = select_phase(outs, ph)
-                elif use_attention:
-                    pred, att_all = actor.mean_and_attention(td)
-                else:
-                    pred = actor(td)
-                err = action_errors(pred, y[idx], scale, cfg.clip_aware)
-                mse = (err**2).mean()
-                loss = mse
-                if phase_heads:
-                    loss = loss + cfg.phase_weight * torch.nn.functional.cross_entropy(logits, ph, weight=phase_w)
-                    phase_hits += int((logits.detach().argmax(1) == ph).sum())
-                if use_attention:
-                    tg = aim[idx]
+                    phase_hits += int((logits.argmax(1) == ph).sum())
+                if att is not None:
                     has = tg >= 0
-                    if bool(has.any()):
-                        att = att_all[has]
-                        ce = -torch.log(att.gather(1, tg[has, None]).clamp(min=1e-8)).mean()
-                        loss = loss + cfg.attention_weight * ce * has.float().mean()
-                        ce_sum += float(ce.detach()) * int(has.sum())
-                        hits += int((att.detach().argmax(1) == tg[has]).sum())
-                        aimed += int(has.sum())
+                    ce_sum += float(-torch.log(att.gather(1, tg[has, None]).clamp(min=1e-8)).sum())
+                    hits += int((att.argmax(1) == tg[has]).sum())
+                    aimed += int(has.sum())
                 optimizer.zero_grad()
                 loss.backward()
                 torch.nn.utils.clip_grad_norm_(actor.parameters(), 1.0)
                 optimizer.step()
-                total += float(mse.detach()) * idx.shape[0]
-                sq += ((err.detach() * scale) ** 2).sum(0)
+                total += float(mse) * idx.shape[0]
+                sq += ((err * scale) ** 2).sum(0)
         rnd = {
             "round": r,
             "beta": beta,
@@ -323,3 +364,110 @@ def dagger_warm_start(task, actor, cfg: DaggerConfig, *, expert=None, progress: 
         else math.nan
     )
     return summary
+
+
+class DaggerPPO(PPO):
+    """rsl-rl's PPO with the DAgger loss kept on (``DaggerConfig.ppo_epochs`` > 0): the scripted expert labels every
+    state the PPO policy visits (its action as the task applies it, its phase and aimed grasp, stored beside the
+    rollout), and after each PPO update ``ppo_epochs`` passes of :func:`dagger_loss` over the rollout, with an Adam
+    of its own at ``ppo_learning_rate``, pull the actor back toward the expert. PPO alone moved a clone's actions by
+    a fifth to two thirds of their ranges within five iterations at rsl-rl's smallest adaptive rate (1e-5) and
+    lost its grasps (``docs/log/teacher.md``); the term keeps what the clone learned while PPO changes it.
+
+    Args:
+        dagger: the run's :class:`DaggerConfig` as a dict (``dataclasses.asdict``; its ``expert`` resolved for
+            the task).
+        *args, **kwargs: PPO's.
+
+    The expert is built when the runner attaches the task (:meth:`construct_algorithm`). The fit's optimiser is
+    saved in the checkpoint (``dagger_optimizer_state_dict``) and restored on resume.
+    """
+
+    def __init__(self, *args, dagger: dict, **kwargs):
+        super().__init__(*args, **kwargs)
+        from dqwarp.run_folder import config_fields
+
+        fields = {k: v for k, v in dagger.items() if k != "expert"}
+        self.dagger_cfg = DaggerConfig(**fields, expert=ExpertConfig(**config_fields(dagger["expert"], ExpertConfig)))
+        self.dagger_optimizer = torch.optim.Adam(self.actor.parameters(), lr=self.dagger_cfg.ppo_learning_rate)
+        self.expert = None
+
+    @staticmethod
+    def construct_algorithm(obs: TensorDict, env, cfg: dict, device: str) -> DaggerPPO:
+        """PPO's construction, then :meth:`attach` to ``env`` (a :class:`~dqwarp.tasks.dqbench.BenchTask`)."""
+        alg = PPO.construct_algorithm(obs, env, cfg, device)
+        alg.attach(env, cfg["num_steps_per_env"])
+        return alg
+
+    def attach(self, task, steps: int, expert=None) -> None:
+        """Build the labelling expert over ``task`` (default: a
+        :class:`~dqwarp.policies.scripted.ScriptedExpert` of ``DaggerConfig.expert``) and the label buffers of a
+        rollout of ``steps`` steps: the expert's raw actions (steps, worlds, 9), phases and aimed grasps (steps,
+        worlds)."""
+        from dqwarp.policies.scripted import ScriptedExpert
+
+        n = task.num_envs
+        self.expert = expert or ScriptedExpert(n, task.num_grasps, self.dagger_cfg.expert)
+        self.scale = action_scale(task.cfg).to(self.device)
+        self.labels = torch.zeros(steps, n, self.scale.shape[0], device=self.device)
+        self.phases = torch.zeros(steps, n, dtype=torch.long, device=self.device)
+        self.aims = torch.full((steps, n), -1, dtype=torch.long, device=self.device)
+
+    def act(self, obs: TensorDict) -> torch.Tensor:
+        """PPO's action; the expert labels ``obs`` beside it."""
+        t = self.storage.step
+        self.labels[t] = self.expert(obs)
+        self.phases[t] = getattr(self.expert, "phase", 0)
+        self.aims[t] = getattr(self.expert, "target_grasp", -1)
+        return super().act(obs)
+
+    def process_env_step(self, obs: TensorDict, rewards: torch.Tensor, dones: torch.Tensor, extras: dict) -> None:
+        super().process_env_step(obs, rewards, dones, extras)
+        self.expert.reset(dones)
+
+    def update(self) -> dict[str, float]:
+        """PPO's update, then the DAgger fit on the rollout; the fit's mean loss is logged as ``dagger``."""
+        obs = self.storage.observations.flatten(0, 1)
+        losses = super().update()
+        cfg = self.dagger_cfg
+        actor = self.actor
+        if not any(p.requires_grad for p in actor.parameters()):  # the critic warm-up: the actor frozen
+            losses["dagger"] = math.nan
+            return losses
+        model_cfg = getattr(self._raw_actor, "cfg", None)
+        phase_heads = int(getattr(model_cfg, "phase_heads", 0))
+        use_attention = cfg.attention_weight > 0.0 and bool(getattr(model_cfg, "use_gfm", False))
+        y = self.labels.flatten(0, 1)
+        phase = self.phases.flatten(0, 1).clamp(max=max(phase_heads - 1, 0))
+        aim = self.aims.flatten(0, 1)
+        weights = phase_class_weights(phase, phase_heads) if phase_heads and cfg.phase_balance else None
+        m = y.shape[0]
+        size = max(1, m // cfg.ppo_mini_batches)
+        total, count = 0.0, 0
+        for _ in range(cfg.ppo_epochs):
+            perm = torch.randperm(m, device=y.device)
+            for i in range(0, m, size):
+                idx = perm[i : i + size]
+                loss, mse, _, _, _ = dagger_loss(
+                    actor, obs[idx], y[idx], self.scale, cfg, phase=phase[idx] if phase_heads else None,
+                    phase_weights=weights, aim=aim[idx] if use_attention else None,
+                )
+                self.dagger_optimizer.zero_grad()
+                loss.backward()
+                torch.nn.utils.clip_grad_norm_(actor.parameters(), self.max_grad_norm)
+                self.dagger_optimizer.step()
+                total += float(mse) * idx.shape[0]
+                count += idx.shape[0]
+        losses["dagger"] = total / max(count, 1)
+        return losses
+
+    def save(self) -> dict:
+        state = super().save()
+        state["dagger_optimizer_state_dict"] = self.dagger_optimizer.state_dict()
+        return state
+
+    def load(self, loaded_dict: dict, load_cfg: dict | None, strict: bool) -> bool:
+        out = super().load(loaded_dict, load_cfg, strict)
+        if "dagger_optimizer_state_dict" in loaded_dict:
+            self.dagger_optimizer.load_state_dict(loaded_dict["dagger_optimizer_state_dict"])
+        return out

@@ -574,6 +574,9 @@ def train_teacher(args: argparse.Namespace) -> Path:
         dagger_cfg = DaggerConfig(**dagger, expert=expert_config_for(task_cfg, **expert))
     except ValueError as e:
         raise SystemExit(f"--dagger: {e}") from None
+    if dagger_cfg.ppo_epochs > 0:  # PPO keeps fitting the expert's labels
+        train_cfg["algorithm"] = {**train_cfg["algorithm"], "class_name": "dqwarp.imitation:DaggerPPO",
+                                  "dagger": dataclasses.asdict(dagger_cfg)}
     resolved = {
         "stage": "teacher",
         "preset": args.preset,

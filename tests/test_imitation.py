@@ -9,6 +9,7 @@ from test_models_teacher import random_obs
 
 from dqwarp.imitation import (
     DaggerConfig,
+    DaggerPPO,
     action_errors,
     action_scale,
     applied_actions,
@@ -224,3 +225,54 @@ def test_dagger_fits_phase_heads_to_the_experts_phases(balance):
     assert (logits.argmax(1) == expert.phase).float().mean() > 0.85
     # the EE step's sign follows the phase on unseen observations
     assert ((pred[:, 0] > 0) == (label[:, 0] > 0)).float().mean() > 0.85
+
+
+def test_dagger_ppo_keeps_fitting_the_expert_on_the_states_ppo_visits():
+    """PPO at a negligible rate with the DAgger term: the actor's error to the expert falls over PPO iterations;
+    the labels stored are the expert's on the visited states."""
+    from dataclasses import asdict
+
+    from rsl_rl.storage import RolloutStorage
+
+    torch.manual_seed(0)
+    task, expert = LinearExpertTask(), Expert()
+    obs = task.get_observations()
+    groups = {"actor": teacher_obs_groups("dq")["actor"], "critic": teacher_obs_groups("dq")["critic"]}
+    models = []
+    for name, dim in (("actor", 9), ("critic", 1)):
+        cfg = make_teacher_model_cfg(name, "dq")
+        cfg.pop("class_name")
+        if name == "actor":
+            cfg["distribution_cfg"] = {**cfg["distribution_cfg"], "init_std": 0.01}
+        models.append(GFMTeacher(obs, groups, name, dim, **cfg))
+    steps = 8
+    storage = RolloutStorage("rl", task.num_envs, steps, obs, [9], "cpu")
+    dagger = DaggerConfig(ppo_epochs=4, ppo_mini_batches=2, ppo_learning_rate=1e-3)
+    alg = DaggerPPO(*models, storage, dagger=asdict(dagger), learning_rate=1e-9, schedule="fixed")
+    alg.attach(task, steps, expert=expert)
+    scale = action_scale(task.cfg)
+    test = random_obs(64, seed=999)
+    test["object_feature"] = task.obs["object_feature"][torch.arange(64) % 16]
+
+    def error():
+        with torch.no_grad():
+            return ((models[0](test) - applied_actions(expert(test), scale)) / scale)[:, [0, 1, 2, 7]].pow(2).mean()
+
+    before = error()
+    for _ in range(6):
+        seen = []
+        for _ in range(steps):
+            with torch.inference_mode():
+                seen.append(expert(obs))
+                actions = alg.act(obs)
+                obs, rewards, dones, extras = task.step(actions)
+                alg.process_env_step(obs, rewards, dones, extras)
+        torch.testing.assert_close(alg.labels, torch.stack(seen))
+        alg.compute_returns(obs)
+        losses = alg.update()
+    assert math.isfinite(losses["dagger"]) and expert.resets == 6 * steps
+    assert error() < 0.5 * before, (float(error()), float(before))
+    # the fit's optimiser goes with the checkpoint
+    state = alg.save()
+    assert "dagger_optimizer_state_dict" in state
+    alg.load(state, None, strict=True)

@@ -63,14 +63,21 @@ def test_teacher_smoke_training_through_the_runner_and_resume(tmp_path, capsys):
     # PPO from that clone in a new run: its actor copied in (frozen through the critic warm-up), the std given
     from_clone = [a if a != str(run) else str(tmp_path / "from_clone") for a in first if a != "--dagger"]
     from_clone = [a for a in from_clone if a not in ("clip_aware=true", "epochs=2")]
-    assert train.main([*from_clone, "--warm-start", str(run / "dagger.pt"), "--dagger", "std_fraction=0.05"]) == 0
-    assert "warm start from the clone" in capsys.readouterr().out
+    # (and PPO with the DAgger term: DaggerPPO, whose loss rsl-rl logs after the warm-up)
+    from_clone = [a if a != "1" else "2" for a in from_clone]  # --iterations 2: the warm-up, then PPO
+    assert train.main([*from_clone, "--warm-start", str(run / "dagger.pt"), "--dagger", "std_fraction=0.05",
+                       "--dagger", "ppo_epochs=1"]) == 0
+    out = capsys.readouterr().out
+    assert "warm start from the clone" in out and "Mean dagger loss:" in out
+    assert (tmp_path / "from_clone" / "model_1.pt").is_file()
     tuned = torch.load(tmp_path / "from_clone" / "model_0.pt", weights_only=False)["actor_state_dict"]
     for key in clone:
         if "normalizer" not in key and "std" not in key:
             torch.testing.assert_close(clone[key], tuned[key])
     scale = torch.tensor(saved["train"]["actor"]["output_scale"])
     torch.testing.assert_close(tuned["distribution.log_std_param"].exp(), 0.05 * scale)
+    algorithm = json.loads((tmp_path / "from_clone" / "config.json").read_text())["train"]["algorithm"]
+    assert algorithm["class_name"] == "dqwarp.imitation:DaggerPPO" and algorithm["dagger"]["ppo_epochs"] == 1
     resumed = json.loads((tmp_path / "from_clone" / "config.json").read_text())["warm_start"]
     assert resumed["policy"] == "clone" and resumed["clone"] == str(run / "dagger.pt")
     assert len(resumed["clone_sha256"]) == 64
