@@ -518,6 +518,7 @@ def train_teacher(args: argparse.Namespace) -> Path:
     """Train (or resume) the privileged teacher with PPO on the benchmark task; returns the last checkpoint."""
     import torch
 
+    from dqwarp.evaluation import file_sha256
     from dqwarp.imitation import DaggerConfig, action_scale
     from dqwarp.models.teacher import TEACHER_VARIANTS, TeacherModelConfig
     from dqwarp.policies.scripted import ExpertConfig, expert_config_for
@@ -584,7 +585,7 @@ def train_teacher(args: argparse.Namespace) -> Path:
         "variant": variant,
         "warm_start": {
             "policy": warm_start,
-            **({"clone": str(clone), "clone_sha256": _sha256(clone)} if clone else
+            **({"clone": str(clone), "clone_sha256": file_sha256(clone)} if clone else
                {k: v for k, v in previous.get("warm_start", {}).items() if k in ("clone", "clone_sha256")}),
             "dagger": dataclasses.asdict(dagger_cfg),
             "critic_warmup": preset["critic_warmup"],
@@ -627,12 +628,6 @@ def _load_clone(clone: Path, dagger_cfg, env, runner) -> None:
     set_action_std(runner.alg.actor, std)
     print(f"[dqwarp.train] warm start from the clone {clone}, action std {[round(x, 4) for x in std.tolist()]}",
           flush=True)
-
-
-def _sha256(path: Path) -> str:
-    import hashlib
-
-    return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
 def _teacher_warm_start(args, env, run_dir: Path, preset: dict, dagger_cfg, runner, clone: Path | None = None) -> int:
