@@ -558,7 +558,8 @@ def train_teacher(args: argparse.Namespace) -> Path:
         raise SystemExit(f"--model: {e}") from None
     warm_start = args.warm_start or previous.get("warm_start", {}).get("policy", "scripted")
     clone = None
-    if warm_start not in ("scripted", "none", "clone"):  # the path of a clone to start PPO from
+    # "clone" only as a resumed run's record; given on the command line, a path names the clone to start PPO from
+    if warm_start not in ("scripted", "none", "clone") or args.warm_start == "clone":
         clone = Path(warm_start)
         if not clone.is_file():
             raise SystemExit(f"--warm-start {warm_start!r}: expected scripted, none or the path of a clone (dagger.pt)")

@@ -116,5 +116,6 @@ def test_teacher_stage_refuses_options_it_cannot_honour(tmp_path, capsys):
     _refused(train.main, [*base, "--dagger", "lr_decay=2"], "--dagger", capsys)
     _refused(train.main, [*base, "--dagger", "expert=x"], "--expert KEY=VALUE", capsys)
     _refused(train.main, [*base, "--warm-start", str(tmp_path / "missing.pt")], "path of a clone", capsys)
+    _refused(train.main, [*base, "--warm-start", "clone"], "path of a clone", capsys)  # the record, not a path
     _refused(train.main, [*base, "--model", "grasp_frame=world"], "grasp_frame", capsys)
     _refused(train.main, [*base, "--set", "rot_frame=quat"], "rot_frame", capsys)
