@@ -66,3 +66,23 @@ def test_page_has_every_row_the_paper_and_the_differences(tmp_path):
 
 def test_committed_page_is_up_to_date():
     assert results_table.main(["--check"]) == 0
+
+
+def test_versus_pairs_give_both_splits_and_bad_names_are_refused(tmp_path, monkeypatch):
+    path = _variant(tmp_path, 1, 12)
+    rows = [
+        {"name": "oracle", "kind": "oracle", "results": str(ORACLE)},
+        {"name": "better", "kind": "student", "results": str(path), "versus": ["oracle"]},
+    ]
+    page = results_table.build_page(rows)
+    pair = [line for line in page.splitlines() if line.startswith("| better | oracle | ")]
+    assert [line.split(" | ")[2] for line in pair] == ["seen", "unseen"]
+    assert pair[0].split(" | ")[3] == "+5.0 ± 1.4 (n=240)" and pair[1].split(" | ")[3] == "+0.0 ± 0.0 (n=104)"
+    registry = tmp_path / "rows.json"
+    monkeypatch.setattr(results_table, "REGISTRY", registry)
+    registry.write_text(json.dumps(rows))
+    assert results_table.load_rows(None) == rows
+    for versus in (["nobody"], ["better"], "oracle"):
+        registry.write_text(json.dumps([rows[0], {**rows[1], "versus": versus}]))
+        with pytest.raises(ValueError, match="versus"):
+            results_table.load_rows(None)

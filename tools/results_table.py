@@ -2,8 +2,9 @@
 
 ``python tools/results_table.py`` reads the rows listed in ``docs/results_rows.json`` (each ``{"name", "kind",
 "results"}``: a display name, ``oracle`` / ``teacher`` / ``student``, and the ``results.json`` that
-``python -m dqwarp.eval`` wrote, relative to the repository), recomputes each row's table from its per-episode
-records (:func:`dqwarp.metrics.summarize`, never from a stored table), and writes the Markdown page. Options:
+``python -m dqwarp.eval`` wrote, relative to the repository; optionally ``"versus"``: the names of other rows to
+compare it with), recomputes each row's table from its per-episode records (:func:`dqwarp.metrics.summarize`,
+never from a stored table), and writes the Markdown page. Options:
 
 * ``--row NAME=PATH`` (repeatable): rows to use instead of the registry (kind ``teacher``).
 * ``--out FILE``: where to write (default ``docs/RESULTS.md``; ``-`` prints it).
@@ -12,7 +13,9 @@ records (:func:`dqwarp.metrics.summarize`, never from a stored table), and write
 Tables: per split (seen, unseen) and level, GSR as pooled successes / episodes with its binomial standard error
 and the episode and object counts, OSSR and TSC (high-level steps to the first step of the successful hold); then
 each row's GSR difference to the first row (the scripted oracle) on the **same** episodes (matched by seed, split,
-level, object and episode index), with the paired standard error ``std(d) / sqrt(n)``. The paper's numbers come
+level, object and episode index), with the paired standard error ``std(d) / sqrt(n)``, and the same for each
+``versus`` pair (seen and unseen objects; a student less its teacher, the DSM less the CNN + GRU, a model less its
+ablation). The paper's numbers come
 from its Table 1 (GSR-T: teacher, GSR-S: student, OSSR) and Table 3 (TSC); it reports no unseen numbers (figures
 only) and trains every method at level 4.
 
@@ -62,9 +65,16 @@ def load_rows(items: list[str] | None) -> list[dict]:
             rows.append({"name": name, "kind": "teacher", "results": path})
         return rows
     rows = json.loads(REGISTRY.read_text())
+    names = {row.get("name") for row in rows}
     for row in rows:
-        if set(row) != {"name", "kind", "results"} or row["kind"] not in KINDS:
-            raise ValueError(f"{REGISTRY}: each row is {{name, kind ({'/'.join(KINDS)}), results}}, got {row}")
+        keys = set(row) - {"versus"}
+        if keys != {"name", "kind", "results"} or row["kind"] not in KINDS:
+            raise ValueError(
+                f"{REGISTRY}: each row is {{name, kind ({'/'.join(KINDS)}), results[, versus]}}, got {row}"
+            )
+        versus = row.get("versus", [])
+        if not isinstance(versus, list) or any(v not in names or v == row["name"] for v in versus):
+            raise ValueError(f"{REGISTRY}: row {row['name']!r}: versus must list names of other rows, got {versus!r}")
     return rows
 
 
@@ -91,6 +101,17 @@ def _pct(x: float | None, digits: int = 1) -> str:
 
 def _cell(summary: dict, level: str, split: str) -> dict | None:
     return summary["levels"].get(level, {}).get(split)
+
+
+def _difference_cells(records, base_records, split: str) -> list[str]:
+    """Per level, ``records`` less ``base_records`` on the matched episodes of ``split``, in percentage points."""
+    cells = []
+    for lv in LEVELS:
+        a = [r for r in records if str(r.level) == lv and r.split == split]
+        b = [r for r in base_records if str(r.level) == lv and r.split == split]
+        d = paired_difference(a, b)
+        cells.append("–" if d is None else f"{100 * d[0]:+.1f} ± {100 * d[1]:.1f} (n={d[2]})")
+    return cells
 
 
 def build_page(rows: list[dict]) -> str:
@@ -166,13 +187,24 @@ def build_page(rows: list[dict]) -> str:
             "|---|" + "---|" * len(LEVELS),
         ]
         for row, records, _, _ in loaded[1:]:
-            cells = []
-            for lv in LEVELS:
-                a = [r for r in records if str(r.level) == lv and r.split == "seen"]
-                b = [r for r in base_records if str(r.level) == lv and r.split == "seen"]
-                d = paired_difference(a, b)
-                cells.append("–" if d is None else f"{100 * d[0]:+.1f} ± {100 * d[1]:.1f} (n={d[2]})")
-            out.append(f"| {row['name']} | " + " | ".join(cells) + " |")
+            out.append(f"| {row['name']} | " + " | ".join(_difference_cells(records, base_records, "seen")) + " |")
+    pairs = [(row, other) for row, *_ in loaded for other in row.get("versus", [])]
+    if pairs:
+        by_name = {row["name"]: records for row, records, _, _ in loaded}
+        out += [
+            "",
+            "## Paired GSR differences",
+            "",
+            "Percentage points ± paired standard error, the first row less the second on the episodes both hold",
+            "(matched by seed, split, level, object and episode index).",
+            "",
+            "| row | less | split | " + " | ".join(f"L{lv}" for lv in LEVELS) + " |",
+            "|---|---|---|" + "---|" * len(LEVELS),
+        ]
+        for row, other in pairs:
+            for split in ("seen", "unseen"):
+                cells = _difference_cells(by_name[row["name"]], by_name[other], split)
+                out.append(f"| {row['name']} | {other} | {split} | " + " | ".join(cells) + " |")
     return "\n".join(out) + "\n"
 
 
