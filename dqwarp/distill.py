@@ -62,17 +62,32 @@ class WarmupDistillation(Distillation):
     transition is the same as afterwards (the student's output and the teacher's label), so the updates do not
     change. The step count is saved with the checkpoint and restored on resume.
 
+    With ``action_scale`` the loss is the teacher's DAgger loss rather than rsl-rl's plain MSE: the squared errors in
+    units of each action's range, against the teacher's action as the task applies it, an output beyond a clip
+    the teacher's action also exceeds counting as right (:func:`dqwarp.imitation.action_errors`, clip-aware). In
+    task units a 1-cm EE step error weighs 10^-4 where a wrong gripper sign weighs 4, so rsl-rl's MSE hardly fits
+    the EE position.
+
     Args:
         warmup_steps: teacher-driven vectorised steps (0: rsl-rl's pure DAgger).
+        action_scale: the range of each action dimension (9,) (:func:`dqwarp.imitation.action_scale`); None:
+            ``loss_type``'s loss on the raw actions (the original's).
         *args, **kwargs: ``Distillation``'s.
+
+    Raises:
+        ValueError: a negative ``warmup_steps``, or an ``action_scale`` not of 9 factors above 0.
     """
 
-    def __init__(self, *args, warmup_steps: int = 0, **kwargs):
+    def __init__(self, *args, warmup_steps: int = 0, action_scale: list[float] | None = None, **kwargs):
         if warmup_steps < 0:
             raise ValueError(f"warmup_steps must be >= 0, got {warmup_steps}")
+        if action_scale is not None and (len(action_scale) != 9 or min(action_scale) <= 0.0):
+            raise ValueError(f"action_scale needs 9 factors above 0, got {action_scale}")
         super().__init__(*args, **kwargs)
         self.warmup_steps = warmup_steps
         self.act_steps = 0
+        if action_scale is not None:
+            self.loss_fn = _range_loss(torch.tensor(action_scale, dtype=torch.float32, device=self.device))
 
     @property
     def teacher_drives(self) -> bool:
@@ -95,7 +110,19 @@ class WarmupDistillation(Distillation):
         return resumed
 
 
-def student_train_cfg(student: str, teacher_train: dict, preset: dict, algorithm: dict | None = None) -> dict:
+def _range_loss(scale: torch.Tensor):
+    """The loss ``(student actions, teacher actions) -> scalar`` of :class:`WarmupDistillation` with
+    ``action_scale``: the mean of the squared clip-aware errors in units of ``scale`` (9,)."""
+    from dqwarp.imitation import action_errors
+
+    def loss(pred: torch.Tensor, label: torch.Tensor) -> torch.Tensor:
+        return action_errors(pred.reshape(-1, 9), label.reshape(-1, 9), scale, clip_aware=True).square().mean()
+
+    return loss
+
+
+def student_train_cfg(student: str, teacher_train: dict, preset: dict, algorithm: dict | None = None,
+                      action_scale: list[float] | None = None) -> dict:
     """The ``DistillationRunner`` config of a student distilled from a teacher run.
 
     Args:
@@ -105,6 +132,8 @@ def student_train_cfg(student: str, teacher_train: dict, preset: dict, algorithm
             actor's observation groups.
         preset: a :data:`STUDENT_PRESETS` entry (or one with ``--num-envs`` / ``--iterations`` applied).
         algorithm: changes to :data:`STUDENT_ALGORITHM`.
+        action_scale: the task's action ranges (9,): the student's ``output_scale`` and the loss in those units
+            (:class:`WarmupDistillation`); None: raw outputs and rsl-rl's MSE on the raw actions.
 
     Raises:
         ValueError: for an unknown student.
@@ -117,7 +146,11 @@ def student_train_cfg(student: str, teacher_train: dict, preset: dict, algorithm
         "logger": "tensorboard",
         "obs_groups": {"student": ["proprio", "images"], "teacher": list(teacher_train["obs_groups"]["actor"])},
         # channels-last convolutions: 1.4-2x less CPU per sample at batch 32 (docs/bench_student.json)
-        "student": {"class_name": STUDENT_MODELS[student], "channels_last": True},
+        "student": {
+            "class_name": STUDENT_MODELS[student],
+            "channels_last": True,
+            **({"output_scale": list(action_scale)} if action_scale is not None else {}),
+        },
         "teacher": dict(teacher_train["actor"]),
         "algorithm": {
             **STUDENT_ALGORITHM,
@@ -126,6 +159,7 @@ def student_train_cfg(student: str, teacher_train: dict, preset: dict, algorithm
                 d for d in range(1, STUDENT_ALGORITHM["gradient_length"] + 1) if preset["num_steps_per_env"] % d == 0
             ),
             "warmup_steps": preset["warmup_iterations"] * preset["num_steps_per_env"],
+            **({"action_scale": list(action_scale)} if action_scale is not None else {}),
             **(algorithm or {}),
         },
     }

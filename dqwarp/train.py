@@ -676,6 +676,7 @@ def train_student(args: argparse.Namespace) -> Path:
     from rsl_rl.runners import DistillationRunner
 
     from dqwarp.distill import STUDENT_MODELS, STUDENT_PRESETS, student_train_cfg
+    from dqwarp.imitation import action_scale
     from dqwarp.policies.teacher import teacher_run_config
     from dqwarp.tasks.dqbench import HL_REWARD_TERMS, BenchConfig, BenchTask, make_bench_cfg
     from dqwarp.terrain import make_terrain_cfg
@@ -710,12 +711,20 @@ def train_student(args: argparse.Namespace) -> Path:
         task_cfg = make_bench_cfg(num_envs=preset["num_envs"], device=args.device, seed=args.seed, low=low, **fields)
     except ValueError as e:
         raise UsageError(f"--set: {e}") from None
-    train_cfg = student_train_cfg(student, teacher_cfg["train"], preset)
+    # a resumed run keeps its loss (a run without the record predates the option: raw)
+    saved_algorithm = previous.get("train", {}).get("algorithm")
+    saved_loss = None if saved_algorithm is None else "range" if "action_scale" in saved_algorithm else "raw"
+    if saved_loss and args.student_loss not in (None, saved_loss):
+        raise UsageError(f"--student-loss {args.student_loss}: the resumed run was trained with {saved_loss}")
+    student_loss = saved_loss or args.student_loss or "range"
+    scale = [round(f, 6) for f in action_scale(task_cfg).tolist()] if student_loss == "range" else None
+    train_cfg = student_train_cfg(student, teacher_cfg["train"], preset, action_scale=scale)
     resolved = {
         "stage": "student",
         "preset": args.preset,
         "iterations": preset["iterations"],
         "student": student,
+        "student_loss": student_loss,
         "teacher_checkpoint": str(Path(teacher).resolve()),
         "task": dataclasses.asdict(task_cfg),
         "train": train_cfg,
@@ -805,6 +814,14 @@ def _parser() -> argparse.ArgumentParser:
         default=None,
         help="student: the vision student (dqwarp.distill.STUDENT_MODELS: dsm, cnn_gru; default dsm, or the "
         "resumed run's)",
+    )
+    ap.add_argument(
+        "--student-loss",
+        choices=("range", "raw"),
+        default=None,
+        help="student: 'range' fits the teacher's actions in units of each action's range, clip-aware, with the "
+        "student's outputs scaled to those ranges (dqwarp.distill.WarmupDistillation); 'raw' is rsl-rl's MSE on the "
+        "raw actions, the original's (default: range, or the resumed run's)",
     )
     ap.add_argument(
         "--warm-start",

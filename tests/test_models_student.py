@@ -79,6 +79,34 @@ def test_output_shapes_and_fixed_std(make):
     assert 0 < (sample - mean).abs().max() < 0.1
 
 
+SCALE = (0.05, 0.05, 0.05, 0.1, 0.1, 0.1, 1.0, 0.45, 0.6)
+
+
+@pytest.mark.parametrize("make", [_dsm, _gru])
+def test_output_scale_multiplies_the_action_and_exports(make, tmp_path):
+    obs = _obs(3)
+    plain, scaled = make(obs), make(obs, output_scale=SCALE)
+    assert _count(plain) == _count(scaled)  # a buffer, no parameters
+    scaled.load_state_dict(plain.state_dict(), strict=False)  # the same weights; the scale is the new buffer
+    plain.eval(), scaled.eval()
+    with torch.no_grad():
+        a, b = plain(obs), scaled(obs)
+        if make is _dsm:  # the residual reads the head's (scaled) action: compare the head and the residual apart
+            fusion = plain.get_latent(obs)
+            head = plain.mlp(fusion) * torch.tensor(SCALE)
+            ref = head + plain.residual.mlp(torch.cat([fusion, head], -1)) * torch.tensor(SCALE)
+        else:
+            ref = a * torch.tensor(SCALE)
+        torch.testing.assert_close(b, ref)
+    OnPolicyRunner.export_policy_to_jit(_runner(scaled), str(tmp_path))
+    scaled.reset()
+    with torch.no_grad():
+        assert (torch.jit.load(str(tmp_path / "policy.pt"))(obs["proprio"], obs["images"]) - b).abs().max() < 1e-5
+    for bad in (SCALE[:8], (*SCALE[:8], 0.0)):
+        with pytest.raises(ValueError, match="output_scale"):
+            make(obs, output_scale=bad)
+
+
 def test_groups_are_validated():
     obs = _obs(2)
     with pytest.raises(ValueError, match="image group"):

@@ -49,6 +49,34 @@ def test_warmup_hands_over_from_teacher_to_student_at_its_step():
         WarmupDistillation(_Const(1.0), _Const(-1.0), _Storage(), gradient_length=4, warmup_steps=-1)
 
 
+def test_range_loss_against_numpy():
+    """With ``action_scale`` the loss is the mean squared error in units of each range, against the teacher's action
+    as the task applies it (clipped, the gripper's sign), an output beyond a clip the teacher's action exceeds
+    counting as right."""
+    import numpy as np
+
+    scale = np.array([0.05, 0.05, 0.05, 0.1, 0.1, 0.1, 1.0, 0.45, 0.6])
+    rng = np.random.default_rng(0)
+    pred = rng.normal(0.0, 1.5, (64, 9)) * scale
+    label = rng.normal(0.0, 1.5, (64, 9)) * scale
+    err = (pred - np.clip(label, -scale, scale)) / scale
+    beyond = np.abs(label) >= scale
+    short = np.where(label > 0, np.maximum(scale - pred, 0.0), np.maximum(pred + scale, 0.0)) / scale
+    err = np.where(beyond, short, err)
+    err[:, 6] = pred[:, 6] - np.where(label[:, 6] < 0, -1.0, 1.0)
+    alg = WarmupDistillation(_Const(1.0), _Const(-1.0), _Storage(), gradient_length=4, action_scale=scale.tolist())
+    got = alg.loss_fn(torch.tensor(pred, dtype=torch.float32), torch.tensor(label, dtype=torch.float32))
+    assert got.item() == pytest.approx(float((err**2).mean()), rel=1e-5)
+    assert 0 < beyond[:, [0, 1, 2, 3, 4, 5, 7, 8]].mean() < 1  # both sides of the clips are exercised
+    # (T, B, 9) batches as a recurrent student gives them
+    got3 = alg.loss_fn(torch.tensor(pred, dtype=torch.float32).view(4, 16, 9),
+                       torch.tensor(label, dtype=torch.float32).view(4, 16, 9))
+    assert got3.item() == pytest.approx(got.item(), rel=1e-6)
+    for bad in (scale[:8].tolist(), [0.0, *scale[1:]]):
+        with pytest.raises(ValueError, match="action_scale"):
+            WarmupDistillation(_Const(1.0), _Const(-1.0), _Storage(), gradient_length=4, action_scale=bad)
+
+
 def test_student_cfg_copies_the_teacher_actor():
     teacher = {"obs_groups": {"actor": ["teacher", "object_feature"]}, "actor": {"class_name": "x", "a": 1}}
     cfg = student_train_cfg("cnn_gru", teacher, STUDENT_PRESETS["cpu"])
@@ -60,6 +88,9 @@ def test_student_cfg_copies_the_teacher_actor():
     assert smoke["algorithm"]["gradient_length"] == 4
     with pytest.raises(ValueError, match="student"):
         student_train_cfg("vit", teacher, STUDENT_PRESETS["cpu"])
+    assert "output_scale" not in cfg["student"] and "action_scale" not in cfg["algorithm"]
+    ranged = student_train_cfg("dsm", teacher, STUDENT_PRESETS["cpu"], action_scale=[0.1] * 9)
+    assert ranged["student"]["output_scale"] == ranged["algorithm"]["action_scale"] == [0.1] * 9
 
 
 def test_student_smoke_distillation_through_the_runner_and_resume(tmp_path, capsys):
@@ -82,11 +113,17 @@ def test_student_smoke_distillation_through_the_runner_and_resume(tmp_path, caps
     assert saved["stage"] == "student" and saved["student"] == "dsm" and saved["task"]["render"] is True
     assert saved["teacher_checkpoint"] == str(teacher.resolve())
     assert saved["task"]["levels"] == [4]  # the teacher's task
+    assert saved["student_loss"] == "range"  # the default: the loss in the action ranges, outputs scaled to them
+    assert saved["train"]["student"]["output_scale"] == saved["train"]["algorithm"]["action_scale"]
+    assert saved["train"]["algorithm"]["action_scale"][:3] == [saved["task"]["pos_clip"]] * 3
     ckpt = torch.load(run / "model_0.pt", weights_only=False)
     warm = STUDENT_PRESETS["smoke"]["warmup_iterations"] * STUDENT_PRESETS["smoke"]["num_steps_per_env"]
     assert ckpt["act_steps"] == warm  # iteration 0 was the teacher-driven warm-up
     actor = torch.load(teacher, weights_only=False)["actor_state_dict"]
     torch.testing.assert_close(ckpt["teacher_state_dict"]["mlp.0.weight"], actor["mlp.0.weight"])
+    with pytest.raises(SystemExit) as e:  # a resume keeps the run's loss
+        train.main([*cmd, "--resume", "--student-loss", "raw"])
+    assert e.value.code == 2
     # a bare --resume continues the student (the teacher from the checkpoint), to the preset's 2 iterations
     assert train.main([*cmd, "--resume"]) == 0
     out = capsys.readouterr().out

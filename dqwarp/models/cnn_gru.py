@@ -90,6 +90,7 @@ class CNNGRUStudent(ImageStudentModel):
         cnn_hidden_dim: the CNN's first fully connected width.
         vbc_channel_order: gather the images into VBC's channel order first (:data:`VBC_CHANNELS`).
         channels_last: feed the CNN channels-last tensors (a CPU speed option).
+        output_scale: factors of the head's outputs (:class:`~dqwarp.models.dsm.ImageStudentModel`); empty: none.
     """
 
     is_recurrent: bool = True
@@ -113,12 +114,14 @@ class CNNGRUStudent(ImageStudentModel):
         cnn_hidden_dim: int = 128,
         vbc_channel_order: bool = True,
         channels_last: bool = False,
+        output_scale: tuple[float, ...] | list[float] = (),
     ):
         if rnn_type not in ("gru", "lstm"):
             raise ValueError(f"rnn_type must be 'gru' or 'lstm', got {rnn_type!r}")
         self._rnn_hidden_dim = rnn_hidden_dim
         super().__init__(
-            obs, obs_groups, obs_set, output_dim, hidden_dims, activation, obs_normalization, distribution_cfg
+            obs, obs_groups, obs_set, output_dim, hidden_dims, activation, obs_normalization, distribution_cfg,
+            output_scale,
         )
         g = self.student_groups
         cnn = ConvEncoder(

@@ -131,12 +131,30 @@ class ImageStudentModel(MLPModel):
 
     The state (concatenated 1-D groups) is what ``obs_normalizer`` normalises (off by default: the original fed raw
     inputs); the images are used as they are. ``distribution_cfg`` None gives :data:`FIXED_STD_DISTRIBUTION`.
+    ``output_scale`` (one factor per output, e.g. the task's action ranges) multiplies the head's output, so that
+    the last layer works in unit ranges (:class:`~dqwarp.models.teacher.OutputScale`, as the teacher's option).
     """
 
-    def __init__(self, obs, obs_groups, obs_set, output_dim, hidden_dims, activation, obs_normalization, dist_cfg):
-        """rsl-rl's ``MLPModel`` arguments (``dist_cfg`` is its ``distribution_cfg``)."""
+    def __init__(self, obs, obs_groups, obs_set, output_dim, hidden_dims, activation, obs_normalization, dist_cfg,
+                 output_scale: tuple[float, ...] | list[float] = ()):
+        """rsl-rl's ``MLPModel`` arguments (``dist_cfg`` is its ``distribution_cfg``) and ``output_scale``.
+
+        Raises:
+            ValueError: ``output_scale`` with a length other than ``output_dim`` or a factor not above 0.
+        """
         dist_cfg = FIXED_STD_DISTRIBUTION if dist_cfg is None else dist_cfg
         super().__init__(obs, obs_groups, obs_set, output_dim, hidden_dims, activation, obs_normalization, dist_cfg)
+        self.output_scale = tuple(float(f) for f in output_scale)
+        if self.output_scale and (len(self.output_scale) != output_dim or min(self.output_scale) <= 0.0):
+            raise ValueError(f"output_scale needs {output_dim} factors above 0, got {self.output_scale}")
+        if self.output_scale:
+            self.mlp.append(self.scale_module())
+
+    def scale_module(self) -> nn.Module:
+        """A module multiplying by ``output_scale`` (the identity without it)."""
+        from dqwarp.models.teacher import OutputScale
+
+        return OutputScale(self.output_scale) if self.output_scale else nn.Identity()
 
     def _get_obs_dim(self, obs: TensorDict, obs_groups: dict[str, list[str]], obs_set: str) -> tuple[list[str], int]:
         """Resolve the groups (sets :attr:`student_groups`); the "obs dim" is the state's width."""
@@ -375,6 +393,7 @@ class DSMStudent(ImageStudentModel):
         residual_dims: hidden widths of the residual MLP; empty disables it.
         freeze_residual: keep the residual MLP at its initialisation (the original's state before its residual
             phase).
+        output_scale: factors of the head's and the residual's outputs (:class:`ImageStudentModel`); empty: none.
     """
 
     is_recurrent: bool = False
@@ -400,10 +419,12 @@ class DSMStudent(ImageStudentModel):
         channels_last: bool = False,
         residual_dims: tuple[int, ...] | list[int] = (128, 64),
         freeze_residual: bool = False,
+        output_scale: tuple[float, ...] | list[float] = (),
     ):
         self._token_dim = token_dim
         super().__init__(
-            obs, obs_groups, obs_set, output_dim, hidden_dims, activation, obs_normalization, distribution_cfg
+            obs, obs_groups, obs_set, output_dim, hidden_dims, activation, obs_normalization, distribution_cfg,
+            output_scale,
         )
         g = self.student_groups
         self.encoder = DSMEncoder(
@@ -419,6 +440,8 @@ class DSMStudent(ImageStudentModel):
             channels_last=channels_last,
         )
         self.residual = ResidualHead(self.encoder.out_dim, output_dim, tuple(residual_dims)) if residual_dims else None
+        if self.residual is not None and self.output_scale:
+            self.residual.mlp.append(self.scale_module())
         if self.residual is not None and freeze_residual:
             self.residual.requires_grad_(False)
 
