@@ -31,15 +31,25 @@ __all__ = [
 STUDENT_MODELS = {"dsm": "dqwarp.models.dsm:DSMStudent", "cnn_gru": "dqwarp.models.cnn_gru:CNNGRUStudent"}
 """``--student`` choices: rsl-rl ``class_name`` of each vision student."""
 STUDENT_PRESETS = {
-    "smoke": {"num_envs": 2, "iterations": 2, "num_steps_per_env": 4, "save_interval": 1, "warmup_iterations": 1},
-    "cpu": {"num_envs": 32, "iterations": 300, "num_steps_per_env": 24, "save_interval": 10, "warmup_iterations": 15},
+    "smoke": {
+        "num_envs": 2, "iterations": 2, "num_steps_per_env": 4, "save_interval": 1, "warmup_iterations": 1,
+        "mix_iterations": 0,
+    },
+    # a gradual hand-over over the first half: 230,400 samples are 1.4 % of the paper's
+    "cpu": {
+        "num_envs": 32, "iterations": 300, "num_steps_per_env": 24, "save_interval": 10, "warmup_iterations": 15,
+        "mix_iterations": 135,
+    },
     # the paper's 200 worlds x 80,000 vectorised steps (1.6e7 samples), 4,000 of them teacher-driven
     "paper": {
         "num_envs": 200, "iterations": 3334, "num_steps_per_env": 24, "save_interval": 100, "warmup_iterations": 167,
+        "mix_iterations": 0,
     },
 }
 """Presets of the student stage (``warmup_iterations``: teacher-driven iterations at the start, 5 % as the
-original's 4,000 of 80,000 steps). Network cost of a ``cpu`` iteration (768 samples) for the DSM, from
+original's 4,000 of 80,000 steps; ``mix_iterations``: the iterations after it over which the teacher's share of
+the worlds falls linearly to 0, :class:`WarmupDistillation`'s ``mix_steps``; the original switched at once).
+Network cost of a ``cpu`` iteration (768 samples) for the DSM, from
 ``docs/bench_student.json`` (batch 32, one thread, channels-last, measured under a load of 5: upper bounds): 4.9 ms
 of CPU per sample forward, 12.4 ms forward + backward + Adam, about 13 s per iteration besides the physics and
 the rendering."""
@@ -62,6 +72,10 @@ class WarmupDistillation(Distillation):
     transition is the same as afterwards (the student's output and the teacher's label), so the updates do not
     change. The step count is saved with the checkpoint and restored on resume.
 
+    With ``mix_steps`` the hand-over is gradual, DAgger's mixture policy: after the warm-up each world is stepped
+    by the teacher's action with a probability falling linearly from 1 to 0 over ``mix_steps`` steps
+    (:attr:`teacher_share`), by the student's otherwise (the original: 0, a hard switch).
+
     With ``action_scale`` the loss is the teacher's DAgger loss rather than rsl-rl's plain MSE: the squared errors in
     units of each action's range, against the teacher's action as the task applies it, an output beyond a clip
     the teacher's action also exceeds counting as right (:func:`dqwarp.imitation.action_errors`, clip-aware). In
@@ -70,35 +84,53 @@ class WarmupDistillation(Distillation):
 
     Args:
         warmup_steps: teacher-driven vectorised steps (0: rsl-rl's pure DAgger).
+        mix_steps: vectorised steps after the warm-up over which the teacher's share falls to 0.
         action_scale: the range of each action dimension (9,) (:func:`dqwarp.imitation.action_scale`); None:
             ``loss_type``'s loss on the raw actions (the original's).
         *args, **kwargs: ``Distillation``'s.
 
     Raises:
-        ValueError: a negative ``warmup_steps``, or an ``action_scale`` not of 9 factors above 0.
+        ValueError: a negative ``warmup_steps`` or ``mix_steps``, or an ``action_scale`` not of 9 factors above 0.
     """
 
-    def __init__(self, *args, warmup_steps: int = 0, action_scale: list[float] | None = None, **kwargs):
-        if warmup_steps < 0:
-            raise ValueError(f"warmup_steps must be >= 0, got {warmup_steps}")
+    def __init__(self, *args, warmup_steps: int = 0, mix_steps: int = 0, action_scale: list[float] | None = None,
+                 **kwargs):
+        if warmup_steps < 0 or mix_steps < 0:
+            raise ValueError(f"warmup_steps and mix_steps must be >= 0, got {warmup_steps} and {mix_steps}")
         if action_scale is not None and (len(action_scale) != 9 or min(action_scale) <= 0.0):
             raise ValueError(f"action_scale needs 9 factors above 0, got {action_scale}")
         super().__init__(*args, **kwargs)
         self.warmup_steps = warmup_steps
+        self.mix_steps = mix_steps
         self.act_steps = 0
         if action_scale is not None:
             self.loss_fn = _range_loss(torch.tensor(action_scale, dtype=torch.float32, device=self.device))
 
     @property
+    def teacher_share(self) -> float:
+        """The probability that the teacher's action steps a world at the next :meth:`act`: 1 in the warm-up, then
+        falling linearly over ``mix_steps`` (``1 - k / mix_steps`` at the k-th step after the warm-up), then 0."""
+        k = self.act_steps - self.warmup_steps
+        if k < 0:
+            return 1.0
+        return max(0.0, 1.0 - k / self.mix_steps) if self.mix_steps else 0.0
+
+    @property
     def teacher_drives(self) -> bool:
-        """Whether the next :meth:`act` steps the worlds with the teacher's action."""
-        return self.act_steps < self.warmup_steps
+        """Whether the next :meth:`act` steps every world with the teacher's action."""
+        return self.teacher_share >= 1.0
 
     def act(self, obs: TensorDict) -> torch.Tensor:
-        drives = self.teacher_drives
+        share = self.teacher_share
         student = super().act(obs)
         self.act_steps += 1
-        return self.transition.privileged_actions if drives else student
+        if share >= 1.0:
+            return self.transition.privileged_actions
+        if share <= 0.0:
+            return student
+        # DAgger's mixture: each world independently, the teacher's action with probability ``share``
+        teacher = torch.rand(student.shape[0], 1, device=student.device) < share
+        return torch.where(teacher, self.transition.privileged_actions, student)
 
     def save(self) -> dict:
         return {**super().save(), "act_steps": self.act_steps}
@@ -159,6 +191,7 @@ def student_train_cfg(student: str, teacher_train: dict, preset: dict, algorithm
                 d for d in range(1, STUDENT_ALGORITHM["gradient_length"] + 1) if preset["num_steps_per_env"] % d == 0
             ),
             "warmup_steps": preset["warmup_iterations"] * preset["num_steps_per_env"],
+            "mix_steps": preset.get("mix_iterations", 0) * preset["num_steps_per_env"],
             **({"action_scale": list(action_scale)} if action_scale is not None else {}),
             **(algorithm or {}),
         },

@@ -718,7 +718,9 @@ def train_student(args: argparse.Namespace) -> Path:
         raise UsageError(f"--student-loss {args.student_loss}: the resumed run was trained with {saved_loss}")
     student_loss = saved_loss or args.student_loss or "range"
     scale = [round(f, 6) for f in action_scale(task_cfg).tolist()] if student_loss == "range" else None
-    train_cfg = student_train_cfg(student, teacher_cfg["train"], preset, action_scale=scale)
+    # a resumed run keeps its hand-over (a run without mix_steps predates it: a hard switch)
+    kept = None if saved_algorithm is None else {"mix_steps": saved_algorithm.get("mix_steps", 0)}
+    train_cfg = student_train_cfg(student, teacher_cfg["train"], preset, kept, action_scale=scale)
     resolved = {
         "stage": "student",
         "preset": args.preset,

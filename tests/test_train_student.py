@@ -49,6 +49,23 @@ def test_warmup_hands_over_from_teacher_to_student_at_its_step():
         WarmupDistillation(_Const(1.0), _Const(-1.0), _Storage(), gradient_length=4, warmup_steps=-1)
 
 
+def test_mixture_hands_over_gradually():
+    """With ``mix_steps`` the teacher's share falls linearly after the warm-up, each world drawn on its own."""
+    torch.manual_seed(0)
+    alg = WarmupDistillation(_Const(1.0), _Const(-1.0), _Storage(), gradient_length=4, warmup_steps=2, mix_steps=4)
+    obs = TensorDict({"x": torch.zeros(4000, 1)}, batch_size=[4000])
+    shares, teacher = [], []
+    for _ in range(8):
+        shares.append(alg.teacher_share)
+        teacher.append(float((alg.act(obs)[:, 0] < 0).float().mean()))
+        alg.transition.clear()
+    assert shares == [1.0, 1.0, 1.0, 0.75, 0.5, 0.25, 0.0, 0.0]
+    assert teacher[:3] == [1.0, 1.0, 1.0] and teacher[6:] == [0.0, 0.0]
+    assert teacher[3:6] == pytest.approx([0.75, 0.5, 0.25], abs=0.03)
+    with pytest.raises(ValueError, match="mix_steps"):
+        WarmupDistillation(_Const(1.0), _Const(-1.0), _Storage(), gradient_length=4, mix_steps=-1)
+
+
 def test_range_loss_against_numpy():
     """With ``action_scale`` the loss is the mean squared error in units of each range, against the teacher's action
     as the task applies it (clipped, the gripper's sign), an output beyond a clip the teacher's action exceeds
@@ -84,6 +101,7 @@ def test_student_cfg_copies_the_teacher_actor():
     assert cfg["obs_groups"]["student"] == ["proprio", "images"]
     assert cfg["student"]["class_name"] == "dqwarp.models.cnn_gru:CNNGRUStudent"
     assert cfg["algorithm"]["warmup_steps"] == 15 * 24 and cfg["algorithm"]["gradient_length"] == 6
+    assert cfg["algorithm"]["mix_steps"] == 135 * 24
     smoke = student_train_cfg("dsm", teacher, STUDENT_PRESETS["smoke"])  # 4 steps per rollout
     assert smoke["algorithm"]["gradient_length"] == 4
     with pytest.raises(ValueError, match="student"):
