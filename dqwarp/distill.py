@@ -22,9 +22,11 @@ from rsl_rl.algorithms import Distillation
 from tensordict import TensorDict
 
 __all__ = [
+    "DISTILL_KEYS",
     "STUDENT_MODELS",
     "STUDENT_PRESETS",
     "WarmupDistillation",
+    "distill_overrides",
     "student_train_cfg",
 ]
 
@@ -142,6 +144,47 @@ class WarmupDistillation(Distillation):
         return resumed
 
 
+DISTILL_KEYS = {
+    "learning_rate": float,
+    "gradient_length": int,
+    "num_learning_epochs": int,
+    "warmup_iterations": int,
+    "mix_iterations": int,
+}
+"""Keys of ``--distill KEY=VALUE``: the first three change :data:`STUDENT_ALGORITHM`, the last two the preset's
+hand-over (in iterations)."""
+
+
+def distill_overrides(items: list[str] | None) -> tuple[dict, dict]:
+    """``["key=value", ...]`` -> (algorithm changes, preset changes) for :func:`student_train_cfg`.
+
+    ``learning_rate`` is a number above 0, ``gradient_length`` and ``num_learning_epochs`` whole numbers >= 1,
+    ``warmup_iterations`` and ``mix_iterations`` whole numbers >= 0.
+
+    Raises:
+        ValueError: a malformed item, an unknown key or a value out of its range (the message says which).
+    """
+    algorithm, preset = {}, {}
+    for item in items or ():
+        key, sep, raw = item.partition("=")
+        if not sep or key not in DISTILL_KEYS:
+            raise ValueError(f"--distill {item!r}: expected key=value with key one of {list(DISTILL_KEYS)}")
+        try:
+            val = float(raw)
+        except ValueError:
+            raise ValueError(f"--distill {item!r}: {raw!r} is not a number") from None
+        if DISTILL_KEYS[key] is float:
+            if not (val > 0 and val < float("inf")):
+                raise ValueError(f"--distill {item!r}: {key} is a number above 0")
+        else:
+            low = 0 if key.endswith("_iterations") else 1
+            if val != int(val) or val < low:
+                raise ValueError(f"--distill {item!r}: {key} is a whole number >= {low}")
+            val = int(val)
+        (preset if key.endswith("_iterations") else algorithm)[key] = val
+    return algorithm, preset
+
+
 def _range_loss(scale: torch.Tensor):
     """The loss ``(student actions, teacher actions) -> scalar`` of :class:`WarmupDistillation` with
     ``action_scale``: the mean of the squared clip-aware errors in units of ``scale`` (9,)."""
@@ -168,10 +211,13 @@ def student_train_cfg(student: str, teacher_train: dict, preset: dict, algorithm
             (:class:`WarmupDistillation`); None: raw outputs and rsl-rl's MSE on the raw actions.
 
     Raises:
-        ValueError: for an unknown student.
+        ValueError: for an unknown student, or a ``gradient_length`` that does not divide the rollout.
     """
     if student not in STUDENT_MODELS:
         raise ValueError(f"unknown student {student!r}; valid: {', '.join(STUDENT_MODELS)}")
+    steps = preset["num_steps_per_env"]
+    if algorithm and "gradient_length" in algorithm and steps % algorithm["gradient_length"]:
+        raise ValueError(f"gradient_length {algorithm['gradient_length']} does not divide the rollout's {steps} steps")
     return {
         "num_steps_per_env": preset["num_steps_per_env"],
         "save_interval": preset["save_interval"],

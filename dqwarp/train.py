@@ -675,7 +675,7 @@ def train_student(args: argparse.Namespace) -> Path:
     import torch
     from rsl_rl.runners import DistillationRunner
 
-    from dqwarp.distill import STUDENT_MODELS, STUDENT_PRESETS, student_train_cfg
+    from dqwarp.distill import STUDENT_MODELS, STUDENT_PRESETS, distill_overrides, student_train_cfg
     from dqwarp.imitation import action_scale
     from dqwarp.policies.teacher import teacher_run_config
     from dqwarp.tasks.dqbench import HL_REWARD_TERMS, BenchConfig, BenchTask, make_bench_cfg
@@ -700,7 +700,11 @@ def train_student(args: argparse.Namespace) -> Path:
     student = args.student or previous.get("student", "dsm")
     if student not in STUDENT_MODELS:
         raise UsageError(f"--student {student!r}: expected one of {list(STUDENT_MODELS)}")
-    preset = _preset(args, STUDENT_PRESETS)
+    try:
+        algorithm, handover = distill_overrides(args.distill)
+    except ValueError as e:
+        raise UsageError(str(e)) from None
+    preset = {**_preset(args, STUDENT_PRESETS), **handover}
     torch.manual_seed(args.seed)
     exclude = ("num_envs", "device", "seed", "world_offset", "render")
     teacher_task = saved_task_fields(Path(teacher).parent / "config.json", exclude=exclude, cfg_cls=BenchConfig)
@@ -718,9 +722,16 @@ def train_student(args: argparse.Namespace) -> Path:
         raise UsageError(f"--student-loss {args.student_loss}: the resumed run was trained with {saved_loss}")
     student_loss = saved_loss or args.student_loss or "range"
     scale = [round(f, 6) for f in action_scale(task_cfg).tolist()] if student_loss == "range" else None
-    # a resumed run keeps its hand-over (a run without mix_steps predates it: a hard switch)
-    kept = None if saved_algorithm is None else {"mix_steps": saved_algorithm.get("mix_steps", 0)}
-    train_cfg = student_train_cfg(student, teacher_cfg["train"], preset, kept, action_scale=scale)
+    if saved_algorithm is not None:
+        if args.distill:
+            raise UsageError("--distill: a resumed run keeps its distillation settings")
+        # the run's settings (a run without mix_steps predates it: a hard switch)
+        algorithm = {k: saved_algorithm[k] for k in (*DISTILL_ALGORITHM_KEYS, "warmup_steps") if k in saved_algorithm}
+        algorithm["mix_steps"] = saved_algorithm.get("mix_steps", 0)
+    try:
+        train_cfg = student_train_cfg(student, teacher_cfg["train"], preset, algorithm, action_scale=scale)
+    except ValueError as e:
+        raise UsageError(f"--distill: {e}") from None
     resolved = {
         "stage": "student",
         "preset": args.preset,
@@ -748,6 +759,10 @@ def train_student(args: argparse.Namespace) -> Path:
 
     return _learn(args, "student", env, train_cfg, run_dir, preset, t0, previous, resolved,
                   warm_start=load_teacher, runner_cls=DistillationRunner)
+
+
+DISTILL_ALGORITHM_KEYS = ("learning_rate", "gradient_length", "num_learning_epochs")
+"""Distillation settings a resumed student run takes from its ``config.json``."""
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -816,6 +831,14 @@ def _parser() -> argparse.ArgumentParser:
         default=None,
         help="student: the vision student (dqwarp.distill.STUDENT_MODELS: dsm, cnn_gru; default dsm, or the "
         "resumed run's)",
+    )
+    ap.add_argument(
+        "--distill",
+        action="append",
+        metavar="KEY=VALUE",
+        help="student: change one distillation setting, e.g. --distill learning_rate=3e-4 (repeatable; keys "
+        "dqwarp.distill.DISTILL_KEYS: learning_rate, gradient_length, num_learning_epochs, warmup_iterations, "
+        "mix_iterations). A resume keeps the run's",
     )
     ap.add_argument(
         "--student-loss",

@@ -94,6 +94,17 @@ def test_range_loss_against_numpy():
             WarmupDistillation(_Const(1.0), _Const(-1.0), _Storage(), gradient_length=4, action_scale=bad)
 
 
+def test_distill_overrides():
+    from dqwarp.distill import distill_overrides
+
+    algorithm, preset = distill_overrides(["learning_rate=3e-4", "gradient_length=1", "mix_iterations=0"])
+    assert algorithm == {"learning_rate": 3e-4, "gradient_length": 1} and preset == {"mix_iterations": 0}
+    for bad in ("learning_rate=0", "gradient_length=1.5", "gradient_length=0", "mix_iterations=-1", "lr=1",
+                "learning_rate", "warmup_iterations=x"):
+        with pytest.raises(ValueError, match="--distill"):
+            distill_overrides([bad])
+
+
 def test_student_cfg_copies_the_teacher_actor():
     teacher = {"obs_groups": {"actor": ["teacher", "object_feature"]}, "actor": {"class_name": "x", "a": 1}}
     cfg = student_train_cfg("cnn_gru", teacher, STUDENT_PRESETS["cpu"])
@@ -107,6 +118,8 @@ def test_student_cfg_copies_the_teacher_actor():
     with pytest.raises(ValueError, match="student"):
         student_train_cfg("vit", teacher, STUDENT_PRESETS["cpu"])
     assert "output_scale" not in cfg["student"] and "action_scale" not in cfg["algorithm"]
+    with pytest.raises(ValueError, match="divide"):
+        student_train_cfg("dsm", teacher, STUDENT_PRESETS["cpu"], {"gradient_length": 5})
     ranged = student_train_cfg("dsm", teacher, STUDENT_PRESETS["cpu"], action_scale=[0.1] * 9)
     assert ranged["student"]["output_scale"] == ranged["algorithm"]["action_scale"] == [0.1] * 9
 
@@ -124,7 +137,7 @@ def test_student_smoke_distillation_through_the_runner_and_resume(tmp_path, caps
     assert (std - train.TEACHER_INIT_STD).abs().max() < 0.05  # one PPO update away
     run = tmp_path / "student"
     cmd = ["--stage", "student", "--run-dir", str(run), *base]
-    assert train.main([*cmd, "--teacher", str(teacher), "--iterations", "1"]) == 0
+    assert train.main([*cmd, "--teacher", str(teacher), "--iterations", "1", "--distill", "gradient_length=2"]) == 0
     out = capsys.readouterr().out
     assert "Mean behavior loss" in out and (run / "model_0.pt").is_file()
     saved = json.loads((run / "config.json").read_text())
@@ -132,6 +145,7 @@ def test_student_smoke_distillation_through_the_runner_and_resume(tmp_path, caps
     assert saved["teacher_checkpoint"] == str(teacher.resolve())
     assert saved["task"]["levels"] == [4]  # the teacher's task
     assert saved["student_loss"] == "range"  # the default: the loss in the action ranges, outputs scaled to them
+    assert saved["train"]["algorithm"]["gradient_length"] == 2
     assert saved["train"]["student"]["output_scale"] == saved["train"]["algorithm"]["action_scale"]
     assert saved["train"]["algorithm"]["action_scale"][:3] == [saved["task"]["pos_clip"]] * 3
     ckpt = torch.load(run / "model_0.pt", weights_only=False)
@@ -139,9 +153,10 @@ def test_student_smoke_distillation_through_the_runner_and_resume(tmp_path, caps
     assert ckpt["act_steps"] == warm  # iteration 0 was the teacher-driven warm-up
     actor = torch.load(teacher, weights_only=False)["actor_state_dict"]
     torch.testing.assert_close(ckpt["teacher_state_dict"]["mlp.0.weight"], actor["mlp.0.weight"])
-    with pytest.raises(SystemExit) as e:  # a resume keeps the run's loss
-        train.main([*cmd, "--resume", "--student-loss", "raw"])
-    assert e.value.code == 2
+    for flags in (["--student-loss", "raw"], ["--distill", "learning_rate=1e-3"]):  # a resume keeps the run's
+        with pytest.raises(SystemExit) as e:
+            train.main([*cmd, "--resume", *flags])
+        assert e.value.code == 2
     # a bare --resume continues the student (the teacher from the checkpoint), to the preset's 2 iterations
     assert train.main([*cmd, "--resume"]) == 0
     out = capsys.readouterr().out
@@ -149,6 +164,7 @@ def test_student_smoke_distillation_through_the_runner_and_resume(tmp_path, caps
     first = ckpt
     ckpt = torch.load(run / "model_1.pt", weights_only=False)
     assert ckpt["act_steps"] == 2 * STUDENT_PRESETS["smoke"]["num_steps_per_env"]
+    assert json.loads((run / "config.json").read_text())["train"]["algorithm"]["gradient_length"] == 2
     moved = [k for k, v in ckpt["student_state_dict"].items() if not torch.equal(v, first["student_state_dict"][k])]
     assert any(k.startswith("mlp.") for k in moved)  # the iteration took an optimizer step
     # the student as a benchmark policy: the cameras rendered in the loop, the same results files
