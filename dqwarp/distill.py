@@ -96,7 +96,7 @@ class WarmupDistillation(Distillation):
     """
 
     def __init__(self, *args, warmup_steps: int = 0, mix_steps: int = 0, action_scale: list[float] | None = None,
-                 **kwargs):
+                 aux_weight: float = 0.0, **kwargs):
         if warmup_steps < 0 or mix_steps < 0:
             raise ValueError(f"warmup_steps and mix_steps must be >= 0, got {warmup_steps} and {mix_steps}")
         if action_scale is not None and (len(action_scale) != 9 or min(action_scale) <= 0.0):
@@ -107,6 +107,12 @@ class WarmupDistillation(Distillation):
         self.act_steps = 0
         if action_scale is not None:
             self.loss_fn = _range_loss(torch.tensor(action_scale, dtype=torch.float32, device=self.device))
+        if aux_weight < 0.0:
+            raise ValueError(f"aux_weight must be >= 0, got {aux_weight}")
+        if aux_weight > 0.0:
+            if getattr(self._raw_student, "aux_head", None) is None:
+                raise ValueError("aux_weight needs a student with an auxiliary target (aux_group)")
+            self.loss_fn = _with_auxiliary(self.loss_fn, self._raw_student, aux_weight)
 
     @property
     def teacher_share(self) -> float:
@@ -150,16 +156,20 @@ DISTILL_KEYS = {
     "num_learning_epochs": int,
     "warmup_iterations": int,
     "mix_iterations": int,
+    "aux_weight": float,
 }
-"""Keys of ``--distill KEY=VALUE``: the first three change :data:`STUDENT_ALGORITHM`, the last two the preset's
-hand-over (in iterations)."""
+"""Keys of ``--distill KEY=VALUE``: ``learning_rate``, ``gradient_length`` and ``num_learning_epochs`` change
+:data:`STUDENT_ALGORITHM`, the two ``_iterations`` the preset's hand-over, and ``aux_weight`` adds the auxiliary
+loss: the student predicts the object's position in the robot frame (the teacher group's first 3 columns, [m]) from
+its latent, with that weight on the squared error (:class:`~dqwarp.models.dsm.ImageStudentModel`; not the
+paper's)."""
 
 
 def distill_overrides(items: list[str] | None) -> tuple[dict, dict]:
     """``["key=value", ...]`` -> (algorithm changes, preset changes) for :func:`student_train_cfg`.
 
-    ``learning_rate`` is a number above 0, ``gradient_length`` and ``num_learning_epochs`` whole numbers >= 1,
-    ``warmup_iterations`` and ``mix_iterations`` whole numbers >= 0.
+    ``learning_rate`` is a number above 0, ``aux_weight`` one >= 0, ``gradient_length`` and ``num_learning_epochs``
+    whole numbers >= 1, ``warmup_iterations`` and ``mix_iterations`` whole numbers >= 0.
 
     Raises:
         ValueError: a malformed item, an unknown key or a value out of its range (the message says which).
@@ -173,7 +183,10 @@ def distill_overrides(items: list[str] | None) -> tuple[dict, dict]:
             val = float(raw)
         except ValueError:
             raise ValueError(f"--distill {item!r}: {raw!r} is not a number") from None
-        if DISTILL_KEYS[key] is float:
+        if key == "aux_weight":
+            if not 0 <= val < float("inf"):
+                raise ValueError(f"--distill {item!r}: {key} is a number >= 0")
+        elif DISTILL_KEYS[key] is float:
             if not (val > 0 and val < float("inf")):
                 raise ValueError(f"--distill {item!r}: {key} is a number above 0")
         else:
@@ -183,6 +196,19 @@ def distill_overrides(items: list[str] | None) -> tuple[dict, dict]:
             val = int(val)
         (preset if key.endswith("_iterations") else algorithm)[key] = val
     return algorithm, preset
+
+
+def _with_auxiliary(loss_fn, student, weight: float):
+    """``loss_fn`` plus ``weight`` times the auxiliary loss the student's forward of the same batch left in
+    ``student.aux_loss`` (consumed, so that a stale one is never added twice)."""
+
+    def loss(pred: torch.Tensor, label: torch.Tensor) -> torch.Tensor:
+        aux, student.aux_loss = student.aux_loss, None
+        if aux is None:
+            raise RuntimeError("the student's forward set no auxiliary loss (aux_group) for this batch")
+        return loss_fn(pred, label) + weight * aux
+
+    return loss
 
 
 def _range_loss(scale: torch.Tensor):
@@ -228,6 +254,8 @@ def student_train_cfg(student: str, teacher_train: dict, preset: dict, algorithm
             "class_name": STUDENT_MODELS[student],
             "channels_last": True,
             **({"output_scale": list(action_scale)} if action_scale is not None else {}),
+            # the object's position in the robot frame, the teacher group's first columns (docs/dqbench.md)
+            **({"aux_group": "teacher", "aux_columns": [0, 3]} if (algorithm or {}).get("aux_weight") else {}),
         },
         "teacher": dict(teacher_train["actor"]),
         "algorithm": {

@@ -761,7 +761,7 @@ def train_student(args: argparse.Namespace) -> Path:
                   warm_start=load_teacher, runner_cls=DistillationRunner)
 
 
-DISTILL_ALGORITHM_KEYS = ("learning_rate", "gradient_length", "num_learning_epochs")
+DISTILL_ALGORITHM_KEYS = ("learning_rate", "gradient_length", "num_learning_epochs", "aux_weight")
 """Distillation settings a resumed student run takes from its ``config.json``."""
 
 

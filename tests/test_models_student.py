@@ -107,6 +107,31 @@ def test_output_scale_multiplies_the_action_and_exports(make, tmp_path):
             make(obs, output_scale=bad)
 
 
+@pytest.mark.parametrize("make", [_dsm, _gru])
+def test_auxiliary_target_is_trained_apart_from_the_policy(make, tmp_path):
+    obs = _obs(3)
+    plain, aux = make(obs), make(obs, aux_group="teacher", aux_columns=(0, 3))
+    assert _count(aux) - _count(plain) == aux.aux_head.in_features * 3 + 3
+    aux.load_state_dict(plain.state_dict(), strict=False)
+    plain.eval(), aux.eval()
+    with torch.no_grad():
+        torch.testing.assert_close(aux(obs), plain(obs))  # the policy does not read the head
+        assert aux.aux_loss is None  # no loss without gradients (rollouts)
+    aux.reset()
+    aux.train()
+    aux(obs)
+    latent = aux.aux_loss
+    assert latent.requires_grad and latent.item() > 0
+    aux.aux_loss = None
+    aux.reset()
+    OnPolicyRunner.export_policy_to_jit(_runner(aux), str(tmp_path))  # the export leaves the head out
+    assert not any("aux_head" in k for k in torch.jit.load(str(tmp_path / "policy.pt")).state_dict())
+    with pytest.raises(ValueError, match="aux_group"):
+        make(obs, aux_group="nope")
+    with pytest.raises(ValueError, match="aux_group"):
+        make(obs, aux_group="teacher", aux_columns=(8, 12))
+
+
 def test_groups_are_validated():
     obs = _obs(2)
     with pytest.raises(ValueError, match="image group"):
@@ -358,6 +383,44 @@ def test_distillation_update_fits_a_random_teacher(student):
     assert any(not torch.equal(a, b) for a, b in zip(student_before, alg.student.parameters(), strict=True))
     assert all(torch.isfinite(torch.tensor(losses)))
     assert losses[-1] < 0.5 * losses[0], losses
+
+
+def test_warmup_distillation_fits_the_auxiliary_target():
+    """With ``aux_weight`` the update also fits the student's auxiliary head to its target columns."""
+    n, steps = 4, 2
+    rollout = [_obs(n, seed=s) for s in range(steps)]
+    env = types.SimpleNamespace(num_envs=n, num_actions=9)
+    cfg = {
+        "num_steps_per_env": steps,
+        "obs_groups": {"student": ["proprio", "images"], "teacher": ["teacher"]},
+        "algorithm": {"class_name": "dqwarp.distill:WarmupDistillation", "gradient_length": steps,
+                      "learning_rate": 1e-3, "aux_weight": 1.0},
+        "student": {"class_name": "dqwarp.models.dsm:DSMStudent", "aux_group": "teacher", "aux_columns": [0, 3]},
+        "teacher": {"class_name": "MLPModel", "hidden_dims": [16]},
+        "multi_gpu": None,
+    }
+    torch.manual_seed(0)
+    alg = Distillation.construct_algorithm(rollout[0], env, cfg, "cpu")
+    student = alg.get_policy()
+
+    def aux_error():
+        student.eval()
+        with torch.no_grad():
+            fusion = student.encoder(student._state(rollout[0]), rollout[0]["images"])
+            return float((student.aux_head(fusion) - rollout[0]["teacher"][:, :3]).square().mean())
+
+    before = aux_error()
+    alg.train_mode()
+    for _ in range(30):
+        with torch.inference_mode():
+            for obs in rollout:
+                alg.act(obs)
+                alg.process_env_step(obs, torch.zeros(n), torch.zeros(n), {})
+        alg.update()
+    assert aux_error() < 0.5 * before
+    cfg["student"] = {"class_name": "dqwarp.models.dsm:DSMStudent"}  # a weight without a target is refused
+    with pytest.raises(ValueError, match="aux"):
+        Distillation.construct_algorithm(rollout[0], env, cfg, "cpu")
 
 
 # ---------------------------------------------------------------------------------------------- bench tool

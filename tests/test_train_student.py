@@ -97,10 +97,12 @@ def test_range_loss_against_numpy():
 def test_distill_overrides():
     from dqwarp.distill import distill_overrides
 
-    algorithm, preset = distill_overrides(["learning_rate=3e-4", "gradient_length=1", "mix_iterations=0"])
-    assert algorithm == {"learning_rate": 3e-4, "gradient_length": 1} and preset == {"mix_iterations": 0}
+    algorithm, preset = distill_overrides(["learning_rate=3e-4", "gradient_length=1", "mix_iterations=0",
+                                           "aux_weight=0.5"])
+    assert algorithm == {"learning_rate": 3e-4, "gradient_length": 1, "aux_weight": 0.5}
+    assert preset == {"mix_iterations": 0}
     for bad in ("learning_rate=0", "gradient_length=1.5", "gradient_length=0", "mix_iterations=-1", "lr=1",
-                "learning_rate", "warmup_iterations=x"):
+                "learning_rate", "warmup_iterations=x", "aux_weight=-1"):
         with pytest.raises(ValueError, match="--distill"):
             distill_overrides([bad])
 
@@ -120,6 +122,8 @@ def test_student_cfg_copies_the_teacher_actor():
     assert "output_scale" not in cfg["student"] and "action_scale" not in cfg["algorithm"]
     with pytest.raises(ValueError, match="divide"):
         student_train_cfg("dsm", teacher, STUDENT_PRESETS["cpu"], {"gradient_length": 5})
+    aux = student_train_cfg("dsm", teacher, STUDENT_PRESETS["cpu"], {"aux_weight": 1.0})
+    assert aux["student"]["aux_group"] == "teacher" and aux["student"]["aux_columns"] == [0, 3]
     ranged = student_train_cfg("dsm", teacher, STUDENT_PRESETS["cpu"], action_scale=[0.1] * 9)
     assert ranged["student"]["output_scale"] == ranged["algorithm"]["action_scale"] == [0.1] * 9
 
@@ -137,7 +141,8 @@ def test_student_smoke_distillation_through_the_runner_and_resume(tmp_path, caps
     assert (std - train.TEACHER_INIT_STD).abs().max() < 0.05  # one PPO update away
     run = tmp_path / "student"
     cmd = ["--stage", "student", "--run-dir", str(run), *base]
-    assert train.main([*cmd, "--teacher", str(teacher), "--iterations", "1", "--distill", "gradient_length=2"]) == 0
+    assert train.main([*cmd, "--teacher", str(teacher), "--iterations", "1", "--distill", "gradient_length=2",
+                       "--distill", "aux_weight=1"]) == 0
     out = capsys.readouterr().out
     assert "Mean behavior loss" in out and (run / "model_0.pt").is_file()
     saved = json.loads((run / "config.json").read_text())
@@ -145,7 +150,8 @@ def test_student_smoke_distillation_through_the_runner_and_resume(tmp_path, caps
     assert saved["teacher_checkpoint"] == str(teacher.resolve())
     assert saved["task"]["levels"] == [4]  # the teacher's task
     assert saved["student_loss"] == "range"  # the default: the loss in the action ranges, outputs scaled to them
-    assert saved["train"]["algorithm"]["gradient_length"] == 2
+    assert saved["train"]["algorithm"]["gradient_length"] == 2 and saved["train"]["algorithm"]["aux_weight"] == 1
+    assert saved["train"]["student"]["aux_group"] == "teacher"
     assert saved["train"]["student"]["output_scale"] == saved["train"]["algorithm"]["action_scale"]
     assert saved["train"]["algorithm"]["action_scale"][:3] == [saved["task"]["pos_clip"]] * 3
     ckpt = torch.load(run / "model_0.pt", weights_only=False)

@@ -91,6 +91,7 @@ class CNNGRUStudent(ImageStudentModel):
         vbc_channel_order: gather the images into VBC's channel order first (:data:`VBC_CHANNELS`).
         channels_last: feed the CNN channels-last tensors (a CPU speed option).
         output_scale: factors of the head's outputs (:class:`~dqwarp.models.dsm.ImageStudentModel`); empty: none.
+        aux_group, aux_columns: the auxiliary target on the recurrent output (the same class); empty: none.
     """
 
     is_recurrent: bool = True
@@ -115,13 +116,15 @@ class CNNGRUStudent(ImageStudentModel):
         vbc_channel_order: bool = True,
         channels_last: bool = False,
         output_scale: tuple[float, ...] | list[float] = (),
+        aux_group: str = "",
+        aux_columns: tuple[int, int] | list[int] = (0, 3),
     ):
         if rnn_type not in ("gru", "lstm"):
             raise ValueError(f"rnn_type must be 'gru' or 'lstm', got {rnn_type!r}")
         self._rnn_hidden_dim = rnn_hidden_dim
         super().__init__(
             obs, obs_groups, obs_set, output_dim, hidden_dims, activation, obs_normalization, distribution_cfg,
-            output_scale,
+            output_scale, aux_group, aux_columns,
         )
         g = self.student_groups
         cnn = ConvEncoder(
@@ -150,7 +153,9 @@ class CNNGRUStudent(ImageStudentModel):
         images = obs[self.student_groups.image_group]
         lead = images.shape[:-3]
         feats = self.features(images.reshape(-1, *images.shape[-3:])).view(*lead, -1)
-        return self.rnn(torch.cat([state, feats], dim=-1), masks, hidden_state).squeeze(0)
+        latent = self.rnn(torch.cat([state, feats], dim=-1), masks, hidden_state).squeeze(0)
+        self._auxiliary(latent, obs, masks)
+        return latent
 
     def reset(self, dones: torch.Tensor | None = None, hidden_state=None) -> None:
         """Zero the hidden state of the done envs (dones (B,)), or set / clear all of it."""

@@ -136,11 +136,17 @@ class ImageStudentModel(MLPModel):
     """
 
     def __init__(self, obs, obs_groups, obs_set, output_dim, hidden_dims, activation, obs_normalization, dist_cfg,
-                 output_scale: tuple[float, ...] | list[float] = ()):
-        """rsl-rl's ``MLPModel`` arguments (``dist_cfg`` is its ``distribution_cfg``) and ``output_scale``.
+                 output_scale: tuple[float, ...] | list[float] = (), aux_group: str = "",
+                 aux_columns: tuple[int, int] | list[int] = (0, 3)):
+        """rsl-rl's ``MLPModel`` arguments (``dist_cfg`` is its ``distribution_cfg``), ``output_scale``, and the
+        auxiliary target: with ``aux_group`` (a group of ``obs``, e.g. the teacher's ``"teacher"``, whose columns
+        ``aux_columns`` = [start, stop) are the object's position in the robot frame [m]) a linear head on the
+        latent predicts those columns while training, and :attr:`aux_loss` holds its mean squared error (training
+        only: the policy and its exports never read it).
 
         Raises:
-            ValueError: ``output_scale`` with a length other than ``output_dim`` or a factor not above 0.
+            ValueError: ``output_scale`` with a length other than ``output_dim`` or a factor not above 0; an
+                ``aux_group`` not in ``obs`` or empty ``aux_columns``.
         """
         dist_cfg = FIXED_STD_DISTRIBUTION if dist_cfg is None else dist_cfg
         super().__init__(obs, obs_groups, obs_set, output_dim, hidden_dims, activation, obs_normalization, dist_cfg)
@@ -149,6 +155,21 @@ class ImageStudentModel(MLPModel):
             raise ValueError(f"output_scale needs {output_dim} factors above 0, got {self.output_scale}")
         if self.output_scale:
             self.mlp.append(self.scale_module())
+        self.aux_group, self.aux_columns = aux_group, tuple(int(c) for c in aux_columns)
+        self.aux_head = None
+        self.aux_loss: torch.Tensor | None = None
+        if aux_group:
+            start, stop = self.aux_columns
+            if aux_group not in obs.keys() or not 0 <= start < stop <= obs[aux_group].shape[-1]:
+                raise ValueError(f"aux_group {aux_group!r} with columns {self.aux_columns}: not in the observations")
+            self.aux_head = nn.Linear(self._get_latent_dim(), stop - start)
+
+    def _auxiliary(self, latent: torch.Tensor, obs: TensorDict, masks: torch.Tensor | None) -> None:
+        """Set :attr:`aux_loss` from the latent (B, L) of one step, when training with an auxiliary target."""
+        if self.aux_head is not None and masks is None and torch.is_grad_enabled():
+            start, stop = self.aux_columns
+            target = obs[self.aux_group][..., start:stop]
+            self.aux_loss = (self.aux_head(latent) - target).square().mean()
 
     def scale_module(self) -> nn.Module:
         """A module multiplying by ``output_scale`` (the identity without it)."""
@@ -394,6 +415,7 @@ class DSMStudent(ImageStudentModel):
         freeze_residual: keep the residual MLP at its initialisation (the original's state before its residual
             phase).
         output_scale: factors of the head's and the residual's outputs (:class:`ImageStudentModel`); empty: none.
+        aux_group, aux_columns: the auxiliary target (:class:`ImageStudentModel`); empty: none.
     """
 
     is_recurrent: bool = False
@@ -420,11 +442,13 @@ class DSMStudent(ImageStudentModel):
         residual_dims: tuple[int, ...] | list[int] = (128, 64),
         freeze_residual: bool = False,
         output_scale: tuple[float, ...] | list[float] = (),
+        aux_group: str = "",
+        aux_columns: tuple[int, int] | list[int] = (0, 3),
     ):
         self._token_dim = token_dim
         super().__init__(
             obs, obs_groups, obs_set, output_dim, hidden_dims, activation, obs_normalization, distribution_cfg,
-            output_scale,
+            output_scale, aux_group, aux_columns,
         )
         g = self.student_groups
         self.encoder = DSMEncoder(
@@ -450,8 +474,10 @@ class DSMStudent(ImageStudentModel):
         return 2 * self._token_dim + self.student_groups.state_dim
 
     def get_latent(self, obs: TensorDict, masks: torch.Tensor | None = None, hidden_state=None) -> torch.Tensor:
-        """Observations -> fusion (B, 2 * token_dim + state_dim)."""
-        return self.encoder(self._state(obs), obs[self.student_groups.image_group])
+        """Observations -> fusion (B, 2 * token_dim + state_dim) (and the auxiliary loss, when training one)."""
+        fusion = self.encoder(self._state(obs), obs[self.student_groups.image_group])
+        self._auxiliary(fusion, obs, masks)
+        return fusion
 
     def forward(
         self,
