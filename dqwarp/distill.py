@@ -22,6 +22,7 @@ from rsl_rl.algorithms import Distillation
 from tensordict import TensorDict
 
 __all__ = [
+    "DISTILL_ALGORITHM_KEYS",
     "DISTILL_KEYS",
     "STUDENT_MODELS",
     "STUDENT_PRESETS",
@@ -92,7 +93,8 @@ class WarmupDistillation(Distillation):
         *args, **kwargs: ``Distillation``'s.
 
     Raises:
-        ValueError: a negative ``warmup_steps`` or ``mix_steps``, or an ``action_scale`` not of 9 factors above 0.
+        ValueError: a negative ``warmup_steps``, ``mix_steps`` or ``aux_weight``, an ``action_scale`` not of 9
+            factors above 0, or an ``aux_weight`` for a student without an auxiliary target.
     """
 
     def __init__(self, *args, warmup_steps: int = 0, mix_steps: int = 0, action_scale: list[float] | None = None,
@@ -101,14 +103,14 @@ class WarmupDistillation(Distillation):
             raise ValueError(f"warmup_steps and mix_steps must be >= 0, got {warmup_steps} and {mix_steps}")
         if action_scale is not None and (len(action_scale) != 9 or min(action_scale) <= 0.0):
             raise ValueError(f"action_scale needs 9 factors above 0, got {action_scale}")
+        if aux_weight < 0.0:
+            raise ValueError(f"aux_weight must be >= 0, got {aux_weight}")
         super().__init__(*args, **kwargs)
         self.warmup_steps = warmup_steps
         self.mix_steps = mix_steps
         self.act_steps = 0
         if action_scale is not None:
             self.loss_fn = _range_loss(torch.tensor(action_scale, dtype=torch.float32, device=self.device))
-        if aux_weight < 0.0:
-            raise ValueError(f"aux_weight must be >= 0, got {aux_weight}")
         if aux_weight > 0.0:
             if getattr(self._raw_student, "aux_head", None) is None:
                 raise ValueError("aux_weight needs a student with an auxiliary target (aux_group)")
@@ -151,18 +153,21 @@ class WarmupDistillation(Distillation):
 
 
 DISTILL_KEYS = {
-    "learning_rate": float,
-    "gradient_length": int,
-    "num_learning_epochs": int,
-    "warmup_iterations": int,
-    "mix_iterations": int,
-    "aux_weight": float,
+    # key: (type, least value, whether the least value itself is allowed)
+    "learning_rate": (float, 0.0, False),
+    "gradient_length": (int, 1, True),
+    "num_learning_epochs": (int, 1, True),
+    "warmup_iterations": (int, 0, True),
+    "mix_iterations": (int, 0, True),
+    "aux_weight": (float, 0.0, True),
 }
-"""Keys of ``--distill KEY=VALUE``: ``learning_rate``, ``gradient_length`` and ``num_learning_epochs`` change
-:data:`STUDENT_ALGORITHM`, the two ``_iterations`` the preset's hand-over, and ``aux_weight`` adds the auxiliary
-loss: the student predicts the object's position in the robot frame (the teacher group's first 3 columns, [m]) from
-its latent, with that weight on the squared error (:class:`~dqwarp.models.dsm.ImageStudentModel`; not the
-paper's)."""
+"""Keys of ``--distill KEY=VALUE`` with their bounds: ``learning_rate``, ``gradient_length``,
+``num_learning_epochs`` and ``aux_weight`` change the algorithm (:data:`DISTILL_ALGORITHM_KEYS`), the two
+``_iterations`` the preset's hand-over. ``aux_weight`` adds the auxiliary loss: the student predicts the object's
+position in the robot frame (the teacher group's first 3 columns, [m]) from its latent, with that weight on the
+squared error (:class:`~dqwarp.models.dsm.ImageStudentModel`; not the paper's)."""
+DISTILL_ALGORITHM_KEYS = tuple(k for k in DISTILL_KEYS if not k.endswith("_iterations"))
+"""The :data:`DISTILL_KEYS` of the algorithm config, which a resumed run takes from its ``config.json``."""
 
 
 def distill_overrides(items: list[str] | None) -> tuple[dict, dict]:
@@ -183,18 +188,11 @@ def distill_overrides(items: list[str] | None) -> tuple[dict, dict]:
             val = float(raw)
         except ValueError:
             raise ValueError(f"--distill {item!r}: {raw!r} is not a number") from None
-        if key == "aux_weight":
-            if not 0 <= val < float("inf"):
-                raise ValueError(f"--distill {item!r}: {key} is a number >= 0")
-        elif DISTILL_KEYS[key] is float:
-            if not (val > 0 and val < float("inf")):
-                raise ValueError(f"--distill {item!r}: {key} is a number above 0")
-        else:
-            low = 0 if key.endswith("_iterations") else 1
-            if val != int(val) or val < low:
-                raise ValueError(f"--distill {item!r}: {key} is a whole number >= {low}")
-            val = int(val)
-        (preset if key.endswith("_iterations") else algorithm)[key] = val
+        kind, low, low_ok = DISTILL_KEYS[key]
+        if not (val >= low if low_ok else val > low) or val == float("inf") or (kind is int and val != int(val)):
+            what = "a whole number" if kind is int else "a number"
+            raise ValueError(f"--distill {item!r}: {key} is {what} {'>=' if low_ok else 'above'} {low}")
+        (algorithm if key in DISTILL_ALGORITHM_KEYS else preset)[key] = kind(val)
     return algorithm, preset
 
 
@@ -245,7 +243,7 @@ def student_train_cfg(student: str, teacher_train: dict, preset: dict, algorithm
     if algorithm and "gradient_length" in algorithm and steps % algorithm["gradient_length"]:
         raise ValueError(f"gradient_length {algorithm['gradient_length']} does not divide the rollout's {steps} steps")
     return {
-        "num_steps_per_env": preset["num_steps_per_env"],
+        "num_steps_per_env": steps,
         "save_interval": preset["save_interval"],
         "logger": "tensorboard",
         "obs_groups": {"student": ["proprio", "images"], "teacher": list(teacher_train["obs_groups"]["actor"])},

@@ -675,7 +675,13 @@ def train_student(args: argparse.Namespace) -> Path:
     import torch
     from rsl_rl.runners import DistillationRunner
 
-    from dqwarp.distill import STUDENT_MODELS, STUDENT_PRESETS, distill_overrides, student_train_cfg
+    from dqwarp.distill import (
+        DISTILL_ALGORITHM_KEYS,
+        STUDENT_MODELS,
+        STUDENT_PRESETS,
+        distill_overrides,
+        student_train_cfg,
+    )
     from dqwarp.imitation import action_scale
     from dqwarp.policies.teacher import teacher_run_config
     from dqwarp.tasks.dqbench import HL_REWARD_TERMS, BenchConfig, BenchTask, make_bench_cfg
@@ -761,10 +767,6 @@ def train_student(args: argparse.Namespace) -> Path:
                   warm_start=load_teacher, runner_cls=DistillationRunner)
 
 
-DISTILL_ALGORITHM_KEYS = ("learning_rate", "gradient_length", "num_learning_epochs", "aux_weight")
-"""Distillation settings a resumed student run takes from its ``config.json``."""
-
-
 def _parser() -> argparse.ArgumentParser:
     ap = ArgumentParser("train", description=__doc__.splitlines()[0])
     ap.add_argument("--stage", choices=STAGES, default="all", help="stage to train")
@@ -838,7 +840,7 @@ def _parser() -> argparse.ArgumentParser:
         metavar="KEY=VALUE",
         help="student: change one distillation setting, e.g. --distill learning_rate=3e-4 (repeatable; keys "
         "dqwarp.distill.DISTILL_KEYS: learning_rate, gradient_length, num_learning_epochs, warmup_iterations, "
-        "mix_iterations). A resume keeps the run's",
+        "mix_iterations, aux_weight). A resume keeps the run's",
     )
     ap.add_argument(
         "--student-loss",

@@ -172,10 +172,10 @@ class ImageStudentModel(MLPModel):
             self.aux_loss = (self.aux_head(latent) - target).square().mean()
 
     def scale_module(self) -> nn.Module:
-        """A module multiplying by ``output_scale`` (the identity without it)."""
+        """A module multiplying by ``output_scale`` (set)."""
         from dqwarp.models.teacher import OutputScale
 
-        return OutputScale(self.output_scale) if self.output_scale else nn.Identity()
+        return OutputScale(self.output_scale)
 
     def _get_obs_dim(self, obs: TensorDict, obs_groups: dict[str, list[str]], obs_set: str) -> tuple[list[str], int]:
         """Resolve the groups (sets :attr:`student_groups`); the "obs dim" is the state's width."""
