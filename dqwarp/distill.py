@@ -26,6 +26,7 @@ __all__ = [
     "DISTILL_KEYS",
     "STUDENT_MODELS",
     "STUDENT_PRESETS",
+    "ReplayBuffer",
     "WarmupDistillation",
     "distill_overrides",
     "student_train_cfg",
@@ -69,6 +70,75 @@ per 24-step rollout), lr 1e-4 (the original's 5e-5 was for about 10^5 optimizer 
 grad-norm clip 1.0, MSE over the 9 action dimensions (the original's)."""
 
 
+class ReplayBuffer:
+    """The aggregated DAgger data of a distillation (Ross et al. 2011): the newest rollouts' observations, the
+    teacher's labels, the dones and (for a recurrent student) its hidden state before each step, in a ring of
+    whole rollouts, on the storage's device. The image groups (4-D per sample) are kept in float16 (the mask is 0 or
+    1, the depth [m] keeps 3 significant digits): a 12 x 54 x 96 stack is 124 KB.
+
+    Args:
+        capacity: the most rollouts held; the oldest is overwritten.
+        groups: the observation groups to keep (the student's, and the group of its auxiliary target).
+    """
+
+    def __init__(self, capacity: int, groups: list[str]):
+        if capacity < 1:
+            raise ValueError(f"a replay buffer holds at least one rollout, got capacity {capacity}")
+        self.capacity = capacity
+        self.groups = list(groups)
+        self.obs: dict[str, torch.Tensor] = {}
+        self.labels = self.dones = self.hidden = None
+        self.size = 0
+        self.next = 0
+
+    def push(self, obs: TensorDict, labels: torch.Tensor, dones: torch.Tensor, hidden: torch.Tensor | None) -> None:
+        """Add one rollout: ``obs`` (T, N, ...) groups, ``labels`` (T, N, A), ``dones`` (T, N, 1), and ``hidden``
+        (T, layers, N, H), the student's state before each step (None for a feed-forward student)."""
+        if self.labels is None:
+            c = self.capacity
+            for g in self.groups:
+                x = obs[g]
+                dtype = torch.float16 if x.dim() >= 5 and x.is_floating_point() else x.dtype
+                self.obs[g] = torch.zeros(c, *x.shape, dtype=dtype, device=x.device)
+            self.labels = torch.zeros(c, *labels.shape, device=labels.device)
+            self.dones = torch.zeros(c, *dones.shape[:2], dtype=torch.bool, device=dones.device)
+            if hidden is not None:
+                self.hidden = torch.zeros(c, *hidden.shape, device=hidden.device)
+        i = self.next
+        for g in self.groups:
+            self.obs[g][i].copy_(obs[g])
+        self.labels[i].copy_(labels)
+        self.dones[i].copy_(dones.view(dones.shape[0], dones.shape[1]).bool())
+        if self.hidden is not None:
+            self.hidden[i].copy_(hidden)
+        self.next = (i + 1) % self.capacity
+        self.size = min(self.size + 1, self.capacity)
+
+    def sample(self, count: int, length: int, generator: torch.Generator | None = None):
+        """``count`` random sequences of ``length`` consecutive steps, each from one world of one stored rollout.
+
+        Returns:
+            ``(steps, hidden)``: per step a tuple (obs TensorDict (count, ...) in float32, labels (count, A), dones
+            (count,)); and the hidden state before the first step (layers, count, H), or None.
+        """
+        t_len, n = self.labels.shape[1], self.labels.shape[2]
+        if not 1 <= length <= t_len:
+            raise ValueError(f"sequence length {length} must lie in [1, {t_len}] (the rollout's steps)")
+        dev = self.labels.device
+        r = torch.randint(self.size, (count,), generator=generator).to(dev)
+        w = torch.randint(n, (count,), generator=generator).to(dev)
+        t0 = torch.randint(t_len - length + 1, (count,), generator=generator).to(dev)
+        steps = []
+        for k in range(length):
+            t = t0 + k
+            obs = TensorDict({g: v[r, t, w].float() if v.dtype == torch.float16 else v[r, t, w]
+                              for g, v in self.obs.items()}, batch_size=[count])
+            steps.append((obs, self.labels[r, t, w], self.dones[r, t, w]))
+        # (count, layers, H): advanced indices split by a slice put the samples first
+        hidden = None if self.hidden is None else self.hidden[r, t0, :, w].transpose(0, 1).contiguous()
+        return steps, hidden
+
+
 class WarmupDistillation(Distillation):
     """rsl-rl's ``Distillation`` with a teacher-driven warm-up: for the first ``warmup_steps`` calls of
     :meth:`act` (vectorised env steps) the returned action, which steps the worlds, is the teacher's; the stored
@@ -85,22 +155,41 @@ class WarmupDistillation(Distillation):
     task units a 1-cm EE step error weighs 10^-4 where a wrong gripper sign weighs 4, so rsl-rl's MSE hardly fits
     the EE position.
 
+    With ``replay_samples`` the update is drawn from the aggregated data (:class:`ReplayBuffer`: the newest
+    ``replay_samples`` samples, the rollout just collected included) rather than from the rollout alone in time
+    order: ``replay_ratio`` x the rollout's samples per update, in shuffled batches of ``replay_batch_size`` samples
+    (for a recurrent student ``replay_batch_size // gradient_length`` sequences of ``gradient_length`` steps, each
+    started from the hidden state the student had there, the loss averaged over the steps). rsl-rl's update fits
+    each rollout once, 32 worlds at one time step after another, batches of nearly the same images; DAgger (Ross
+    et al. 2011) fits the aggregated set. The buffer is not saved: a resumed run refills it.
+
     Args:
         warmup_steps: teacher-driven vectorised steps (0: rsl-rl's pure DAgger).
         mix_steps: vectorised steps after the warm-up over which the teacher's share falls to 0.
         action_scale: the range of each action dimension (9,) (:func:`dqwarp.imitation.action_scale`); None:
             ``loss_type``'s loss on the raw actions (the original's).
+        aux_weight: the weight of the student's auxiliary loss (0: none).
+        replay_samples: the replay buffer's size in samples (rounded down to whole rollouts, at least one); 0:
+            rsl-rl's update.
+        replay_ratio: samples replayed per update, as a multiple of the rollout's.
+        replay_batch_size: samples per optimizer step of the replay.
         *args, **kwargs: ``Distillation``'s.
 
     Raises:
-        ValueError: a negative ``warmup_steps``, ``mix_steps`` or ``aux_weight``, an ``action_scale`` not of 9
-            factors above 0, or an ``aux_weight`` for a student without an auxiliary target.
+        ValueError: a negative ``warmup_steps``, ``mix_steps``, ``aux_weight`` or ``replay_samples``, an
+            ``action_scale`` not of 9 factors above 0, an ``aux_weight`` for a student without an auxiliary target,
+            a ``replay_ratio`` not above 0 or a ``replay_batch_size`` below 1 (or, for a recurrent student, below
+            ``gradient_length``).
     """
 
     def __init__(self, *args, warmup_steps: int = 0, mix_steps: int = 0, action_scale: list[float] | None = None,
-                 aux_weight: float = 0.0, **kwargs):
+                 aux_weight: float = 0.0, replay_samples: int = 0, replay_ratio: float = 1.0,
+                 replay_batch_size: int = 64, **kwargs):
         if warmup_steps < 0 or mix_steps < 0:
             raise ValueError(f"warmup_steps and mix_steps must be >= 0, got {warmup_steps} and {mix_steps}")
+        if replay_samples < 0 or not replay_ratio > 0.0 or replay_batch_size < 1:
+            raise ValueError(f"replay_samples >= 0, replay_ratio above 0 and replay_batch_size >= 1, got "
+                             f"{replay_samples}, {replay_ratio} and {replay_batch_size}")
         if action_scale is not None and (len(action_scale) != 9 or min(action_scale) <= 0.0):
             raise ValueError(f"action_scale needs 9 factors above 0, got {action_scale}")
         if aux_weight < 0.0:
@@ -115,6 +204,19 @@ class WarmupDistillation(Distillation):
             if getattr(self._raw_student, "aux_head", None) is None:
                 raise ValueError("aux_weight needs a student with an auxiliary target (aux_group)")
             self.loss_fn = _with_auxiliary(self.loss_fn, self._raw_student, aux_weight)
+        self.replay = None
+        self.recurrent = bool(getattr(self._raw_student, "is_recurrent", False))
+        if replay_samples:
+            if self.recurrent and replay_batch_size < self.gradient_length:
+                raise ValueError(f"replay_batch_size {replay_batch_size} holds no sequence of gradient_length "
+                                 f"{self.gradient_length} steps")
+            rollout = self.storage.num_transitions_per_env * self.storage.num_envs
+            groups = list(self._raw_student.obs_groups)
+            aux = getattr(self._raw_student, "aux_group", "")
+            self.replay = ReplayBuffer(max(1, replay_samples // rollout), groups + ([aux] if aux else []))
+            self.replay_steps = max(1, round(replay_ratio * rollout / replay_batch_size))
+            self.replay_batch_size = replay_batch_size
+            self.rollout_hidden = None
 
     @property
     def teacher_share(self) -> float:
@@ -132,6 +234,8 @@ class WarmupDistillation(Distillation):
 
     def act(self, obs: TensorDict) -> torch.Tensor:
         share = self.teacher_share
+        if self.replay is not None and self.recurrent:
+            self._record_hidden(obs.batch_size[0])
         student = super().act(obs)
         self.act_steps += 1
         if share >= 1.0:
@@ -141,6 +245,58 @@ class WarmupDistillation(Distillation):
         # DAgger's mixture: each world independently, the teacher's action with probability ``share``
         teacher = torch.rand(student.shape[0], 1, device=student.device) < share
         return torch.where(teacher, self.transition.privileged_actions, student)
+
+    def _record_hidden(self, n: int) -> None:
+        """Keep the recurrent student's hidden state before this step (zeros before the first) for the replay."""
+        h = self._raw_student.get_hidden_state()
+        if isinstance(h, tuple):
+            raise NotImplementedError("the replay keeps a GRU's hidden state, not an LSTM's")
+        if self.rollout_hidden is None:
+            layers, width = self._raw_student.rnn.rnn.num_layers, self._raw_student.rnn.rnn.hidden_size
+            steps = self.storage.num_transitions_per_env
+            self.rollout_hidden = torch.zeros(steps, layers, n, width, device=self.device)
+        t = self.storage.step
+        if h is None:
+            self.rollout_hidden[t].zero_()
+        else:
+            self.rollout_hidden[t].copy_(h.detach())
+
+    def update(self) -> dict[str, float]:
+        """rsl-rl's update, or with a replay buffer: the rollout joins it, then ``replay_ratio`` x the rollout's
+        samples are fitted from it in shuffled batches (see the class)."""
+        if self.replay is None:
+            return super().update()
+        self.num_updates += 1
+        storage = self.storage
+        self.replay.push(storage.observations, storage.privileged_actions, storage.dones,
+                         self.rollout_hidden if self.recurrent else None)
+        student = self.student
+        live = student.get_hidden_state()
+        live = live.detach().clone() if isinstance(live, torch.Tensor) else live
+        length = self.gradient_length if self.recurrent else 1
+        total, count = 0.0, 0
+        for _ in range(self.replay_steps):
+            steps, hidden = self.replay.sample(self.replay_batch_size // length, length)
+            if self.recurrent:
+                student.reset(hidden_state=hidden)
+            loss = 0.0
+            for obs, label, done in steps:
+                step_loss = self.loss_fn(student(obs), label)
+                loss = loss + step_loss / length
+                total += float(step_loss.detach())
+                count += 1
+                if self.recurrent:
+                    student.reset(done)
+            self.optimizer.zero_grad()
+            loss.backward()
+            if self.max_grad_norm:
+                torch.nn.utils.clip_grad_norm_(student.parameters(), self.max_grad_norm)
+            self.optimizer.step()
+        if self.recurrent:
+            student.reset(hidden_state=live)
+        student.update_normalization(storage.observations.flatten(0, 1))
+        storage.clear()
+        return {"behavior": total / count}
 
     def save(self) -> dict:
         return {**super().save(), "act_steps": self.act_steps}
@@ -160,12 +316,17 @@ DISTILL_KEYS = {
     "warmup_iterations": (int, 0, True),
     "mix_iterations": (int, 0, True),
     "aux_weight": (float, 0.0, True),
+    "replay_samples": (int, 0, True),
+    "replay_ratio": (float, 0.0, False),
+    "replay_batch_size": (int, 1, True),
 }
 """Keys of ``--distill KEY=VALUE`` with their bounds: ``learning_rate``, ``gradient_length``,
 ``num_learning_epochs`` and ``aux_weight`` change the algorithm (:data:`DISTILL_ALGORITHM_KEYS`), the two
 ``_iterations`` the preset's hand-over. ``aux_weight`` adds the auxiliary loss: the student predicts the object's
 position in the robot frame (the teacher group's first 3 columns, [m]) from its latent, with that weight on the
-squared error (:class:`~dqwarp.models.dsm.ImageStudentModel`; not the paper's)."""
+squared error (:class:`~dqwarp.models.dsm.ImageStudentModel`; not the paper's). ``replay_samples``,
+``replay_ratio`` and ``replay_batch_size`` fit the aggregated data rather than each rollout alone
+(:class:`WarmupDistillation`; not the paper's)."""
 DISTILL_ALGORITHM_KEYS = tuple(k for k in DISTILL_KEYS if not k.endswith("_iterations"))
 """The :data:`DISTILL_KEYS` of the algorithm config, which a resumed run takes from its ``config.json``."""
 
@@ -173,8 +334,9 @@ DISTILL_ALGORITHM_KEYS = tuple(k for k in DISTILL_KEYS if not k.endswith("_itera
 def distill_overrides(items: list[str] | None) -> tuple[dict, dict]:
     """``["key=value", ...]`` -> (algorithm changes, preset changes) for :func:`student_train_cfg`.
 
-    ``learning_rate`` is a number above 0, ``aux_weight`` one >= 0, ``gradient_length`` and ``num_learning_epochs``
-    whole numbers >= 1, ``warmup_iterations`` and ``mix_iterations`` whole numbers >= 0.
+    ``learning_rate`` and ``replay_ratio`` are numbers above 0, ``aux_weight`` one >= 0, ``gradient_length``,
+    ``num_learning_epochs`` and ``replay_batch_size`` whole numbers >= 1, ``warmup_iterations``,
+    ``mix_iterations`` and ``replay_samples`` whole numbers >= 0.
 
     Raises:
         ValueError: a malformed item, an unknown key or a value out of its range (the message says which).

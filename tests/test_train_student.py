@@ -101,8 +101,11 @@ def test_distill_overrides():
                                            "aux_weight=0.5"])
     assert algorithm == {"learning_rate": 3e-4, "gradient_length": 1, "aux_weight": 0.5}
     assert preset == {"mix_iterations": 0}
+    algorithm, _ = distill_overrides(["replay_samples=38400", "replay_ratio=2", "replay_batch_size=64"])
+    assert algorithm == {"replay_samples": 38400, "replay_ratio": 2.0, "replay_batch_size": 64}
     for bad in ("learning_rate=0", "gradient_length=1.5", "gradient_length=0", "mix_iterations=-1", "lr=1",
-                "learning_rate", "warmup_iterations=x", "aux_weight=-1"):
+                "learning_rate", "warmup_iterations=x", "aux_weight=-1", "replay_samples=-1", "replay_ratio=0",
+                "replay_batch_size=0"):
         with pytest.raises(ValueError, match="--distill"):
             distill_overrides([bad])
 

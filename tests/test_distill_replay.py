@@ -1,0 +1,120 @@
+"""The student stage's replay of the aggregated DAgger data (dqwarp.distill.ReplayBuffer, WarmupDistillation with
+replay_samples): what is kept and drawn, the recurrent student's stored hidden states, and updates that fit."""
+
+import pytest
+import torch
+from rsl_rl.models import MLPModel
+from rsl_rl.storage import RolloutStorage
+from tensordict import TensorDict
+
+from dqwarp.distill import ReplayBuffer, WarmupDistillation
+from dqwarp.models.cnn_gru import CNNGRUStudent
+from dqwarp.models.dsm import DSMStudent
+
+T, N, H, W = 6, 4, 20, 32
+GROUPS = {"student": ["proprio", "images"], "teacher": ["teacher"]}
+
+
+def _obs(n, seed):
+    g = torch.Generator().manual_seed(seed)
+    images = (torch.rand(n, 12, H, W, generator=g) > 0.7).float()
+    images[:, 1::2] *= torch.rand(n, 6, H, W, generator=g)
+    return TensorDict(
+        {"proprio": torch.randn(n, 8, generator=g), "images": images, "teacher": torch.randn(n, 5, generator=g)},
+        batch_size=[n],
+    )
+
+
+def test_replay_buffer_keeps_the_newest_rollouts_and_draws_consecutive_steps():
+    buf = ReplayBuffer(2, ["proprio", "images"])
+    for r in range(3):  # the first is overwritten
+        t, w = torch.meshgrid(torch.arange(T), torch.arange(N), indexing="ij")
+        code = (100 * r + 10 * t + w).float()  # (T, N)
+        obs = TensorDict({
+            "proprio": code[..., None].expand(T, N, 3).clone(),
+            "images": (code[..., None, None, None] / 1000).expand(T, N, 12, 2, 2).clone(),
+            "teacher": torch.zeros(T, N, 5),
+        }, batch_size=[T, N])
+        dones = (t == 2)[..., None].byte()
+        hidden = code[:, None, :, None].expand(T, 1, N, 7).clone()
+        buf.push(obs, code[..., None].expand(T, N, 9).clone(), dones, hidden)
+    assert buf.size == 2 and set(buf.obs) == {"proprio", "images"} and buf.obs["images"].dtype == torch.float16
+    steps, hidden = buf.sample(200, 3, torch.Generator().manual_seed(0))
+    assert len(steps) == 3 and hidden.shape == (1, 200, 7)
+    first = steps[0][0]["proprio"][:, 0]
+    assert set((first // 100).long().tolist()) == {1, 2}  # the two newest rollouts only
+    torch.testing.assert_close(hidden[0, :, 0], first)  # the state before the sequence's first step
+    for k, (obs, label, done) in enumerate(steps):
+        code = obs["proprio"][:, 0]
+        torch.testing.assert_close(code, first + 10 * k)  # consecutive steps of one world
+        torch.testing.assert_close(label[:, 0], code)
+        assert obs["images"].dtype == torch.float32
+        torch.testing.assert_close(obs["images"][:, 0, 0, 0], code / 1000, atol=1e-3, rtol=1e-3)  # float16
+        assert torch.equal(done, (code % 100) // 10 == 2)
+    with pytest.raises(ValueError, match="sequence length"):
+        buf.sample(1, T + 1)
+    with pytest.raises(ValueError, match="at least one rollout"):
+        ReplayBuffer(0, ["proprio"])
+
+
+def _algorithm(student_cls, **kw):
+    torch.manual_seed(0)
+    obs = _obs(N, 0)
+    student = student_cls(obs, GROUPS, "student", 9)
+    teacher = MLPModel(obs, GROUPS, "teacher", 9, hidden_dims=[16])
+    storage = RolloutStorage("distillation", N, T, obs, [9])
+    alg = WarmupDistillation(student, teacher, storage, gradient_length=3, learning_rate=1e-3, **kw)
+    return alg, obs
+
+
+def _rollout(alg, seed):
+    for t in range(T):
+        obs = _obs(N, 1000 * seed + t)
+        alg.act(obs)
+        dones = torch.zeros(N, dtype=torch.bool)
+        dones[t % N] = t == 4
+        alg.process_env_step(obs, torch.zeros(N), dones, {})
+
+
+@pytest.mark.parametrize("student_cls", [DSMStudent, CNNGRUStudent])
+def test_replay_update_fits_the_aggregated_data(student_cls):
+    alg, _ = _algorithm(student_cls, replay_samples=3 * T * N, replay_ratio=2.0, replay_batch_size=6)
+    assert alg.replay.capacity == 3 and alg.replay_steps == 2 * T * N // 6
+    if alg.recurrent:
+        assert alg.replay.groups == ["proprio", "images"]
+    losses = []
+    for it in range(12):
+        _rollout(alg, it % 2)  # two rollouts seen again and again: the fit must improve on them
+        before = {k: v.clone() for k, v in alg.student.state_dict().items()}
+        live = alg.student.get_hidden_state()
+        live = None if live is None else live.clone()
+        losses.append(alg.update()["behavior"])
+        assert alg.storage.step == 0  # cleared for the next rollout
+        moved = [k for k, v in alg.student.state_dict().items() if not torch.equal(v, before[k])]
+        assert moved
+        if alg.recurrent:  # the replay leaves the rollout's hidden state as it was
+            torch.testing.assert_close(alg.student.get_hidden_state(), live)
+    assert alg.replay.size == 3
+    assert sum(losses[-3:]) < 0.75 * sum(losses[:3])
+    if alg.recurrent:
+        # the hidden state recorded before each step is the one the student stepped from: zeros at the start
+        alg2, _ = _algorithm(student_cls, replay_samples=T * N)
+        hs = []
+        for t in range(3):
+            obs = _obs(N, t)
+            h = alg2.student.get_hidden_state()
+            hs.append(torch.zeros(1, N, 128) if h is None else h.clone())
+            alg2.act(obs)
+            alg2.process_env_step(obs, torch.zeros(N), torch.zeros(N, dtype=torch.bool), {})
+        torch.testing.assert_close(alg2.rollout_hidden[:3], torch.stack(hs))
+
+
+def test_replay_settings_are_checked():
+    with pytest.raises(ValueError, match="replay_ratio"):
+        _algorithm(DSMStudent, replay_samples=10, replay_ratio=0.0)
+    with pytest.raises(ValueError, match="replay_samples"):
+        _algorithm(DSMStudent, replay_samples=-1)
+    with pytest.raises(ValueError, match="holds no sequence"):
+        _algorithm(CNNGRUStudent, replay_samples=10, replay_batch_size=2)
+    alg, _ = _algorithm(DSMStudent, replay_samples=1)  # less than a rollout: one rollout
+    assert alg.replay.capacity == 1
