@@ -10,7 +10,8 @@ the first ``warmup_steps`` vectorised steps the **teacher's** action steps the w
 80,000; here :data:`STUDENT_PRESETS`' ``warmup_iterations`` x ``num_steps_per_env``), afterwards the student's
 (DAgger with beta 1 then 0, as the original; no mixing).
 
-Students (:data:`STUDENT_MODELS`): ``dsm`` (:class:`~dqwarp.models.dsm.DSMStudent`, 5.37 M) and ``cnn_gru`` (VBC's
+Students (:data:`STUDENT_MODELS`): ``dsm`` (:class:`~dqwarp.models.dsm.DSMStudent`, 5.37 M), ``dsm_keypoints`` (the
+same with a spatial soft-argmax frame encoder, not the paper's) and ``cnn_gru`` (VBC's
 :class:`~dqwarp.models.cnn_gru.CNNGRUStudent`, 8.43 M), each with a fixed tiny output std (the loss gives the std
 no gradient).
 """
@@ -25,6 +26,7 @@ __all__ = [
     "DISTILL_ALGORITHM_KEYS",
     "DISTILL_KEYS",
     "STUDENT_MODELS",
+    "STUDENT_OPTIONS",
     "STUDENT_PRESETS",
     "ReplayBuffer",
     "WarmupDistillation",
@@ -32,8 +34,15 @@ __all__ = [
     "student_train_cfg",
 ]
 
-STUDENT_MODELS = {"dsm": "dqwarp.models.dsm:DSMStudent", "cnn_gru": "dqwarp.models.cnn_gru:CNNGRUStudent"}
+STUDENT_MODELS = {
+    "dsm": "dqwarp.models.dsm:DSMStudent",
+    "dsm_keypoints": "dqwarp.models.dsm:DSMStudent",
+    "cnn_gru": "dqwarp.models.cnn_gru:CNNGRUStudent",
+}
 """``--student`` choices: rsl-rl ``class_name`` of each vision student."""
+STUDENT_OPTIONS = {"dsm_keypoints": {"frame_encoder": "keypoints"}}
+"""The model settings of a ``--student`` choice beyond its class's defaults: ``dsm_keypoints`` is the DSM with a
+spatial soft-argmax frame encoder (:class:`~dqwarp.models.dsm.KeypointEncoder`; not the paper's)."""
 STUDENT_PRESETS = {
     "smoke": {
         "num_envs": 2, "iterations": 2, "num_steps_per_env": 4, "save_interval": 1, "warmup_iterations": 1,
@@ -413,6 +422,7 @@ def student_train_cfg(student: str, teacher_train: dict, preset: dict, algorithm
         "student": {
             "class_name": STUDENT_MODELS[student],
             "channels_last": True,
+            **STUDENT_OPTIONS.get(student, {}),
             **({"output_scale": list(action_scale)} if action_scale is not None else {}),
             # the object's position in the robot frame, the teacher group's first columns (docs/dqbench.md)
             **({"aux_group": "teacher", "aux_columns": [0, 3]} if (algorithm or {}).get("aux_weight") else {}),

@@ -831,8 +831,8 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument(
         "--student",
         default=None,
-        help="student: the vision student (dqwarp.distill.STUDENT_MODELS: dsm, cnn_gru; default dsm, or the "
-        "resumed run's)",
+        help="student: the vision student (dqwarp.distill.STUDENT_MODELS: dsm, dsm_keypoints, cnn_gru; default dsm, "
+        "or the resumed run's)",
     )
     ap.add_argument(
         "--distill",

@@ -175,6 +175,43 @@ def test_dsm_parameter_count_by_hand():
     assert _count(model) - _count(no_residual) == _linear(195 + 9, 128) + _linear(128, 64) + _linear(64, 9)
 
 
+def test_dsm_keypoints_parameter_count_by_hand():
+    model = _dsm(_obs(2), frame_encoder="keypoints")
+    frames = _conv(2, 16, 5) + _conv(16, 32, 3) + _linear(2 * 32 + 2, 128) + _linear(128, 64)
+    assert _count(model.encoder.frame_cnn) == frames == 22_288
+    assert _count(model) == _dsm_hand_count(PROPRIO) - 4_158_992 + frames
+    with pytest.raises(ValueError, match="frame_encoder"):
+        _dsm(_obs(2), frame_encoder="vit")
+
+
+def test_keypoint_encoder_locates_the_mask():
+    """With hand-set weights (the first convolution passes the mask, the second scores it), the soft-argmax is the
+    mask's position in [-1, 1] and the stats are its area [%] and its mean masked depth."""
+    from dqwarp.models.dsm import KeypointEncoder
+
+    enc = KeypointEncoder((H, W), channels=2, keypoints=1)
+    with torch.no_grad():
+        for conv in (enc.conv[0], enc.conv[3]):
+            conv.weight.zero_()
+            conv.bias.zero_()
+        enc.conv[0].weight[0, 0, 2, 2] = 1.0  # channel 0: the mask (ELU(1) = 1, ELU(0) = 0)
+        enc.conv[3].weight[0, 0, 1, 1] = 40.0  # the keypoint's score: 40 on the (pooled) mask, 0 elsewhere
+    enc.mlp = torch.nn.Identity()
+    x = torch.zeros(2, 2, H, W)
+    x[0, 0, 10:12, 70:72] = 1.0  # a 2 x 2 blob at rows 10-11, columns 70-71
+    x[0, 1, 10:12, 70:72] = 0.5
+    x[1, 0, 40, 5] = 1.0
+    x[1, 1, 40, 5] = 0.25
+    with torch.no_grad():
+        out = enc(x)
+    assert out.shape == (2, 4)
+    to_unit = lambda i, n: -1.0 + 2.0 * i / (n - 1)  # noqa: E731  (pooled cell i of n)
+    h, w = H // 2, W // 2  # max-pooled 2 x 2: the blob is cell (5, 35), the pixel cell (20, 2)
+    expect = torch.tensor([[to_unit(35, w), to_unit(5, h), 100 * 4 / (H * W), 0.5],
+                           [to_unit(2, w), to_unit(20, h), 100 / (H * W), 0.25]])
+    torch.testing.assert_close(out, expect, atol=1e-4, rtol=1e-4)
+
+
 def _gru_hand_count(state, std=9):
     cnn = _conv(12, 32, 5) + _conv(32, 64, 3) + _linear(64 * 23 * 44, 128) + _linear(128, 64)
     assert cnn == 8_326_816
@@ -208,9 +245,10 @@ def test_dsm_streams_read_their_own_view():
     assert (f1[:, :64] - f0[:, :64]).abs().max() > 1e-3
 
 
-def test_dsm_swapping_the_views_changes_the_action():
+@pytest.mark.parametrize("frame_encoder", ["cnn", "keypoints"])
+def test_dsm_swapping_the_views_changes_the_action(frame_encoder):
     obs = _obs(2)
-    model = _dsm(obs)
+    model = _dsm(obs, frame_encoder=frame_encoder)
     model.eval()
     swapped = obs.clone()
     swapped["images"] = torch.cat([obs["images"][:, 6:12], obs["images"][:, 0:6]], dim=1)
@@ -303,9 +341,10 @@ def _onnx_session(path):
         return lambda feeds: sess.run(None, feeds)
 
 
-def test_dsm_export_matches_module(tmp_path):
+@pytest.mark.parametrize("frame_encoder", ["cnn", "keypoints"])
+def test_dsm_export_matches_module(tmp_path, frame_encoder):
     obs = _obs(4)
-    model = _dsm(obs)
+    model = _dsm(obs, frame_encoder=frame_encoder)
     model.train()  # as the runner leaves it after learn(): the export must still be deterministic (no dropout)
     OnPolicyRunner.export_policy_to_jit(_runner(model), str(tmp_path))
     jit = torch.jit.load(str(tmp_path / "policy.pt"))

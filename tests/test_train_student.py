@@ -127,6 +127,9 @@ def test_student_cfg_copies_the_teacher_actor():
         student_train_cfg("dsm", teacher, STUDENT_PRESETS["cpu"], {"gradient_length": 5})
     aux = student_train_cfg("dsm", teacher, STUDENT_PRESETS["cpu"], {"aux_weight": 1.0})
     assert aux["student"]["aux_group"] == "teacher" and aux["student"]["aux_columns"] == [0, 3]
+    keypoints = student_train_cfg("dsm_keypoints", teacher, STUDENT_PRESETS["cpu"])
+    assert keypoints["student"]["class_name"] == "dqwarp.models.dsm:DSMStudent"
+    assert keypoints["student"]["frame_encoder"] == "keypoints" and "frame_encoder" not in cfg["student"]
     ranged = student_train_cfg("dsm", teacher, STUDENT_PRESETS["cpu"], action_scale=[0.1] * 9)
     assert ranged["student"]["output_scale"] == ranged["algorithm"]["action_scale"] == [0.1] * 9
 

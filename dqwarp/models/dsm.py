@@ -55,8 +55,10 @@ __all__ = [
     "DSMEncoder",
     "DSMStudent",
     "GuidedTransformer",
+    "FRAME_ENCODERS",
     "IMAGE_CHANNELS",
     "ImageStudentModel",
+    "KeypointEncoder",
     "StudentGroups",
     "resolve_student_groups",
 ]
@@ -69,6 +71,9 @@ MODALITIES = 2
 """Channels per frame: 0 target mask, 1 mask x normalised depth."""
 IMAGE_CHANNELS = VIEWS * FRAMES * MODALITIES
 """Channels of the image group (12)."""
+FRAME_ENCODERS = ("cnn", "keypoints")
+"""The DSM's frame encoders: the paper's CNN (:class:`ConvEncoder`) and a spatial soft-argmax
+(:class:`KeypointEncoder`, an option)."""
 
 FIXED_STD_DISTRIBUTION = {
     "class_name": "GaussianDistribution",
@@ -257,6 +262,51 @@ class ConvEncoder(nn.Module):
         return self.net(x)
 
 
+class KeypointEncoder(nn.Module):
+    """A position-pooling frame encoder, the DSM's ``frame_encoder="keypoints"`` option (not the paper's):
+    (B, 2, H, W) -> (B, out_dim).
+
+    Conv(2 -> c0, k5, same padding), MaxPool 2, ELU, Conv(c0 -> K, k3, same padding); a spatial soft-argmax per
+    channel over the pooled (H/2, W/2) map gives K expected image positions (x, y) in [-1, 1] (x along the width,
+    the centres of the first and last pooled cells at -1 and 1); with the mask's area (percent of the frame)
+    and the mean of the masked depth channel over the mask (0 without a mask), the 2K + 2 features go through
+    Linear(-> hidden), ELU, Linear(hidden -> out_dim). The paper's frame CNN flattens a 32 x 23 x 44 map into a
+    fully connected layer, whose weights at each place learn only from the frames with the object there; the
+    soft-argmax shares every weight over all places (on 1,920 samples it located the object better and sooner,
+    ``docs/log/student.md``).
+
+    Args:
+        image_hw: input (H, W) [pixels].
+        channels: the first convolution's channels.
+        keypoints: K, the second convolution's channels.
+        hidden_dim: width of the fully connected layer.
+        out_dim: output width.
+    """
+
+    def __init__(self, image_hw: tuple[int, int], *, channels: int = 16, keypoints: int = 16, hidden_dim: int = 128,
+                 out_dim: int = 64):
+        super().__init__()
+        h, w = image_hw[0] // 2, image_hw[1] // 2
+        self.conv = nn.Sequential(
+            nn.Conv2d(MODALITIES, channels, kernel_size=5, padding=2),
+            nn.MaxPool2d(2),
+            nn.ELU(),
+            nn.Conv2d(channels, keypoints, kernel_size=3, padding=1),
+        )
+        ys, xs = torch.meshgrid(torch.linspace(-1.0, 1.0, h), torch.linspace(-1.0, 1.0, w), indexing="ij")
+        self.register_buffer("grid", torch.stack([xs.flatten(), ys.flatten()], dim=-1), persistent=False)
+        self.mlp = nn.Sequential(nn.Linear(2 * keypoints + 2, hidden_dim), nn.ELU(), nn.Linear(hidden_dim, out_dim))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """Frames (B, 2, H, W) (mask, masked depth) -> features (B, out_dim)."""
+        weights = torch.softmax(self.conv(x).flatten(2), dim=-1)  # (B, K, H/2 * W/2)
+        points = weights @ self.grid  # (B, K, 2)
+        mask, depth = x[:, 0].flatten(1), x[:, 1].flatten(1)
+        area = mask.sum(1)
+        stats = torch.stack([100.0 * area / mask.shape[1], depth.sum(1) / area.clamp(min=1.0)], dim=-1)
+        return self.mlp(torch.cat([points.flatten(1), stats], dim=-1))
+
+
 def sinusoidal_encoding(max_len: int, dim: int) -> torch.Tensor:
     """The transformer's sine/cosine position table (max_len, dim): even columns sin, odd cos."""
     pos = torch.arange(max_len, dtype=torch.float32)[:, None]
@@ -320,6 +370,11 @@ class DSMEncoder(nn.Module):
         cnn_hidden_dim: the frame CNN's first fully connected width.
         num_heads, num_layers, dim_feedforward, dropout: the transformers' (:class:`GuidedTransformer`).
         channels_last: feed the frame CNN channels-last tensors (a CPU speed option; same result up to rounding).
+        frame_encoder: ``"cnn"`` (the paper's :class:`ConvEncoder`) or ``"keypoints"`` (:class:`KeypointEncoder`,
+            with ``cnn_channels[0]`` channels and ``cnn_channels[1]`` keypoints).
+
+    Raises:
+        ValueError: an unknown ``frame_encoder``.
     """
 
     def __init__(
@@ -335,14 +390,21 @@ class DSMEncoder(nn.Module):
         dim_feedforward: int = 2048,
         dropout: float = 0.1,
         channels_last: bool = False,
+        frame_encoder: str = "cnn",
     ):
         super().__init__()
+        if frame_encoder not in FRAME_ENCODERS:
+            raise ValueError(f"frame_encoder must be one of {FRAME_ENCODERS}, got {frame_encoder!r}")
         self.frames = FRAMES
         self.views = VIEWS
         self.modalities = MODALITIES
         self.channels_last = channels_last
         self.out_dim = 2 * token_dim + state_dim
-        self.frame_cnn = ConvEncoder(image_hw, channels=cnn_channels, hidden_dim=cnn_hidden_dim, out_dim=token_dim)
+        if frame_encoder == "keypoints":
+            self.frame_cnn = KeypointEncoder(image_hw, channels=cnn_channels[0], keypoints=cnn_channels[1],
+                                             hidden_dim=cnn_hidden_dim, out_dim=token_dim)
+        else:
+            self.frame_cnn = ConvEncoder(image_hw, channels=cnn_channels, hidden_dim=cnn_hidden_dim, out_dim=token_dim)
         kw = dict(
             d_model=token_dim,
             num_heads=num_heads,
@@ -416,6 +478,7 @@ class DSMStudent(ImageStudentModel):
             phase).
         output_scale: factors of the head's and the residual's outputs (:class:`ImageStudentModel`); empty: none.
         aux_group, aux_columns: the auxiliary target (:class:`ImageStudentModel`); empty: none.
+        frame_encoder: the encoder's (:class:`DSMEncoder`): ``"cnn"``, the paper's, or ``"keypoints"``.
     """
 
     is_recurrent: bool = False
@@ -444,6 +507,7 @@ class DSMStudent(ImageStudentModel):
         output_scale: tuple[float, ...] | list[float] = (),
         aux_group: str = "",
         aux_columns: tuple[int, int] | list[int] = (0, 3),
+        frame_encoder: str = "cnn",
     ):
         self._token_dim = token_dim
         super().__init__(
@@ -462,6 +526,7 @@ class DSMStudent(ImageStudentModel):
             dim_feedforward=dim_feedforward,
             dropout=dropout,
             channels_last=channels_last,
+            frame_encoder=frame_encoder,
         )
         self.residual = ResidualHead(self.encoder.out_dim, output_dim, tuple(residual_dims)) if residual_dims else None
         if self.residual is not None and self.output_scale:
