@@ -190,6 +190,23 @@ def test_student_smoke_distillation_through_the_runner_and_resume(tmp_path, caps
     results = json.loads((out / "results.json").read_text())
     assert results["meta"]["policy"] == "student" and results["episode_count"] == 1
     assert results["episodes"][0]["steps"] <= 6
+    # what the student reads (tools/probe_student.py): its errors with and without the images, its auxiliary head
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
+    import probe_student
+
+    probe_json = tmp_path / "probe.json"
+    assert probe_student.main([str(run / "model_1.pt"), "--steps", "2", "--num-envs", "2", "--json",
+                               str(probe_json)]) == 0
+    probe = json.loads(probe_json.read_text())
+    assert set(probe["errors"]) == set(probe["errors_zeroed"]) == set(probe_student.ACTION_NAMES)
+    assert all(v >= 0.0 for v in probe["errors"].values()) and probe["errors"] != probe["errors_zeroed"]
+    assert abs(sum(probe["aux"][k]["share"] for k in probe_student.VIEWS) - 1.0) < 1e-6
+    with pytest.raises(SystemExit) as e:  # a teacher's checkpoint is not a student's
+        probe_student.main([str(teacher), "--steps", "1"])
+    assert e.value.code == 2
     # both checkpoints export to TorchScript and ONNX with the module's actions on recorded observations
     from dqwarp import export_policy
 

@@ -1,0 +1,161 @@
+"""What a distilled student reads: its action errors against its teacher with the images as rendered and with them
+set to zero, and (with an auxiliary target) how well its latent locates the object, by what the cameras see.
+
+``python tools/probe_student.py CHECKPOINT [--steps 30] [--num-envs 32] [--seed 7] [--driver teacher|student]
+[--json OUT]``
+
+``CHECKPOINT`` is a student run's ``model_<it>.pt`` beside its ``config.json``; its teacher is the run's
+``teacher_checkpoint``. The task is the run's, rendered, with ``--num-envs`` worlds and ``--seed`` (a tuning seed:
+not one of the benchmark's reporting seeds). For ``--steps`` high-level steps the ``--driver`` steps the worlds, and
+on every state:
+
+* ``errors``: the mean absolute error of the student's action against the teacher's, per action dimension, in
+  units of the dimension's range and clip-aware (:func:`dqwarp.imitation.action_errors`, the student's loss);
+  ``errors_zeroed``: the same with the image group set to zero. Nearly equal rows mean the student acts on its
+  proprioception alone.
+* ``aux`` (a student trained with ``--distill aux_weight``): the mean distance [m] of its auxiliary head's position
+  to the object's (the ``teacher`` group's first 3 columns, robot frame) with the images, with them zeroed, and of
+  the batch's mean position (the predictor that knows nothing); and split by what the cameras see (the object's
+  mask in the newest base frame; only in the newest wrist frame; in an older frame only; in no frame): the share
+  of the samples, the head's error and the object's distance.
+
+Not a benchmark: the figures are for finding why a student fails (``docs/log/student.md``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+ACTION_NAMES = ("x", "y", "z", "roll", "pitch", "yaw", "gripper", "vx", "yaw_rate")
+VIEWS = {
+    "base": "the object's mask in the newest base frame",
+    "wrist_only": "not in the newest base frame, in the newest wrist frame",
+    "older_only": "in no newest frame, in an older one",
+    "none": "in no frame of either view",
+}
+
+
+def _mask_channel(view: int, frame: int) -> int:
+    """The image group's channel of a view's (0 base, 1 wrist) frame's (0 oldest, 2 newest) mask."""
+    return (view * 3 + frame) * 2
+
+
+def probe(checkpoint: Path, *, steps: int, num_envs: int, seed: int, driver: str) -> dict:
+    """Run the probe (see the module docstring) and return its summary."""
+    import torch
+
+    from dqwarp.export_policy import _task
+    from dqwarp.imitation import action_errors, action_scale
+    from dqwarp.policies.teacher import load_run_model
+
+    config = checkpoint.parent / "config.json"
+    run = json.loads(config.read_text())
+    if run.get("stage") != "student":
+        raise ValueError(f"{checkpoint}: not a student run's checkpoint (its run's stage: {run.get('stage')!r})")
+    torch.manual_seed(0)
+    task = _task("student", config, num_envs, seed)
+    obs = task.get_observations()
+    student = load_run_model(checkpoint, obs, "student")
+    teacher = load_run_model(run["teacher_checkpoint"], obs, "teacher")
+    scale = action_scale(task.cfg)
+    has_aux = getattr(student, "aux_head", None) is not None
+    errors, zeroed, rows = [], [], []
+    images = student.student_groups.image_group
+
+    def keeping_state(fn, *a):
+        """``fn(*a)`` with a recurrent student's hidden state left as it was."""
+        hidden = student.get_hidden_state() if student.is_recurrent else None
+        hidden = hidden.clone() if hidden is not None else None
+        out = fn(*a)
+        if student.is_recurrent:
+            student.reset(hidden_state=hidden)
+        return out
+
+    with torch.inference_mode():
+        for _ in range(steps):
+            label = teacher(obs)
+            blank = obs.clone()
+            blank[images] = torch.zeros_like(blank[images])
+            if has_aux:
+                target = obs[student.aux_group][:, slice(*student.aux_columns)]
+                masks = obs[images][:, [_mask_channel(v, f) for v in range(2) for f in range(3)]].flatten(2).sum(2) > 0
+                base, wrist, anything = masks[:, 2], masks[:, 5], masks.any(1)
+                view = torch.where(base, 0, torch.where(wrist, 1, torch.where(anything, 2, 3)))
+                dist = [(keeping_state(lambda o: student.aux_head(student.get_latent(o)), o) - target).norm(dim=-1)
+                        for o in (obs, blank)]
+                mean = (target - target.mean(0)).norm(dim=-1)
+                rows.append(torch.stack([dist[0], dist[1], mean, target.norm(dim=-1), view.float()], 1))
+            action = student(obs)
+            errors.append(action_errors(action, label, scale, clip_aware=True).abs())
+            zeroed.append(action_errors(keeping_state(student, blank), label, scale, clip_aware=True).abs())
+            obs, _, dones, _ = task.step(label if driver == "teacher" else action)
+            student.reset(dones.bool())
+    err = torch.cat(errors).mean(0).tolist()
+    err0 = torch.cat(zeroed).mean(0).tolist()
+    out = {
+        "checkpoint": str(checkpoint),
+        "teacher": run["teacher_checkpoint"],
+        "steps": steps,
+        "num_envs": num_envs,
+        "seed": seed,
+        "driver": driver,
+        "errors": dict(zip(ACTION_NAMES, err, strict=True)),
+        "errors_zeroed": dict(zip(ACTION_NAMES, err0, strict=True)),
+    }
+    if has_aux:
+        r = torch.cat(rows).numpy()
+        aux = {"images_m": float(r[:, 0].mean()), "zeroed_m": float(r[:, 1].mean()),
+               "batch_mean_m": float(r[:, 2].mean())}
+        for k, name in enumerate(VIEWS):
+            m = r[:, 4] == k
+            aux[name] = {"share": float(m.mean()), "error_m": float(r[m, 0].mean()) if m.any() else float("nan"),
+                         "distance_m": float(r[m, 3].mean()) if m.any() else float("nan")}
+        out["aux"] = aux
+    return out
+
+
+def _print(out: dict) -> None:
+    print(f"{out['checkpoint']}: {out['steps']} steps x {out['num_envs']} worlds, seed {out['seed']}, "
+          f"{out['driver']} driving; mean |error| to the teacher in units of each range")
+    print(f"{'':>16}" + "".join(f"{n:>10}" for n in ACTION_NAMES))
+    for key, label in (("errors", "images"), ("errors_zeroed", "images zeroed")):
+        print(f"{label:>16}" + "".join(f"{out[key][n]:>10.3f}" for n in ACTION_NAMES))
+    aux = out.get("aux")
+    if aux:
+        print(f"auxiliary position error [m]: images {aux['images_m']:.3f}, zeroed {aux['zeroed_m']:.3f}, "
+              f"the batch's mean {aux['batch_mean_m']:.3f}")
+        for name, what in VIEWS.items():
+            v = aux[name]
+            print(f"  {what}: {v['share']:.3f} of the samples, error {v['error_m']:.3f} m, "
+                  f"object at {v['distance_m']:.2f} m")
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("checkpoint", type=Path, help="a student run's model_<it>.pt (beside its config.json)")
+    ap.add_argument("--steps", type=int, default=30, help="high-level steps")
+    ap.add_argument("--num-envs", type=int, default=32, help="worlds")
+    ap.add_argument("--seed", type=int, default=7, help="task seed (a tuning seed, not a reporting one)")
+    ap.add_argument("--driver", choices=("teacher", "student"), default="teacher", help="whose action steps the worlds")
+    ap.add_argument("--json", type=Path, default=None, help="write the summary here")
+    args = ap.parse_args(argv)
+    if args.steps < 1 or args.num_envs < 1:
+        ap.error("--steps and --num-envs must be at least 1")
+    if not args.checkpoint.is_file() or not (args.checkpoint.parent / "config.json").is_file():
+        ap.error(f"{args.checkpoint}: expected a student run's checkpoint beside its config.json")
+    try:
+        out = probe(args.checkpoint, steps=args.steps, num_envs=args.num_envs, seed=args.seed, driver=args.driver)
+    except ValueError as e:
+        ap.error(str(e))
+    _print(out)
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(out, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
