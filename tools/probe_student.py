@@ -17,7 +17,7 @@ on every state:
   to the object's (the ``teacher`` group's first 3 columns, robot frame) with the images, with them zeroed, and of
   the batch's mean position (the predictor that knows nothing); and split by what the cameras see (the object's
   mask in the newest base frame; only in the newest wrist frame; in an older frame only; in no frame): the share
-  of the samples, the head's error and the object's distance.
+  of the samples, the head's error and the object's distance; and by the object's distance (``DISTANCE_BANDS``).
 
 Not a benchmark: the figures are for finding why a student fails (``docs/log/student.md``).
 """
@@ -30,6 +30,8 @@ import sys
 from pathlib import Path
 
 ACTION_NAMES = ("x", "y", "z", "roll", "pitch", "yaw", "gripper", "vx", "yaw_rate")
+DISTANCE_BANDS = (0.0, 0.5, 1.0, float("inf"))
+"""Edges [m] of the object's distance from the robot-frame origin by which the auxiliary error is also split."""
 VIEWS = {
     "base": "the object's mask in the newest base frame",
     "wrist_only": "not in the newest base frame, in the newest wrist frame",
@@ -113,6 +115,11 @@ def probe(checkpoint: Path, *, steps: int, num_envs: int, seed: int, driver: str
             m = r[:, 4] == k
             aux[name] = {"share": float(m.mean()), "error_m": float(r[m, 0].mean()) if m.any() else float("nan"),
                          "distance_m": float(r[m, 3].mean()) if m.any() else float("nan")}
+        aux["by_distance"] = []
+        for lo, hi in zip(DISTANCE_BANDS[:-1], DISTANCE_BANDS[1:], strict=True):
+            m = (r[:, 3] >= lo) & (r[:, 3] < hi)
+            aux["by_distance"].append({"from_m": lo, "to_m": hi, "share": float(m.mean()),
+                                       "error_m": float(r[m, 0].mean()) if m.any() else float("nan")})
         out["aux"] = aux
     return out
 
@@ -131,6 +138,9 @@ def _print(out: dict) -> None:
             v = aux[name]
             print(f"  {what}: {v['share']:.3f} of the samples, error {v['error_m']:.3f} m, "
                   f"object at {v['distance_m']:.2f} m")
+        for v in aux["by_distance"]:
+            print(f"  object {v['from_m']:.1f}-{v['to_m']:.1f} m away: {v['share']:.3f} of the samples, "
+                  f"error {v['error_m']:.3f} m")
 
 
 def main(argv: list[str] | None = None) -> int:
