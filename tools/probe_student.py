@@ -40,17 +40,14 @@ VIEWS = {
 }
 
 
-def _mask_channel(view: int, frame: int) -> int:
-    """The image group's channel of a view's (0 base, 1 wrist) frame's (0 oldest, 2 newest) mask."""
-    return (view * 3 + frame) * 2
-
-
 def probe(checkpoint: Path, *, steps: int, num_envs: int, seed: int, driver: str) -> dict:
     """Run the probe (see the module docstring) and return its summary."""
     import torch
 
     from dqwarp.export_policy import _task
     from dqwarp.imitation import action_errors, action_scale
+    from dqwarp.models.dsm import FRAMES, MODALITIES
+    from dqwarp.models.dsm import VIEWS as VIEW_COUNT
     from dqwarp.policies.teacher import load_run_model
 
     config = checkpoint.parent / "config.json"
@@ -83,8 +80,10 @@ def probe(checkpoint: Path, *, steps: int, num_envs: int, seed: int, driver: str
             blank[images] = torch.zeros_like(blank[images])
             if has_aux:
                 target = obs[student.aux_group][:, slice(*student.aux_columns)]
-                masks = obs[images][:, [_mask_channel(v, f) for v in range(2) for f in range(3)]].flatten(2).sum(2) > 0
-                base, wrist, anything = masks[:, 2], masks[:, 5], masks.any(1)
+                # (B, view, frame, modality, H, W) as the DSM reads it: whether each view's frame shows the mask
+                img = obs[images]
+                seen = img.view(img.shape[0], VIEW_COUNT, FRAMES, MODALITIES, -1)[:, :, :, 0].sum(-1) > 0
+                base, wrist, anything = seen[:, 0, -1], seen[:, 1, -1], seen.flatten(1).any(1)
                 view = torch.where(base, 0, torch.where(wrist, 1, torch.where(anything, 2, 3)))
                 dist = [(keeping_state(lambda o: student.aux_head(student.get_latent(o)), o) - target).norm(dim=-1)
                         for o in (obs, blank)]
