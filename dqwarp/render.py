@@ -10,8 +10,9 @@ in front of the object occludes it.
 Policy image (the original's processing, ANCHORS 1.7 / 3.6, DQ numbers): depth is the perpendicular distance to the
 image plane [m], clipped at ``far_clip_m`` (3 m), set to 0 at or below ``near_cut_m`` (0.15 m) and divided by
 ``far_clip_m``; the mask is 1 where the object is the nearest surface; the policy gets the mask and mask * depth.
-Frames pass through a ring buffer (perception delay ``delay_frames`` = 4 updates) and three of them are stacked
-into :attr:`DepthMaskRenderer.images`, shape (num_envs, 12, 54, 96), channel order::
+Frames pass through a ring buffer (a perception delay of ``delay_frames`` updates, 0 by default: the benchmark
+task delays its frames within the high-level step instead) and three of them are stacked into
+:attr:`DepthMaskRenderer.images`, shape (num_envs, 12, 54, 96), channel order::
 
     channel = (view * 3 + frame) * 2 + k     view: 0 base, 1 wrist;  frame: 0 oldest .. 2 newest;  k: 0 mask, 1 depth
 
@@ -87,8 +88,10 @@ class DepthMaskConfig:
     """Depths at or below this are set to 0 in the policy image (the original's 0.15 m)."""
     far_clip_m: float = 3.0
     """Depths are clipped here and divided by it (DQ: 3 m; VBC used 2 m)."""
-    delay_frames: int = 4
-    """Perception delay in updates: the newest stacked frame is the one rendered this many updates earlier."""
+    delay_frames: int = 0
+    """Perception delay in updates: the newest stacked frame is the one rendered this many updates earlier. The
+    benchmark task renders once per high-level step, a few low-level steps before its end
+    (:attr:`dqwarp.tasks.dqbench.DQBenchConfig.image_delay_steps`, the original's 60-80 ms), and keeps 0 here."""
     history_frames: int = 3
     """Frames stacked per view."""
     history_stride: int = 1
@@ -119,7 +122,8 @@ class DepthMaskConfig:
 
 
 def make_depth_mask_cfg(**overrides) -> DepthMaskConfig:
-    """The default renderer configuration (DQ's processing, 4-frame delay, 3 frames), with validated overrides."""
+    """The default renderer configuration (DQ's processing, no delay in updates, 3 frames), with validated
+    overrides."""
     return dataclasses.replace(DepthMaskConfig(), **overrides)
 
 
@@ -506,6 +510,20 @@ class DepthMaskRenderer:
 
         Reads ``scene.body_q``; launches kernels only (no allocation, no host sync), so it can be captured.
         """
+        self._render(fill_only=False)
+
+    def refill(self) -> None:
+        """Re-render now, into the newest slot, the worlds flagged by :meth:`reset` (their whole history becomes
+        the current frame, as their next :meth:`update` would make it) and restack :attr:`images`; the other worlds
+        keep their frames and no update is counted. For an owner that renders in the middle of its step and resets
+        worlds at its end: their first observation then shows the new episode. Kernels only, as :meth:`update`.
+        """
+        wp.launch(
+            kr.rewind_counter_kernel, dim=1, inputs=[self.cfg.ring_slots], outputs=[self._counter], device=self.device
+        )
+        self._render(fill_only=True)
+
+    def _render(self, fill_only: bool) -> None:
         cfg, dev = self.cfg, self.device
         nv, slots = self._camera_pose.shape[0], cfg.ring_slots
         n, views, frames = self.num_worlds, self.views_per_world, cfg.history_frames
@@ -539,6 +557,8 @@ class DepthMaskRenderer:
                 self._occ_list,
                 self._counter,
                 slots,
+                self._fill,
+                int(fill_only),
             ],
             outputs=[self._ring, self._ring_rect],
             device=dev,
@@ -546,7 +566,7 @@ class DepthMaskRenderer:
         wp.launch(
             kr.commit_ring_rect_kernel,
             dim=nv,
-            inputs=[self._view_rect, self._counter, slots],
+            inputs=[self._view_rect, self._counter, slots, self._fill, int(fill_only), views],
             outputs=[self._ring_rect],
             device=dev,
         )

@@ -629,12 +629,15 @@ def render_object_rows_kernel(
     occ_list: wp.array2d[wp.int32],
     counter: wp.array[wp.int32],
     ring_slots: int,
+    fill: wp.array[wp.int32],
+    fill_only: int,
     # output
     ring: wp.array3d[wp.float32],
     ring_rect: wp.array[wp.vec4i],
 ):
     """Fast path, one thread per (view, row): object mask and masked normalized depth of the current frame into the
-    ring slot ``counter % ring_slots``.
+    ring slot ``counter % ring_slots``. With ``fill_only`` set, only the views of worlds flagged in ``fill`` (N,)
+    are rendered and the others' slots are left as they are.
 
     Rays are cast only inside the view's rectangle, and only those that reach the object's bounding sphere (grown
     by 0.1 mm) query the object's mesh. Per ray, the nearest of the view's candidate occluders
@@ -646,6 +649,9 @@ def render_object_rows_kernel(
     is read here and updated by :func:`commit_ring_rect_kernel`.
     """
     v, y = wp.tid()
+    world = v // cams.views_per_world
+    if fill_only != 0 and fill[world] == 0:
+        return
     height = ring.shape[1]
     width = ring.shape[2]
     num_views = view_rect.shape[0]
@@ -655,7 +661,6 @@ def render_object_rows_kernel(
     x0, x1 = _row_span(rect, ring_rect[img], y)
     if x1 <= x0:
         return
-    world = v // cams.views_per_world
     cam = cams.pose[v]
     tan = cams.tan[v]
     mesh = obj.mesh[world]
@@ -689,11 +694,17 @@ def commit_ring_rect_kernel(
     view_rect: wp.array[wp.vec4i],
     counter: wp.array[wp.int32],
     ring_slots: int,
+    fill: wp.array[wp.int32],
+    fill_only: int,
+    views_per_world: int,
     # output
     ring_rect: wp.array[wp.vec4i],
 ):
-    """Record the rectangle of the frame just written into the current ring slot."""
+    """Record the rectangle of the frame just written into the current ring slot (with ``fill_only``, only for the
+    views of worlds flagged in ``fill``, as :func:`render_object_rows_kernel`)."""
     v = wp.tid()
+    if fill_only != 0 and fill[v // views_per_world] == 0:
+        return
     ring_rect[(counter[0] % ring_slots) * view_rect.shape[0] + v] = view_rect[v]
 
 
@@ -823,6 +834,17 @@ def advance_counter_kernel(
 ):
     """Count one rendered frame."""
     counter[0] = counter[0] + 1
+
+
+@wp.kernel
+def rewind_counter_kernel(
+    ring_slots: int,
+    # output
+    counter: wp.array[wp.int32],
+):
+    """Step the frame count back by one, modulo ``ring_slots`` (it stays non-negative): the current slot becomes
+    that of the newest frame, so that a re-render overwrites it."""
+    counter[0] = counter[0] + ring_slots - 1
 
 
 @wp.kernel

@@ -247,3 +247,58 @@ def test_the_open_gripper_goes_to_the_configured_angle():
     target = task.world.control.joint_target_q.numpy()[task._gripper_coord]
     assert target == pytest.approx(-1.0)
     assert float(obs["teacher"][0, kb.T_GRIPPER_Q]) == pytest.approx(-1.0, abs=0.1)
+
+
+def _stacked(images: np.ndarray, frame: int) -> np.ndarray:
+    """Frame ``frame`` (0 oldest .. 2 newest) of a (N, 12, H, W) stack in the layout of a full frame (N, 4, H, W):
+    base mask, base depth, wrist mask, wrist depth."""
+    return np.concatenate([images[:, (v * 3 + frame) * 2 : (v * 3 + frame) * 2 + 2] for v in range(2)], axis=1)
+
+
+def test_images_are_rendered_the_delay_before_the_step_ends_and_reset_at_once():
+    """The newest stacked frame is the scene ``image_delay_steps`` low-level steps before the step ended (not its
+    end), the older ones those of the previous steps; a reset world's three frames all show its new episode."""
+    task = BenchTask(make_bench_cfg(num_envs=2, levels=(1,), seed=5, render=True, image_delay_steps=(3, 2)))
+    r = task.renderer
+    r.render_full()
+    start = _stacked(task.obs["images"].numpy(), 0)
+    for j in range(3):
+        np.testing.assert_array_equal(_stacked(task.obs["images"].numpy(), j), r.frame.numpy())
+    assert start[:, [0, 2]].sum() > 0, "the object is in view"
+    frames = []
+
+    def grab():
+        r.render_full()
+        frames.append(r.frame.numpy().copy())
+
+    task.on_low_step = grab
+    walk = torch.zeros(2, task.num_actions)
+    walk[:, 7] = 0.4
+    newest, differs = [], 0
+    for k in range(3):
+        frames.clear()
+        n_ll, d = task.cfg.ll_steps[k % 2], task.cfg.image_delay_steps[k % 2]
+        obs, _, dones, _ = task.step(walk)
+        assert not dones.any()
+        assert len(frames) == n_ll
+        images = obs["images"].numpy()
+        np.testing.assert_array_equal(_stacked(images, 2), frames[n_ll - 1 - d])
+        newest.append(frames[n_ll - 1 - d])
+        differs += not np.array_equal(frames[n_ll - 1 - d], frames[-1])
+        if k >= 1:
+            np.testing.assert_array_equal(_stacked(images, 1), newest[k - 1])
+    assert differs >= 2, "the moving platform changes the images within a step"
+    task.on_low_step = None
+    task.reset(wp.array([True, False], dtype=wp.bool))
+    r.render_full()
+    images = task.obs["images"].numpy()
+    for j in range(3):
+        np.testing.assert_array_equal(_stacked(images, j)[0], r.frame.numpy()[0])
+    np.testing.assert_array_equal(_stacked(images, 2)[1], newest[-1][1])
+
+
+def test_config_rejects_an_image_delay_beyond_the_step():
+    with pytest.raises(ValueError, match="image_delay_steps"):
+        make_bench_cfg(image_delay_steps=(7,))
+    with pytest.raises(ValueError, match="image_delay_steps"):
+        make_bench_cfg(image_delay_steps=())

@@ -269,7 +269,7 @@ def test_fast_path_equals_full_frame(mug):
 
 def test_ring_buffer_delay_and_reset(mug):
     scene = _synthetic_scene(mug)
-    cfg = rd.make_depth_mask_cfg()  # delay 4, 3 frames, stride 1
+    cfg = rd.make_depth_mask_cfg(delay_frames=4)  # delay 4, 3 frames, stride 1
     assert cfg.ring_slots == 7
     r = rd.DepthMaskRenderer(scene, cfg)
     frames = []
@@ -297,6 +297,47 @@ def test_ring_buffer_delay_and_reset(mug):
             ch = (v * 3 + j) * 2
             np.testing.assert_array_equal(im[0, ch : ch + 2], frames[10][0, 2 * v : 2 * v + 2])
             np.testing.assert_array_equal(im[1, ch : ch + 2], frames[10 - 4 - (2 - j)][1, 2 * v : 2 * v + 2])
+
+
+@pytest.mark.parametrize("delay", [0, 2])
+def test_refill_renders_reset_worlds_now(mug, delay):
+    """After ``reset`` + ``refill`` a reset world's every stacked frame is the current one at once; the other worlds
+    keep their stacked frames; the next update goes on from the refilled history, with no frame counted twice."""
+    scene = _synthetic_scene(mug)
+    r = rd.DepthMaskRenderer(scene, rd.make_depth_mask_cfg(delay_frames=delay))
+    frames = []
+    for k in range(6):
+        _move_object(scene, k)
+        r.render_full()
+        frames.append(r.frame.numpy().copy())
+        r.update()
+    before = r.images.numpy().copy()
+    _move_object(scene, 6)  # the reset moves the object
+    r.render_full()
+    now = r.frame.numpy().copy()
+    assert not np.array_equal(now[0], frames[5][0])
+    r.reset(wp.array([True, False], dtype=wp.bool))
+    r.refill()
+    im = r.images.numpy()
+    np.testing.assert_array_equal(im[1], before[1])
+    for j in range(3):
+        for v in range(2):
+            ch = (v * 3 + j) * 2
+            np.testing.assert_array_equal(im[0, ch : ch + 2], now[0, 2 * v : 2 * v + 2])
+    # the next frame: world 0's history is [now, now, next] (delay 0) or all now (delay 2); world 1's is shifted
+    _move_object(scene, 7)
+    r.render_full()
+    nxt = r.frame.numpy().copy()
+    r.update()
+    im = r.images.numpy()
+    hist1 = frames + [nxt]  # world 1's frames by update: the refill added none
+    hist0 = frames[:5] + [now, nxt]
+    for j in range(3):
+        age = delay + (2 - j)
+        for v in range(2):
+            ch = (v * 3 + j) * 2
+            np.testing.assert_array_equal(im[1, ch : ch + 2], hist1[len(hist1) - 1 - age][1, 2 * v : 2 * v + 2])
+            np.testing.assert_array_equal(im[0, ch : ch + 2], hist0[max(len(hist0) - 1 - age, 5)][0, 2 * v : 2 * v + 2])
 
 
 def test_update_is_capturable(mug):
@@ -339,8 +380,9 @@ def test_depth_processing(mug, cuts):
 
 
 def test_config_validation():
-    assert rd.make_depth_mask_cfg().ring_slots == 7
-    assert rd.make_depth_mask_cfg(history_stride=7).ring_slots == 19
+    assert rd.make_depth_mask_cfg().ring_slots == 3
+    assert rd.make_depth_mask_cfg(delay_frames=4).ring_slots == 7
+    assert rd.make_depth_mask_cfg(delay_frames=4, history_stride=7).ring_slots == 19
     for bad in ({"object_geometry": "bogus"}, {"near_cut_m": 4.0}, {"delay_frames": -1}, {"history_frames": 0}):
         with pytest.raises(ValueError):
             rd.make_depth_mask_cfg(**bad)

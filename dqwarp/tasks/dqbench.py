@@ -15,7 +15,8 @@ Observation groups (``TensorDict``, batch ``num_envs``; all in the robot frame: 
 * ``"grasps"`` (N, K * 11): the object's K bank grasps (``assets_usd/grasps``) re-posed with its current pose.
 * ``"object_feature"`` (N, F = 1024): the world's object's PointNet feature
   (:func:`dqwarp.models.pointnet.load_object_features`, written once at construction: a world keeps its object).
-* ``"images"`` (N, 12, 54, 96): depth + mask of the two cameras, 3 frames, 4-frame delay (when ``render``).
+* ``"images"`` (N, 12, 54, 96): depth + mask of the two cameras, 3 frames, one per high-level step, each rendered
+  ``image_delay_steps`` low-level steps (60-80 ms) before its step ended (when ``render``).
 
 Reward: the high-level reward of the teacher (:data:`HL_REWARD_TERMS`, ``dqwarp/kernels/hl_rewards.py``,
 ``docs/teacher.md``), each weighted term logged as ``reward/<name>``. With ``yaw_limit_deg`` set (the teacher's
@@ -168,7 +169,11 @@ class BenchConfig:
     object_feature_dim: int = 1024
     """Width of the ``object_feature`` group: that of the stored features (``assets_usd/object_features``)."""
     render: bool = False
-    """Render the ``"images"`` group (dqwarp.render) after every high-level step."""
+    """Render the ``"images"`` group (dqwarp.render) once per high-level step."""
+    image_delay_steps: tuple[int, ...] = (3, 4)
+    """Perception delay: the step's frame is rendered this many low-level steps (0.02 s each) before the high-level
+    step ends, cycled over the steps as ``ll_steps`` (the original grabs it 3 or 4 low-level steps before, at
+    random: 60-80 ms). A reset world's frames all show its new episode at once."""
     llp_checkpoint: str | None = None
     """Frozen low-level policy; ``None``: the benchmark's pinned one (``checkpoints/llp/bench/model.pt``,
     :data:`dqwarp.policies.llp.BENCH_LLP_CHECKPOINT`)."""
@@ -229,6 +234,10 @@ def make_bench_cfg(**overrides) -> BenchConfig:
         raise ValueError(f"levels must be a non-empty tuple of 0..4, got {cfg.levels}")
     if not cfg.ll_steps or min(cfg.ll_steps) < 1:
         raise ValueError(f"ll_steps must be positive, got {cfg.ll_steps}")
+    if not cfg.image_delay_steps or not all(0 <= d < min(cfg.ll_steps) for d in cfg.image_delay_steps):
+        raise ValueError(
+            f"image_delay_steps must be a non-empty tuple of 0 .. min(ll_steps) - 1, got {cfg.image_delay_steps}"
+        )
     if cfg.rot_frame not in ROT_FRAMES:
         raise ValueError(f"rot_frame must be one of {ROT_FRAMES}, got {cfg.rot_frame!r}")
     reward_weights(cfg.reward_terms, HL_REWARD_TERMS)  # raises on an unknown or repeated term
@@ -577,8 +586,6 @@ class BenchTask:
             outputs=[self._teacher, self._proprio, self._grasps],
             device=self.device_wp,
         )
-        if self.renderer is not None:
-            self.renderer.update()
 
     def _compute_rewards(self) -> None:
         """The high-level reward of the step and the yaw limit (after the outcomes: it reads their counters)."""
@@ -669,6 +676,7 @@ class BenchTask:
         self._compute_obs()
         if self.renderer is not None:
             self.renderer.reset(mask)
+            self.renderer.refill()
 
     # ------------------------------------------------------------------ VecEnv
     def get_observations(self):
@@ -709,7 +717,9 @@ class BenchTask:
         )
         self._robot_fell_t.zero_()
         self._goal_to_world()
-        for i in range(c.ll_steps[self._hl_step % len(c.ll_steps)]):
+        n_ll = c.ll_steps[self._hl_step % len(c.ll_steps)]
+        render_after = n_ll - 1 - c.image_delay_steps[self._hl_step % len(c.image_delay_steps)]
+        for i in range(n_ll):
             if i > 0:  # the walking worlds' goal follows the trunk; the first step has it from the decision
                 self._goal_to_world(hold_if_standing=True)
             low.compute_obs(low._none, shift=False)  # this step's commands and goal; low.step pushed the frame
@@ -719,6 +729,8 @@ class BenchTask:
             self._robot_fell_t |= low.terminated_t
             if self.on_low_step is not None:
                 self.on_low_step()
+            if self.renderer is not None and i == render_after:
+                self.renderer.update()
         self._hl_step += 1
         self.contacts.update()
         wp.launch(
