@@ -182,23 +182,28 @@ class WarmupDistillation(Distillation):
             rsl-rl's update.
         replay_ratio: samples replayed per update, as a multiple of the rollout's.
         replay_batch_size: samples per optimizer step of the replay.
+        warmup_replay_ratio: ``replay_ratio`` of the updates after the teacher-driven warm-up's rollouts (None: the
+            same): more fitting on the teacher's own states, where the auxiliary target teaches the image stream
+            where the object is before the student drives.
         *args, **kwargs: ``Distillation``'s.
 
     Raises:
         ValueError: a negative ``warmup_steps``, ``mix_steps``, ``aux_weight`` or ``replay_samples``, an
             ``action_scale`` not of 9 factors above 0, an ``aux_weight`` for a student without an auxiliary target,
-            a ``replay_ratio`` not above 0 or a ``replay_batch_size`` below 1 (or, for a recurrent student, below
-            ``gradient_length``).
+            a ``replay_ratio`` or ``warmup_replay_ratio`` not above 0 or a ``replay_batch_size`` below 1 (or, for a
+            recurrent student, below ``gradient_length``).
     """
 
     def __init__(self, *args, warmup_steps: int = 0, mix_steps: int = 0, action_scale: list[float] | None = None,
                  aux_weight: float = 0.0, replay_samples: int = 0, replay_ratio: float = 1.0,
-                 replay_batch_size: int = 64, **kwargs):
+                 replay_batch_size: int = 64, warmup_replay_ratio: float | None = None, **kwargs):
         if warmup_steps < 0 or mix_steps < 0:
             raise ValueError(f"warmup_steps and mix_steps must be >= 0, got {warmup_steps} and {mix_steps}")
         if replay_samples < 0 or not replay_ratio > 0.0 or replay_batch_size < 1:
             raise ValueError(f"replay_samples >= 0, replay_ratio above 0 and replay_batch_size >= 1, got "
                              f"{replay_samples}, {replay_ratio} and {replay_batch_size}")
+        if warmup_replay_ratio is not None and not warmup_replay_ratio > 0.0:
+            raise ValueError(f"warmup_replay_ratio must be above 0, got {warmup_replay_ratio}")
         if action_scale is not None and (len(action_scale) != 9 or min(action_scale) <= 0.0):
             raise ValueError(f"action_scale needs 9 factors above 0, got {action_scale}")
         if aux_weight < 0.0:
@@ -224,6 +229,8 @@ class WarmupDistillation(Distillation):
             aux = getattr(self._raw_student, "aux_group", "")
             self.replay = ReplayBuffer(max(1, replay_samples // rollout), groups + ([aux] if aux else []))
             self.replay_steps = max(1, round(replay_ratio * rollout / replay_batch_size))
+            ratio = replay_ratio if warmup_replay_ratio is None else warmup_replay_ratio
+            self.warmup_replay_steps = max(1, round(ratio * rollout / replay_batch_size))
             self.replay_batch_size = replay_batch_size
             self.rollout_hidden = None
 
@@ -284,7 +291,8 @@ class WarmupDistillation(Distillation):
         live = live.detach().clone() if isinstance(live, torch.Tensor) else live
         length = self.gradient_length if self.recurrent else 1
         total, count = 0.0, 0
-        for _ in range(self.replay_steps):
+        in_warmup = self.act_steps <= self.warmup_steps  # this rollout was the teacher's
+        for _ in range(self.warmup_replay_steps if in_warmup else self.replay_steps):
             steps, hidden = self.replay.sample(self.replay_batch_size // length, length)
             if self.recurrent:
                 student.reset(hidden_state=hidden)
@@ -328,14 +336,16 @@ DISTILL_KEYS = {
     "replay_samples": (int, 0, True),
     "replay_ratio": (float, 0.0, False),
     "replay_batch_size": (int, 1, True),
+    "warmup_replay_ratio": (float, 0.0, False),
 }
 """Keys of ``--distill KEY=VALUE`` with their bounds: ``learning_rate``, ``gradient_length``,
 ``num_learning_epochs`` and ``aux_weight`` change the algorithm (:data:`DISTILL_ALGORITHM_KEYS`), the two
 ``_iterations`` the preset's hand-over. ``aux_weight`` adds the auxiliary loss: the student predicts the object's
 position in the robot frame (the teacher group's first 3 columns, [m]) from its latent, with that weight on the
 squared error (:class:`~dqwarp.models.dsm.ImageStudentModel`; not the paper's). ``replay_samples``,
-``replay_ratio`` and ``replay_batch_size`` fit the aggregated data rather than each rollout alone
-(:class:`WarmupDistillation`; not the paper's)."""
+``replay_ratio`` and ``replay_batch_size`` fit the aggregated data rather than each rollout alone, and
+``warmup_replay_ratio`` replays more after the teacher-driven warm-up's rollouts (:class:`WarmupDistillation`; not
+the paper's)."""
 DISTILL_ALGORITHM_KEYS = tuple(k for k in DISTILL_KEYS if not k.endswith("_iterations"))
 """The :data:`DISTILL_KEYS` of the algorithm config, which a resumed run takes from its ``config.json``."""
 
@@ -343,9 +353,9 @@ DISTILL_ALGORITHM_KEYS = tuple(k for k in DISTILL_KEYS if not k.endswith("_itera
 def distill_overrides(items: list[str] | None) -> tuple[dict, dict]:
     """``["key=value", ...]`` -> (algorithm changes, preset changes) for :func:`student_train_cfg`.
 
-    ``learning_rate`` and ``replay_ratio`` are numbers above 0, ``aux_weight`` one >= 0, ``gradient_length``,
-    ``num_learning_epochs`` and ``replay_batch_size`` whole numbers >= 1, ``warmup_iterations``,
-    ``mix_iterations`` and ``replay_samples`` whole numbers >= 0.
+    ``learning_rate``, ``replay_ratio`` and ``warmup_replay_ratio`` are numbers above 0, ``aux_weight`` one >= 0,
+    ``gradient_length``, ``num_learning_epochs`` and ``replay_batch_size`` whole numbers >= 1,
+    ``warmup_iterations``, ``mix_iterations`` and ``replay_samples`` whole numbers >= 0.
 
     Raises:
         ValueError: a malformed item, an unknown key or a value out of its range (the message says which).

@@ -118,3 +118,28 @@ def test_replay_settings_are_checked():
         _algorithm(CNNGRUStudent, replay_samples=10, replay_batch_size=2)
     alg, _ = _algorithm(DSMStudent, replay_samples=1)  # less than a rollout: one rollout
     assert alg.replay.capacity == 1
+
+
+def test_warmup_replay_ratio_replays_more_after_the_teachers_rollouts():
+    """The updates after the warm-up's rollouts take ``warmup_replay_ratio`` x the rollout's samples, the later
+    ones ``replay_ratio`` x; the warm-up's teacher actions step the worlds as before."""
+    alg, _ = _algorithm(DSMStudent, replay_samples=2 * T * N, replay_ratio=1.0, replay_batch_size=8,
+                        warmup_steps=2 * T, warmup_replay_ratio=3.0)
+    assert (alg.replay_steps, alg.warmup_replay_steps) == (T * N // 8, 3 * T * N // 8)
+    steps = []
+    step = alg.optimizer.step
+
+    def counted(*a, **k):
+        steps[-1] += 1
+        return step(*a, **k)
+
+    alg.optimizer.step = counted
+    for it in range(4):
+        steps.append(0)
+        _rollout(alg, it)
+        alg.update()
+    assert steps == [3 * T * N // 8] * 2 + [T * N // 8] * 2
+    same, _ = _algorithm(DSMStudent, replay_samples=T * N, replay_ratio=2.0, replay_batch_size=8)
+    assert same.warmup_replay_steps == same.replay_steps == 2 * T * N // 8
+    with pytest.raises(ValueError, match="warmup_replay_ratio"):
+        _algorithm(DSMStudent, replay_samples=10, warmup_replay_ratio=0.0)
