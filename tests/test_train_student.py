@@ -203,6 +203,7 @@ def test_student_smoke_distillation_through_the_runner_and_resume(tmp_path, caps
     probe = json.loads(probe_json.read_text())
     assert set(probe["errors"]) == set(probe["errors_zeroed"]) == set(probe_student.ACTION_NAMES)
     assert all(v >= 0.0 for v in probe["errors"].values()) and probe["errors"] != probe["errors_zeroed"]
+    assert set(probe["errors_copy"]) == set(probe_student.ACTION_NAMES)  # the second step's, against the first's
     assert abs(sum(probe["aux"][k]["share"] for k in probe_student.VIEWS) - 1.0) < 1e-6
     assert abs(sum(b["share"] for b in probe["aux"]["by_distance"]) - 1.0) < 1e-6
     with pytest.raises(SystemExit) as e:  # a teacher's checkpoint is not a student's

@@ -12,7 +12,8 @@ on every state:
 * ``errors``: the mean absolute error of the student's action against the teacher's, per action dimension, in
   units of the dimension's range and clip-aware (:func:`dqwarp.imitation.action_errors`, the student's loss);
   ``errors_zeroed``: the same with the image group set to zero. Nearly equal rows mean the student acts on its
-  proprioception alone.
+  proprioception alone. ``errors_copy``: the same for the action applied at the previous step in the same episode
+  (the last action the student's ``proprio`` holds) as the prediction: how far a copycat gets without images.
 * ``aux`` (a student trained with ``--distill aux_weight``): the mean distance [m] of its auxiliary head's position
   to the object's (the ``teacher`` group's first 3 columns, robot frame) with the images, with them zeroed, and of
   the batch's mean position (the predictor that knows nothing); and split by what the cameras see (the object's
@@ -61,7 +62,8 @@ def probe(checkpoint: Path, *, steps: int, num_envs: int, seed: int, driver: str
     teacher = load_run_model(run["teacher_checkpoint"], obs, "teacher")
     scale = action_scale(task.cfg)
     has_aux = getattr(student, "aux_head", None) is not None
-    errors, zeroed, rows = [], [], []
+    errors, zeroed, copies, rows = [], [], [], []
+    last, fresh = None, torch.ones(num_envs, dtype=torch.bool)
     images = student.student_groups.image_group
 
     def keeping_state(fn, *a):
@@ -92,7 +94,11 @@ def probe(checkpoint: Path, *, steps: int, num_envs: int, seed: int, driver: str
             action = student(obs)
             errors.append(action_errors(action, label, scale, clip_aware=True).abs())
             zeroed.append(action_errors(keeping_state(student, blank), label, scale, clip_aware=True).abs())
-            obs, _, dones, _ = task.step(label if driver == "teacher" else action)
+            if last is not None and not fresh.all():
+                copies.append(action_errors(last[~fresh], label[~fresh], scale, clip_aware=True).abs())
+            last = (label if driver == "teacher" else action).clone()
+            obs, _, dones, _ = task.step(last)
+            fresh = dones.bool().cpu()
             student.reset(dones.bool())
     err = torch.cat(errors).mean(0).tolist()
     err0 = torch.cat(zeroed).mean(0).tolist()
@@ -105,6 +111,7 @@ def probe(checkpoint: Path, *, steps: int, num_envs: int, seed: int, driver: str
         "driver": driver,
         "errors": dict(zip(ACTION_NAMES, err, strict=True)),
         "errors_zeroed": dict(zip(ACTION_NAMES, err0, strict=True)),
+        "errors_copy": dict(zip(ACTION_NAMES, torch.cat(copies).mean(0).tolist(), strict=True)) if copies else None,
     }
     if has_aux:
         r = torch.cat(rows).numpy()
@@ -127,8 +134,9 @@ def _print(out: dict) -> None:
     print(f"{out['checkpoint']}: {out['steps']} steps x {out['num_envs']} worlds, seed {out['seed']}, "
           f"{out['driver']} driving; mean |error| to the teacher in units of each range")
     print(f"{'':>16}" + "".join(f"{n:>10}" for n in ACTION_NAMES))
-    for key, label in (("errors", "images"), ("errors_zeroed", "images zeroed")):
-        print(f"{label:>16}" + "".join(f"{out[key][n]:>10.3f}" for n in ACTION_NAMES))
+    for key, label in (("errors", "images"), ("errors_zeroed", "images zeroed"), ("errors_copy", "last action")):
+        if out[key] is not None:
+            print(f"{label:>16}" + "".join(f"{out[key][n]:>10.3f}" for n in ACTION_NAMES))
     aux = out.get("aux")
     if aux:
         print(f"auxiliary position error [m]: images {aux['images_m']:.3f}, zeroed {aux['zeroed_m']:.3f}, "
