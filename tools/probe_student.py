@@ -63,7 +63,7 @@ def probe(checkpoint: Path, *, steps: int, num_envs: int, seed: int, driver: str
     scale = action_scale(task.cfg)
     has_aux = getattr(student, "aux_head", None) is not None
     errors, zeroed, copies, rows = [], [], [], []
-    last, fresh = None, torch.ones(num_envs, dtype=torch.bool)
+    last = fresh = None  # the action applied at the previous step, and which worlds reset after it
     images = student.student_groups.image_group
 
     def keeping_state(fn, *a):
@@ -98,8 +98,8 @@ def probe(checkpoint: Path, *, steps: int, num_envs: int, seed: int, driver: str
                 copies.append(action_errors(last[~fresh], label[~fresh], scale, clip_aware=True).abs())
             last = (label if driver == "teacher" else action).clone()
             obs, _, dones, _ = task.step(last)
-            fresh = dones.bool().cpu()
-            student.reset(dones.bool())
+            fresh = dones.bool()
+            student.reset(fresh)
     err = torch.cat(errors).mean(0).tolist()
     err0 = torch.cat(zeroed).mean(0).tolist()
     out = {
