@@ -26,6 +26,7 @@ __all__ = [
     "DISTILL_ALGORITHM_KEYS",
     "DISTILL_KEYS",
     "STUDENT_MODELS",
+    "STUDENT_MODEL_KEYS",
     "STUDENT_OPTIONS",
     "STUDENT_PRESETS",
     "ReplayBuffer",
@@ -348,23 +349,39 @@ squared error (:class:`~dqwarp.models.dsm.ImageStudentModel`; not the paper's). 
 the paper's)."""
 DISTILL_ALGORITHM_KEYS = tuple(k for k in DISTILL_KEYS if not k.endswith("_iterations"))
 """The :data:`DISTILL_KEYS` of the algorithm config, which a resumed run takes from its ``config.json``."""
+STUDENT_MODEL_KEYS = ("obs_normalization", "use_own_actions")
+"""Keys of ``--distill KEY=VALUE`` that set the student model (``true`` / ``false`` or ``1`` / ``0``; a resumed run
+takes them from its ``config.json``): ``obs_normalization`` normalises the student's robot state with rsl-rl's
+running normaliser (off by default, as the original), ``use_own_actions=false`` leaves the student's own previous
+outputs (gripper and base commands, last action) out of its state
+(:class:`~dqwarp.models.dsm.ImageStudentModel`; both not the paper's)."""
 
 
-def distill_overrides(items: list[str] | None) -> tuple[dict, dict]:
-    """``["key=value", ...]`` -> (algorithm changes, preset changes) for :func:`student_train_cfg`.
+def distill_overrides(items: list[str] | None) -> tuple[dict, dict, dict]:
+    """``["key=value", ...]`` -> (algorithm changes, preset changes, student model changes) for
+    :func:`student_train_cfg`.
 
     ``learning_rate``, ``replay_ratio`` and ``warmup_replay_ratio`` are numbers above 0, ``aux_weight`` one >= 0,
     ``gradient_length``, ``num_learning_epochs`` and ``replay_batch_size`` whole numbers >= 1,
-    ``warmup_iterations``, ``mix_iterations`` and ``replay_samples`` whole numbers >= 0.
+    ``warmup_iterations``, ``mix_iterations`` and ``replay_samples`` whole numbers >= 0; the
+    :data:`STUDENT_MODEL_KEYS` are ``true``, ``false``, ``1`` or ``0``.
 
     Raises:
         ValueError: a malformed item, an unknown key or a value out of its range (the message says which).
     """
-    algorithm, preset = {}, {}
+    algorithm, preset, model = {}, {}, {}
     for item in items or ():
         key, sep, raw = item.partition("=")
-        if not sep or key not in DISTILL_KEYS:
-            raise ValueError(f"--distill {item!r}: expected key=value with key one of {list(DISTILL_KEYS)}")
+        if not sep or key not in (*DISTILL_KEYS, *STUDENT_MODEL_KEYS):
+            raise ValueError(
+                f"--distill {item!r}: expected key=value with key one of {[*DISTILL_KEYS, *STUDENT_MODEL_KEYS]}"
+            )
+        if key in STUDENT_MODEL_KEYS:
+            flag = {"true": True, "1": True, "false": False, "0": False}.get(raw.strip().lower())
+            if flag is None:
+                raise ValueError(f"--distill {item!r}: {key} is true or false (1 or 0)")
+            model[key] = flag
+            continue
         try:
             val = float(raw)
         except ValueError:
@@ -374,7 +391,7 @@ def distill_overrides(items: list[str] | None) -> tuple[dict, dict]:
             what = "a whole number" if kind is int else "a number"
             raise ValueError(f"--distill {item!r}: {key} is {what} {'>=' if low_ok else 'above'} {low}")
         (algorithm if key in DISTILL_ALGORITHM_KEYS else preset)[key] = kind(val)
-    return algorithm, preset
+    return algorithm, preset, model
 
 
 def _with_auxiliary(loss_fn, student, weight: float):
@@ -402,7 +419,7 @@ def _range_loss(scale: torch.Tensor):
 
 
 def student_train_cfg(student: str, teacher_train: dict, preset: dict, algorithm: dict | None = None,
-                      action_scale: list[float] | None = None) -> dict:
+                      action_scale: list[float] | None = None, model: dict | None = None) -> dict:
     """The ``DistillationRunner`` config of a student distilled from a teacher run.
 
     Args:
@@ -414,6 +431,7 @@ def student_train_cfg(student: str, teacher_train: dict, preset: dict, algorithm
         algorithm: changes to :data:`STUDENT_ALGORITHM`.
         action_scale: the task's action ranges (9,): the student's ``output_scale`` and the loss in those units
             (:class:`WarmupDistillation`); None: raw outputs and rsl-rl's MSE on the raw actions.
+        model: changes to the student model's settings (:data:`STUDENT_MODEL_KEYS`).
 
     Raises:
         ValueError: for an unknown student, or a ``gradient_length`` that does not divide the rollout.
@@ -436,6 +454,7 @@ def student_train_cfg(student: str, teacher_train: dict, preset: dict, algorithm
             **({"output_scale": list(action_scale)} if action_scale is not None else {}),
             # the object's position in the robot frame, the teacher group's first columns (docs/dqbench.md)
             **({"aux_group": "teacher", "aux_columns": [0, 3]} if (algorithm or {}).get("aux_weight") else {}),
+            **(model or {}),
         },
         "teacher": dict(teacher_train["actor"]),
         "algorithm": {

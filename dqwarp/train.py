@@ -677,6 +677,7 @@ def train_student(args: argparse.Namespace) -> Path:
 
     from dqwarp.distill import (
         DISTILL_ALGORITHM_KEYS,
+        STUDENT_MODEL_KEYS,
         STUDENT_MODELS,
         STUDENT_PRESETS,
         distill_overrides,
@@ -707,7 +708,7 @@ def train_student(args: argparse.Namespace) -> Path:
     if student not in STUDENT_MODELS:
         raise UsageError(f"--student {student!r}: expected one of {list(STUDENT_MODELS)}")
     try:
-        algorithm, handover = distill_overrides(args.distill)
+        algorithm, handover, model = distill_overrides(args.distill)
     except ValueError as e:
         raise UsageError(str(e)) from None
     preset = {**_preset(args, STUDENT_PRESETS), **handover}
@@ -734,8 +735,11 @@ def train_student(args: argparse.Namespace) -> Path:
         # the run's settings (a run without mix_steps predates it: a hard switch)
         algorithm = {k: saved_algorithm[k] for k in (*DISTILL_ALGORITHM_KEYS, "warmup_steps") if k in saved_algorithm}
         algorithm["mix_steps"] = saved_algorithm.get("mix_steps", 0)
+        saved_model = previous["train"].get("student", {})
+        model = {k: saved_model[k] for k in STUDENT_MODEL_KEYS if k in saved_model}
     try:
-        train_cfg = student_train_cfg(student, teacher_cfg["train"], preset, algorithm, action_scale=scale)
+        train_cfg = student_train_cfg(student, teacher_cfg["train"], preset, algorithm, action_scale=scale,
+                                      model=model)
     except ValueError as e:
         raise UsageError(f"--distill: {e}") from None
     resolved = {
@@ -840,8 +844,9 @@ def _parser() -> argparse.ArgumentParser:
         metavar="KEY=VALUE",
         help="student: change one distillation setting, e.g. --distill learning_rate=3e-4 (repeatable; keys "
         "dqwarp.distill.DISTILL_KEYS: learning_rate, gradient_length, num_learning_epochs, warmup_iterations, "
-        "mix_iterations, aux_weight, replay_samples, replay_ratio, replay_batch_size, warmup_replay_ratio). A resume "
-        "keeps the run's",
+        "mix_iterations, aux_weight, replay_samples, replay_ratio, replay_batch_size, warmup_replay_ratio; and the "
+        "student model's dqwarp.distill.STUDENT_MODEL_KEYS, true or false: obs_normalization, use_own_actions). A "
+        "resume keeps the run's",
     )
     ap.add_argument(
         "--student-loss",

@@ -132,6 +132,41 @@ def test_auxiliary_target_is_trained_apart_from_the_policy(make, tmp_path):
         make(obs, aux_group="teacher", aux_columns=(8, 12))
 
 
+@pytest.mark.parametrize("make", [_dsm, _gru])
+def test_state_without_own_actions_normalised_and_exported(make, tmp_path):
+    from dqwarp.models.teacher import PROPRIO_OWN_ACTIONS
+
+    obs = _obs(3)
+    model = make(obs, use_own_actions=False, obs_normalization=True)
+    assert model.state_width == PROPRIO - len(PROPRIO_OWN_ACTIONS) == 55
+    assert model.obs_normalizer._mean.shape[-1] == 55
+    # 12 input columns fewer: the DSM's two state tokens (64 each), its head's and residual's first layers (128
+    # each); the GRU's input weights (3 gates x 128)
+    assert _count(make(obs)) - _count(model) == 12 * (2 * 64 + 128 + 128 if make is _dsm else 3 * 128)
+    for _ in range(3):  # the running normaliser of the kept columns
+        model.update_normalization(_obs(8, seed=5))
+    model.eval()
+
+    def act(o):
+        model.reset()
+        with torch.no_grad():
+            return model(o)
+
+    ref = act(obs)
+    own = obs.clone()
+    own["proprio"][:, list(PROPRIO_OWN_ACTIONS)] += 3.0  # the model's own previous outputs: not read
+    torch.testing.assert_close(act(own), ref)
+    kept = obs.clone()
+    kept["proprio"][:, 0] += 3.0  # a kept column (the EE's x): read
+    assert (act(kept) - ref).abs().max() > 1e-4
+    model.reset()
+    OnPolicyRunner.export_policy_to_jit(_runner(model), str(tmp_path))  # the export takes the raw 67 columns
+    with torch.no_grad():
+        assert (torch.jit.load(str(tmp_path / "policy.pt"))(obs["proprio"], obs["images"]) - ref).abs().max() < 1e-5
+    with pytest.raises(ValueError, match="use_own_actions"):
+        make(_obs(3, proprio=61), use_own_actions=False)
+
+
 def test_groups_are_validated():
     obs = _obs(2)
     with pytest.raises(ValueError, match="image group"):

@@ -97,15 +97,17 @@ def test_range_loss_against_numpy():
 def test_distill_overrides():
     from dqwarp.distill import distill_overrides
 
-    algorithm, preset = distill_overrides(["learning_rate=3e-4", "gradient_length=1", "mix_iterations=0",
-                                           "aux_weight=0.5"])
+    algorithm, preset, model = distill_overrides(["learning_rate=3e-4", "gradient_length=1", "mix_iterations=0",
+                                                  "aux_weight=0.5", "obs_normalization=true", "use_own_actions=0"])
     assert algorithm == {"learning_rate": 3e-4, "gradient_length": 1, "aux_weight": 0.5}
     assert preset == {"mix_iterations": 0}
-    algorithm, _ = distill_overrides(["replay_samples=38400", "replay_ratio=2", "replay_batch_size=64"])
+    assert model == {"obs_normalization": True, "use_own_actions": False}
+    algorithm, _, model = distill_overrides(["replay_samples=38400", "replay_ratio=2", "replay_batch_size=64"])
     assert algorithm == {"replay_samples": 38400, "replay_ratio": 2.0, "replay_batch_size": 64}
+    assert model == {}
     for bad in ("learning_rate=0", "gradient_length=1.5", "gradient_length=0", "mix_iterations=-1", "lr=1",
                 "learning_rate", "warmup_iterations=x", "aux_weight=-1", "replay_samples=-1", "replay_ratio=0",
-                "replay_batch_size=0"):
+                "replay_batch_size=0", "obs_normalization=yes", "use_own_actions=2"):
         with pytest.raises(ValueError, match="--distill"):
             distill_overrides([bad])
 
@@ -148,7 +150,8 @@ def test_student_smoke_distillation_through_the_runner_and_resume(tmp_path, caps
     run = tmp_path / "student"
     cmd = ["--stage", "student", "--run-dir", str(run), *base]
     assert train.main([*cmd, "--teacher", str(teacher), "--iterations", "1", "--distill", "gradient_length=2",
-                       "--distill", "aux_weight=1"]) == 0
+                       "--distill", "aux_weight=1", "--distill", "obs_normalization=true",
+                       "--distill", "use_own_actions=false"]) == 0
     out = capsys.readouterr().out
     assert "Mean behavior loss" in out and (run / "model_0.pt").is_file()
     saved = json.loads((run / "config.json").read_text())
@@ -158,6 +161,8 @@ def test_student_smoke_distillation_through_the_runner_and_resume(tmp_path, caps
     assert saved["student_loss"] == "range"  # the default: the loss in the action ranges, outputs scaled to them
     assert saved["train"]["algorithm"]["gradient_length"] == 2 and saved["train"]["algorithm"]["aux_weight"] == 1
     assert saved["train"]["student"]["aux_group"] == "teacher"
+    assert saved["train"]["student"]["obs_normalization"] is True
+    assert saved["train"]["student"]["use_own_actions"] is False
     assert saved["train"]["student"]["output_scale"] == saved["train"]["algorithm"]["action_scale"]
     assert saved["train"]["algorithm"]["action_scale"][:3] == [saved["task"]["pos_clip"]] * 3
     ckpt = torch.load(run / "model_0.pt", weights_only=False)
@@ -176,7 +181,10 @@ def test_student_smoke_distillation_through_the_runner_and_resume(tmp_path, caps
     first = ckpt
     ckpt = torch.load(run / "model_1.pt", weights_only=False)
     assert ckpt["act_steps"] == 2 * STUDENT_PRESETS["smoke"]["num_steps_per_env"]
-    assert json.loads((run / "config.json").read_text())["train"]["algorithm"]["gradient_length"] == 2
+    resumed = json.loads((run / "config.json").read_text())["train"]
+    assert resumed["algorithm"]["gradient_length"] == 2
+    assert resumed["student"]["obs_normalization"] is True and resumed["student"]["use_own_actions"] is False
+    assert ckpt["student_state_dict"]["obs_normalizer._mean"].shape[-1] == 55  # the kept state columns
     moved = [k for k, v in ckpt["student_state_dict"].items() if not torch.equal(v, first["student_state_dict"][k])]
     assert any(k.startswith("mlp.") for k in moved)  # the iteration took an optimizer step
     # the student as a benchmark policy: the cameras rendered in the loop, the same results files

@@ -92,6 +92,7 @@ class CNNGRUStudent(ImageStudentModel):
         channels_last: feed the CNN channels-last tensors (a CPU speed option).
         output_scale: factors of the head's outputs (:class:`~dqwarp.models.dsm.ImageStudentModel`); empty: none.
         aux_group, aux_columns: the auxiliary target on the recurrent output (the same class); empty: none.
+        use_own_actions: False leaves the policy's own previous outputs out of the state (the same class).
     """
 
     is_recurrent: bool = True
@@ -118,13 +119,14 @@ class CNNGRUStudent(ImageStudentModel):
         output_scale: tuple[float, ...] | list[float] = (),
         aux_group: str = "",
         aux_columns: tuple[int, int] | list[int] = (0, 3),
+        use_own_actions: bool = True,
     ):
         if rnn_type not in ("gru", "lstm"):
             raise ValueError(f"rnn_type must be 'gru' or 'lstm', got {rnn_type!r}")
         self._rnn_hidden_dim = rnn_hidden_dim
         super().__init__(
             obs, obs_groups, obs_set, output_dim, hidden_dims, activation, obs_normalization, distribution_cfg,
-            output_scale, aux_group, aux_columns,
+            output_scale, aux_group, aux_columns, use_own_actions,
         )
         g = self.student_groups
         cnn = ConvEncoder(
@@ -136,7 +138,7 @@ class CNNGRUStudent(ImageStudentModel):
             final_elu=True,
         )
         self.features = _ImageFeatures(cnn, vbc_channel_order, channels_last)
-        self.rnn = RNN(g.state_dim + feature_dim, rnn_hidden_dim, rnn_num_layers, rnn_type)
+        self.rnn = RNN(self.state_width + feature_dim, rnn_hidden_dim, rnn_num_layers, rnn_type)
 
     def _get_latent_dim(self) -> int:
         """The head's input: the recurrent output."""
@@ -191,6 +193,7 @@ class _CNNGRUExportBase(nn.Module):
     def __init__(self, model: CNNGRUStudent):
         super().__init__()
         self.obs_normalizer = copy.deepcopy(model.obs_normalizer)
+        self.register_buffer("state_columns", model.state_columns.detach().cpu().clone())
         self.features = copy.deepcopy(model.features)
         self.gru = copy.deepcopy(model.rnn.rnn).cpu()
         self.mlp = copy.deepcopy(model.mlp)
@@ -205,8 +208,8 @@ class _CNNGRUExportBase(nn.Module):
         self.eval()
 
     def step(self, state: torch.Tensor, images: torch.Tensor, h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """One step: (B, S), (B, 12, H, W), hidden (layers, B, hidden) -> action (B, 9), new hidden."""
-        x = torch.cat([self.obs_normalizer(state), self.features(images)], dim=-1)
+        """One step: raw state (B, S), (B, 12, H, W), hidden (layers, B, hidden) -> action (B, 9), new hidden."""
+        x = torch.cat([self.obs_normalizer(state.index_select(-1, self.state_columns)), self.features(images)], dim=-1)
         y, h_out = self.gru(x.unsqueeze(0), h)
         return self.deterministic_output(self.mlp(y.squeeze(0))), h_out
 

@@ -49,6 +49,9 @@ from rsl_rl.utils import unpad_trajectories
 from tensordict import TensorDict
 from torch import nn
 
+from dqwarp.models.teacher import PROPRIO_OWN_ACTIONS
+from dqwarp.models.teacher import PROPRIO_STATE_DIM as PROPRIO_DIM
+
 __all__ = [
     "ConvEncoder",
     "FIXED_STD_DISTRIBUTION",
@@ -134,16 +137,20 @@ def resolve_student_groups(obs: TensorDict, obs_groups: dict[str, list[str]], ob
 class ImageStudentModel(MLPModel):
     """An rsl-rl model whose inputs are 1-D state groups and one image group (shared by the students).
 
-    The state (concatenated 1-D groups) is what ``obs_normalizer`` normalises (off by default: the original fed raw
-    inputs); the images are used as they are. ``distribution_cfg`` None gives :data:`FIXED_STD_DISTRIBUTION`.
-    ``output_scale`` (one factor per output, e.g. the task's action ranges) multiplies the head's output, so that
-    the last layer works in unit ranges (:class:`~dqwarp.models.teacher.OutputScale`, as the teacher's option).
+    The state (concatenated 1-D groups, less the policy's own previous outputs when ``use_own_actions`` is False:
+    :data:`PROPRIO_OWN_ACTIONS` of ``"proprio"``) is what ``obs_normalizer`` normalises (off by default: the
+    original fed raw inputs); the images are used as they are. ``distribution_cfg`` None gives
+    :data:`FIXED_STD_DISTRIBUTION`. ``output_scale`` (one factor per output, e.g. the task's action ranges)
+    multiplies the head's output, so that the last layer works in unit ranges
+    (:class:`~dqwarp.models.teacher.OutputScale`, as the teacher's option).
     """
 
     def __init__(self, obs, obs_groups, obs_set, output_dim, hidden_dims, activation, obs_normalization, dist_cfg,
                  output_scale: tuple[float, ...] | list[float] = (), aux_group: str = "",
-                 aux_columns: tuple[int, int] | list[int] = (0, 3)):
-        """rsl-rl's ``MLPModel`` arguments (``dist_cfg`` is its ``distribution_cfg``), ``output_scale``, and the
+                 aux_columns: tuple[int, int] | list[int] = (0, 3), use_own_actions: bool = True):
+        """rsl-rl's ``MLPModel`` arguments (``dist_cfg`` is its ``distribution_cfg``), ``output_scale``,
+        ``use_own_actions`` (False: the state leaves out the ``"proprio"`` columns :data:`PROPRIO_OWN_ACTIONS`, the
+        policy's own previous outputs, as the teacher's option of that name), and the
         auxiliary target: with ``aux_group`` (a group of ``obs``, e.g. the teacher's ``"teacher"``, whose columns
         ``aux_columns`` = [start, stop) are the object's position in the robot frame [m]) a linear head on the
         latent predicts those columns while training, and :attr:`aux_loss` holds its mean squared error (training
@@ -151,9 +158,11 @@ class ImageStudentModel(MLPModel):
 
         Raises:
             ValueError: ``output_scale`` with a length other than ``output_dim`` or a factor not above 0; an
-                ``aux_group`` not in ``obs`` or empty ``aux_columns``.
+                ``aux_group`` not in ``obs`` or empty ``aux_columns``; ``use_own_actions`` False without a
+                ``"proprio"`` group of width ``PROPRIO_DIM``.
         """
         dist_cfg = FIXED_STD_DISTRIBUTION if dist_cfg is None else dist_cfg
+        self.use_own_actions = bool(use_own_actions)  # read by _get_obs_dim, which MLPModel's __init__ calls
         super().__init__(obs, obs_groups, obs_set, output_dim, hidden_dims, activation, obs_normalization, dist_cfg)
         self.output_scale = tuple(float(f) for f in output_scale)
         if self.output_scale and (len(self.output_scale) != output_dim or min(self.output_scale) <= 0.0):
@@ -183,9 +192,24 @@ class ImageStudentModel(MLPModel):
         return OutputScale(self.output_scale)
 
     def _get_obs_dim(self, obs: TensorDict, obs_groups: dict[str, list[str]], obs_set: str) -> tuple[list[str], int]:
-        """Resolve the groups (sets :attr:`student_groups`); the "obs dim" is the state's width."""
-        self.student_groups = resolve_student_groups(obs, obs_groups, obs_set)
-        return self.student_groups.groups, self.student_groups.state_dim
+        """Resolve the groups (sets :attr:`student_groups` and the buffer ``state_columns``, the columns of the raw
+        state the model reads); the "obs dim" is the model's state width, :attr:`state_width`."""
+        g = self.student_groups = resolve_student_groups(obs, obs_groups, obs_set)
+        columns = list(range(g.state_dim))
+        if not self.use_own_actions:
+            if "proprio" not in g.state_groups or obs["proprio"].shape[-1] != PROPRIO_DIM:
+                raise ValueError(f"use_own_actions=False needs a 'proprio' group of width {PROPRIO_DIM}")
+            start = sum(int(obs[name].shape[-1]) for name in g.state_groups[: g.state_groups.index("proprio")])
+            dropped = {start + c for c in PROPRIO_OWN_ACTIONS}
+            columns = [c for c in columns if c not in dropped]
+        # not saved: a function of the config, so checkpoints keep rsl-rl's keys
+        self.register_buffer("state_columns", torch.tensor(columns, dtype=torch.long), persistent=False)
+        return g.groups, len(columns)
+
+    @property
+    def state_width(self) -> int:
+        """Width of the state the model reads: ``student_groups.state_dim`` less the dropped columns."""
+        return int(self.state_columns.numel())
 
     def export_inputs(self, obs: TensorDict) -> tuple[torch.Tensor, torch.Tensor]:
         """The groups as the exported model (:meth:`as_jit`) takes them: the raw robot state (..., state_dim), the
@@ -194,13 +218,13 @@ class ImageStudentModel(MLPModel):
         return torch.cat([obs[name] for name in g.state_groups], dim=-1), obs[g.image_group]
 
     def _state(self, obs: TensorDict) -> torch.Tensor:
-        """The normalised robot state, (..., state_dim)."""
-        return self.obs_normalizer(self.export_inputs(obs)[0])
+        """The normalised robot state the model reads, (..., :attr:`state_width`)."""
+        return self.obs_normalizer(self.export_inputs(obs)[0].index_select(-1, self.state_columns))
 
     def update_normalization(self, obs: TensorDict) -> None:
         """Update the state normaliser from a batch of observations (images are not normalised)."""
         if self.obs_normalization:
-            self.obs_normalizer.update(self.export_inputs(obs)[0])
+            self.obs_normalizer.update(self.export_inputs(obs)[0].index_select(-1, self.state_columns))
 
     @property
     def export_input_names(self) -> list[str]:
@@ -479,6 +503,8 @@ class DSMStudent(ImageStudentModel):
         output_scale: factors of the head's and the residual's outputs (:class:`ImageStudentModel`); empty: none.
         aux_group, aux_columns: the auxiliary target (:class:`ImageStudentModel`); empty: none.
         frame_encoder: the encoder's (:class:`DSMEncoder`): ``"cnn"``, the paper's, or ``"keypoints"``.
+        use_own_actions: False leaves the policy's own previous outputs out of the state
+            (:class:`ImageStudentModel`).
     """
 
     is_recurrent: bool = False
@@ -508,15 +534,16 @@ class DSMStudent(ImageStudentModel):
         aux_group: str = "",
         aux_columns: tuple[int, int] | list[int] = (0, 3),
         frame_encoder: str = "cnn",
+        use_own_actions: bool = True,
     ):
         self._token_dim = token_dim
         super().__init__(
             obs, obs_groups, obs_set, output_dim, hidden_dims, activation, obs_normalization, distribution_cfg,
-            output_scale, aux_group, aux_columns,
+            output_scale, aux_group, aux_columns, use_own_actions,
         )
         g = self.student_groups
         self.encoder = DSMEncoder(
-            g.state_dim,
+            self.state_width,
             g.image_hw,
             token_dim=token_dim,
             cnn_channels=tuple(cnn_channels),
@@ -535,8 +562,8 @@ class DSMStudent(ImageStudentModel):
             self.residual.requires_grad_(False)
 
     def _get_latent_dim(self) -> int:
-        """The head's input: the fusion vector, 2 * token_dim + state_dim."""
-        return 2 * self._token_dim + self.student_groups.state_dim
+        """The head's input: the fusion vector, 2 * token_dim + :attr:`state_width`."""
+        return 2 * self._token_dim + self.state_width
 
     def get_latent(self, obs: TensorDict, masks: torch.Tensor | None = None, hidden_state=None) -> torch.Tensor:
         """Observations -> fusion (B, 2 * token_dim + state_dim) (and the auxiliary loss, when training one)."""
@@ -583,6 +610,7 @@ class _DSMExport(nn.Module):
     def __init__(self, model: DSMStudent):
         super().__init__()
         self.obs_normalizer = copy.deepcopy(model.obs_normalizer)
+        self.register_buffer("state_columns", model.state_columns.detach().cpu().clone())
         self.encoder = copy.deepcopy(model.encoder)
         self.mlp = copy.deepcopy(model.mlp)
         self.residual = copy.deepcopy(model.residual) if model.residual is not None else _NoResidual()
@@ -595,8 +623,8 @@ class _DSMExport(nn.Module):
         self.eval()  # rsl-rl's runner scripts the copy without eval(): no dropout in the exported policy
 
     def forward(self, state: torch.Tensor, images: torch.Tensor) -> torch.Tensor:
-        """State (B, S) and images (B, 12, H, W) -> deterministic action (B, 9)."""
-        fusion = self.encoder(self.obs_normalizer(state), images)
+        """Raw state (B, S) and images (B, 12, H, W) -> deterministic action (B, 9)."""
+        fusion = self.encoder(self.obs_normalizer(state.index_select(-1, self.state_columns)), images)
         action = self.mlp(fusion)
         action = action + self.residual(fusion, action)
         return self.deterministic_output(action)

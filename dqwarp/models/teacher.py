@@ -86,6 +86,8 @@ __all__ = [
     "OBJECT_VELOCITY",
     "OWN_ACTIONS",
     "PLATFORM_POSITION",
+    "PROPRIO_OWN_ACTIONS",
+    "PROPRIO_STATE_DIM",
     "OutputScale",
     "PhaseHeads",
     "TEACHER_STATE_DIM",
@@ -109,9 +111,14 @@ OBJECT_VELOCITY = slice(7, 13)
 """Columns of the object's velocity in the ``teacher`` group: linear (3) [m/s], angular (3) [rad/s]."""
 PLATFORM_POSITION = slice(13, 16)
 """Columns of the platform's position [m] in the ``teacher`` group (robot frame)."""
-OWN_ACTIONS = (33, 34, 35, *range(77, 86))
-"""Columns of the ``teacher`` group that repeat the policy's own previous outputs: the gripper command (33), the
-base commands (34:36) and the last action (77:86)."""
+PROPRIO_STATE_DIM = 67
+"""Width of the task's ``proprio`` group, the last columns of ``teacher`` (``dqwarp.kernels.dqbench.PROPRIO_DIM``)."""
+PROPRIO_OWN_ACTIONS = (14, 15, 16, *range(58, 67))
+"""Columns of the ``proprio`` group that repeat the policy's own previous outputs: the gripper command (14), the
+base commands (15:17) and the last action (58:67)."""
+OWN_ACTIONS = tuple(TEACHER_STATE_DIM - PROPRIO_STATE_DIM + c for c in PROPRIO_OWN_ACTIONS)
+"""The same columns in the ``teacher`` group: the gripper command (33), the base commands (34:36) and the last
+action (77:86)."""
 
 
 @dataclass(frozen=True, kw_only=True)
