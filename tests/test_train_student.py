@@ -212,6 +212,9 @@ def test_student_smoke_distillation_through_the_runner_and_resume(tmp_path, caps
     assert set(probe["errors"]) == set(probe["errors_zeroed"]) == set(probe_student.ACTION_NAMES)
     assert all(v >= 0.0 for v in probe["errors"].values()) and probe["errors"] != probe["errors_zeroed"]
     assert set(probe["errors_copy"]) == set(probe_student.ACTION_NAMES)  # the second step's, against the first's
+    # the loss is the mean of the squared errors, so at least the square of their mean
+    mean_abs = sum(probe["errors"].values()) / len(probe["errors"])
+    assert probe["loss"]["errors"] >= mean_abs**2 - 1e-9 and probe["loss"]["errors_copy"] >= 0.0
     assert abs(sum(probe["aux"][k]["share"] for k in probe_student.VIEWS) - 1.0) < 1e-6
     assert abs(sum(b["share"] for b in probe["aux"]["by_distance"]) - 1.0) < 1e-6
     with pytest.raises(SystemExit) as e:  # a teacher's checkpoint is not a student's

@@ -14,6 +14,8 @@ on every state:
   ``errors_zeroed``: the same with the image group set to zero. Nearly equal rows mean the student acts on its
   proprioception alone. ``errors_copy``: the same for the action applied at the previous step in the same episode
   (the last action the student's ``proprio`` holds) as the prediction: how far a copycat gets without images.
+  ``loss``: for each of the three, the mean squared error over the dimensions, the student's training loss (the
+  absolute errors above weigh the copycat's rare large misses, at a phase change, less than the loss does).
 * ``aux`` (a student trained with ``--distill aux_weight``): the mean distance [m] of its auxiliary head's position
   to the object's (the ``teacher`` group's first 3 columns, robot frame) with the images, with them zeroed, and of
   the batch's mean position (the predictor that knows nothing); and split by what the cameras see (the object's
@@ -102,6 +104,8 @@ def probe(checkpoint: Path, *, steps: int, num_envs: int, seed: int, driver: str
             student.reset(fresh)
     err = torch.cat(errors).mean(0).tolist()
     err0 = torch.cat(zeroed).mean(0).tolist()
+    loss = {k: float(torch.cat(v).square().mean()) if v else None
+            for k, v in (("errors", errors), ("errors_zeroed", zeroed), ("errors_copy", copies))}
     out = {
         "checkpoint": str(checkpoint),
         "teacher": run["teacher_checkpoint"],
@@ -112,6 +116,7 @@ def probe(checkpoint: Path, *, steps: int, num_envs: int, seed: int, driver: str
         "errors": dict(zip(ACTION_NAMES, err, strict=True)),
         "errors_zeroed": dict(zip(ACTION_NAMES, err0, strict=True)),
         "errors_copy": dict(zip(ACTION_NAMES, torch.cat(copies).mean(0).tolist(), strict=True)) if copies else None,
+        "loss": loss,
     }
     if has_aux:
         r = torch.cat(rows).numpy()
@@ -133,10 +138,11 @@ def probe(checkpoint: Path, *, steps: int, num_envs: int, seed: int, driver: str
 def _print(out: dict) -> None:
     print(f"{out['checkpoint']}: {out['steps']} steps x {out['num_envs']} worlds, seed {out['seed']}, "
           f"{out['driver']} driving; mean |error| to the teacher in units of each range")
-    print(f"{'':>16}" + "".join(f"{n:>10}" for n in ACTION_NAMES))
+    print(f"{'':>16}" + "".join(f"{n:>10}" for n in ACTION_NAMES) + f"{'loss':>10}")
     for key, label in (("errors", "images"), ("errors_zeroed", "images zeroed"), ("errors_copy", "last action")):
         if out[key] is not None:
-            print(f"{label:>16}" + "".join(f"{out[key][n]:>10.3f}" for n in ACTION_NAMES))
+            print(f"{label:>16}" + "".join(f"{out[key][n]:>10.3f}" for n in ACTION_NAMES)
+                  + f"{out['loss'][key]:>10.4f}")
     aux = out.get("aux")
     if aux:
         print(f"auxiliary position error [m]: images {aux['images_m']:.3f}, zeroed {aux['zeroed_m']:.3f}, "
