@@ -186,18 +186,25 @@ class WarmupDistillation(Distillation):
         warmup_replay_ratio: ``replay_ratio`` of the updates after the teacher-driven warm-up's rollouts (None: the
             same): more fitting on the teacher's own states, where the auxiliary target teaches the image stream
             where the object is before the student drives.
+        phase_weight: above 0 (with a replay, a teacher and a student with the same ``phase_heads``): the teacher's
+            phase (the argmax of its phase logits, the phase whose output it acts with) is kept with each label;
+            the student's action is fitted on that phase's output layer (``phase_forward``) and its phase logits
+            by cross-entropy to it, with this weight. A blend of the teacher's phase outputs fitted by one layer
+            closes the gripper late and averages the EE steps where the teacher switches phase.
         *args, **kwargs: ``Distillation``'s.
 
     Raises:
         ValueError: a negative ``warmup_steps``, ``mix_steps``, ``aux_weight`` or ``replay_samples``, an
             ``action_scale`` not of 9 factors above 0, an ``aux_weight`` for a student without an auxiliary target,
             a ``replay_ratio`` or ``warmup_replay_ratio`` not above 0 or a ``replay_batch_size`` below 1 (or, for a
-            recurrent student, below ``gradient_length``).
+            recurrent student, below ``gradient_length``); a ``phase_weight`` below 0, or above 0 without a
+            replay or without phase heads of the same count in the teacher and the student.
     """
 
     def __init__(self, *args, warmup_steps: int = 0, mix_steps: int = 0, action_scale: list[float] | None = None,
                  aux_weight: float = 0.0, replay_samples: int = 0, replay_ratio: float = 1.0,
-                 replay_batch_size: int = 64, warmup_replay_ratio: float | None = None, **kwargs):
+                 replay_batch_size: int = 64, warmup_replay_ratio: float | None = None, phase_weight: float = 0.0,
+                 **kwargs):
         if warmup_steps < 0 or mix_steps < 0:
             raise ValueError(f"warmup_steps and mix_steps must be >= 0, got {warmup_steps} and {mix_steps}")
         if replay_samples < 0 or not replay_ratio > 0.0 or replay_batch_size < 1:
@@ -207,9 +214,16 @@ class WarmupDistillation(Distillation):
             raise ValueError(f"warmup_replay_ratio must be above 0, got {warmup_replay_ratio}")
         if action_scale is not None and (len(action_scale) != 9 or min(action_scale) <= 0.0):
             raise ValueError(f"action_scale needs 9 factors above 0, got {action_scale}")
-        if aux_weight < 0.0:
-            raise ValueError(f"aux_weight must be >= 0, got {aux_weight}")
+        if aux_weight < 0.0 or phase_weight < 0.0:
+            raise ValueError(f"aux_weight and phase_weight must be >= 0, got {aux_weight} and {phase_weight}")
         super().__init__(*args, **kwargs)
+        self.phase_weight = phase_weight
+        self.rollout_phase = None
+        if phase_weight > 0.0:
+            phases = getattr(self._raw_student, "phase_heads", 0)
+            if not replay_samples or not phases or getattr(self._raw_teacher.mlp, "phases", None) != phases:
+                raise ValueError("phase_weight needs the replay and phase heads of the same count in the teacher "
+                                 f"({getattr(self._raw_teacher.mlp, 'phases', 0)}) and the student ({phases})")
         self.warmup_steps = warmup_steps
         self.mix_steps = mix_steps
         self.act_steps = 0
@@ -254,6 +268,8 @@ class WarmupDistillation(Distillation):
         if self.replay is not None and self.recurrent:
             self._record_hidden(obs.batch_size[0])
         student = super().act(obs)
+        if self.phase_weight > 0.0:
+            self._record_phase(obs)
         self.act_steps += 1
         if share >= 1.0:
             return self.transition.privileged_actions
@@ -262,6 +278,15 @@ class WarmupDistillation(Distillation):
         # DAgger's mixture: each world independently, the teacher's action with probability ``share``
         teacher = torch.rand(student.shape[0], 1, device=student.device) < share
         return torch.where(teacher, self.transition.privileged_actions, student)
+
+    def _record_phase(self, obs: TensorDict) -> None:
+        """Keep the teacher's phase at this step (the argmax of its phase logits) for the replay's labels."""
+        teacher = self._raw_teacher
+        phase = teacher.mlp.split(teacher.get_latent(obs))[1].argmax(-1)
+        if self.rollout_phase is None:
+            self.rollout_phase = torch.zeros(self.storage.num_transitions_per_env, phase.shape[0],
+                                             dtype=torch.long, device=self.device)
+        self.rollout_phase[self.storage.step].copy_(phase)
 
     def _record_hidden(self, n: int) -> None:
         """Keep the recurrent student's hidden state before this step (zeros before the first) for the replay."""
@@ -285,8 +310,10 @@ class WarmupDistillation(Distillation):
             return super().update()
         self.num_updates += 1
         storage = self.storage
-        self.replay.push(storage.observations, storage.privileged_actions, storage.dones,
-                         self.rollout_hidden if self.recurrent else None)
+        labels = storage.privileged_actions
+        if self.phase_weight > 0.0:  # the teacher's phase as a last label column
+            labels = torch.cat([labels, self.rollout_phase.unsqueeze(-1).to(labels.dtype)], dim=-1)
+        self.replay.push(storage.observations, labels, storage.dones, self.rollout_hidden if self.recurrent else None)
         student = self.student
         live = student.get_hidden_state()
         live = live.detach().clone() if isinstance(live, torch.Tensor) else live
@@ -299,7 +326,13 @@ class WarmupDistillation(Distillation):
                 student.reset(hidden_state=hidden)
             loss = 0.0
             for obs, label, done in steps:
-                step_loss = self.loss_fn(student(obs), label)
+                if self.phase_weight > 0.0:
+                    phase = label[:, -1].long()
+                    action, logits = self._raw_student.phase_forward(obs, phase)
+                    step_loss = self.loss_fn(action, label[:, :-1]) + self.phase_weight * (
+                        torch.nn.functional.cross_entropy(logits, phase))
+                else:
+                    step_loss = self.loss_fn(student(obs), label)
                 loss = loss + step_loss / length
                 total += float(step_loss.detach())
                 count += 1
@@ -338,6 +371,7 @@ DISTILL_KEYS = {
     "replay_ratio": (float, 0.0, False),
     "replay_batch_size": (int, 1, True),
     "warmup_replay_ratio": (float, 0.0, False),
+    "phase_weight": (float, 0.0, True),
 }
 """Keys of ``--distill KEY=VALUE`` with their bounds: ``learning_rate``, ``gradient_length``,
 ``num_learning_epochs`` and ``aux_weight`` change the algorithm (:data:`DISTILL_ALGORITHM_KEYS`), the two
@@ -346,7 +380,9 @@ position in the robot frame (the teacher group's first 3 columns, [m]) from its 
 squared error (:class:`~dqwarp.models.dsm.ImageStudentModel`; not the paper's). ``replay_samples``,
 ``replay_ratio`` and ``replay_batch_size`` fit the aggregated data rather than each rollout alone, and
 ``warmup_replay_ratio`` replays more after the teacher-driven warm-up's rollouts (:class:`WarmupDistillation`; not
-the paper's)."""
+the paper's). ``phase_weight`` above 0 (with a replay and a teacher with ``phase_heads``) gives the student the
+teacher's phase heads: each phase's output layer and the phase logits, the action fitted on the teacher's phase's
+layer and the logits by cross-entropy to the teacher's phase with that weight (not the paper's)."""
 DISTILL_ALGORITHM_KEYS = tuple(k for k in DISTILL_KEYS if not k.endswith("_iterations"))
 """The :data:`DISTILL_KEYS` of the algorithm config, which a resumed run takes from its ``config.json``."""
 STUDENT_MODEL_KEYS = ("obs_normalization", "use_own_actions")
@@ -361,8 +397,9 @@ def distill_overrides(items: list[str] | None) -> tuple[dict, dict, dict]:
     """``["key=value", ...]`` -> (algorithm changes, preset changes, student model changes) for
     :func:`student_train_cfg`.
 
-    ``learning_rate``, ``replay_ratio`` and ``warmup_replay_ratio`` are numbers above 0, ``aux_weight`` one >= 0,
-    ``gradient_length``, ``num_learning_epochs`` and ``replay_batch_size`` whole numbers >= 1,
+    ``learning_rate``, ``replay_ratio`` and ``warmup_replay_ratio`` are numbers above 0, ``aux_weight`` and
+    ``phase_weight`` ones >= 0, ``gradient_length``, ``num_learning_epochs`` and ``replay_batch_size`` whole
+    numbers >= 1,
     ``warmup_iterations``, ``mix_iterations`` and ``replay_samples`` whole numbers >= 0; the
     :data:`STUDENT_MODEL_KEYS` are ``true``, ``false``, ``1`` or ``0``.
 
@@ -434,10 +471,18 @@ def student_train_cfg(student: str, teacher_train: dict, preset: dict, algorithm
         model: changes to the student model's settings (:data:`STUDENT_MODEL_KEYS`).
 
     Raises:
-        ValueError: for an unknown student, or a ``gradient_length`` that does not divide the rollout.
+        ValueError: for an unknown student, a ``gradient_length`` that does not divide the rollout, or a
+            ``phase_weight`` without a replay or for a teacher without ``phase_heads``.
     """
     if student not in STUDENT_MODELS:
         raise ValueError(f"unknown student {student!r}; valid: {', '.join(STUDENT_MODELS)}")
+    phases = {}
+    if (algorithm or {}).get("phase_weight"):
+        if not teacher_train["actor"].get("phase_heads"):
+            raise ValueError("phase_weight needs a teacher with phase_heads")
+        if not algorithm.get("replay_samples"):
+            raise ValueError("phase_weight needs the replay (replay_samples above 0)")
+        phases = {"phase_heads": int(teacher_train["actor"]["phase_heads"])}
     steps = preset["num_steps_per_env"]
     if algorithm and "gradient_length" in algorithm and steps % algorithm["gradient_length"]:
         raise ValueError(f"gradient_length {algorithm['gradient_length']} does not divide the rollout's {steps} steps")
@@ -455,6 +500,7 @@ def student_train_cfg(student: str, teacher_train: dict, preset: dict, algorithm
             # the object's position in the robot frame, the teacher group's first columns (docs/dqbench.md)
             **({"aux_group": "teacher", "aux_columns": [0, 3]} if (algorithm or {}).get("aux_weight") else {}),
             **(model or {}),
+            **phases,
         },
         "teacher": dict(teacher_train["actor"]),
         "algorithm": {

@@ -844,7 +844,8 @@ def _parser() -> argparse.ArgumentParser:
         metavar="KEY=VALUE",
         help="student: change one distillation setting, e.g. --distill learning_rate=3e-4 (repeatable; keys "
         "dqwarp.distill.DISTILL_KEYS: learning_rate, gradient_length, num_learning_epochs, warmup_iterations, "
-        "mix_iterations, aux_weight, replay_samples, replay_ratio, replay_batch_size, warmup_replay_ratio; and the "
+        "mix_iterations, aux_weight, replay_samples, replay_ratio, replay_batch_size, warmup_replay_ratio, "
+        "phase_weight; and the "
         "student model's dqwarp.distill.STUDENT_MODEL_KEYS, true or false: obs_normalization, use_own_actions). A "
         "resume keeps the run's",
     )

@@ -10,6 +10,7 @@ from pathlib import Path
 import pytest
 import torch
 from rsl_rl.algorithms import Distillation
+from rsl_rl.models import MLPModel
 from rsl_rl.runners.on_policy_runner import OnPolicyRunner
 from rsl_rl.utils import split_and_pad_trajectories
 from tensordict import TensorDict
@@ -165,6 +166,41 @@ def test_state_without_own_actions_normalised_and_exported(make, tmp_path):
         assert (torch.jit.load(str(tmp_path / "policy.pt"))(obs["proprio"], obs["images"]) - ref).abs().max() < 1e-5
     with pytest.raises(ValueError, match="use_own_actions"):
         make(_obs(3, proprio=61), use_own_actions=False)
+
+
+@pytest.mark.parametrize("make", [_dsm, _gru])
+def test_phase_heads_act_with_the_most_likely_phase_and_export(make, tmp_path):
+    from dqwarp.models.teacher import PhaseHeads
+
+    obs = _obs(5)
+    model = make(obs, phase_heads=3, output_scale=SCALE)
+    assert isinstance(model.mlp, PhaseHeads)
+    # the last layer (after 64 hidden units in both heads) has 3 x 9 outputs and 3 logits instead of 9 outputs
+    assert _count(model) - _count(make(obs, output_scale=SCALE)) == (64 + 1) * (3 * 9 + 3 - 9)
+    model.eval()
+    with torch.no_grad():
+        model.reset()
+        action = model(obs)
+        model.reset()
+        latent = model.get_latent(obs)
+        outs, logits = model.mlp.split(latent)
+        assert outs.shape == (5, 3, 9) and logits.shape == (5, 3)
+        for phase in range(3):  # phase_forward acts with the given phase's layer, forward with the argmax's
+            model.reset()
+            forced, forced_logits = model.phase_forward(obs, torch.full((5,), phase))
+            torch.testing.assert_close(forced_logits, logits)
+            pick = logits.argmax(-1) == phase
+            torch.testing.assert_close(forced[pick], action[pick])
+            if make is _gru:  # the head's output is the action: scaled per phase
+                torch.testing.assert_close(forced, outs[:, phase])
+    model.reset()
+    OnPolicyRunner.export_policy_to_jit(_runner(model), str(tmp_path))
+    with torch.no_grad():
+        assert (torch.jit.load(str(tmp_path / "policy.pt"))(obs["proprio"], obs["images"]) - action).abs().max() < 1e-5
+    with pytest.raises(ValueError, match="phase_heads"):
+        make(obs, phase_heads=1)
+    with pytest.raises(ValueError, match="phase_heads"):
+        make(obs).phase_forward(obs, torch.zeros(5, dtype=torch.long))
 
 
 def test_groups_are_validated():
@@ -494,6 +530,70 @@ def test_warmup_distillation_fits_the_auxiliary_target():
     assert aux_error() < 0.5 * before
     cfg["student"] = {"class_name": "dqwarp.models.dsm:DSMStudent"}  # a weight without a target is refused
     with pytest.raises(ValueError, match="aux"):
+        Distillation.construct_algorithm(rollout[0], env, cfg, "cpu")
+
+
+class _PhaseTeacher(MLPModel):
+    """A teacher with phase heads on an MLP latent (the committed teacher's head, on the test's groups)."""
+
+    def __init__(self, obs, obs_groups, obs_set, output_dim, **kw):
+        from dqwarp.models.teacher import PhaseHeads, TeacherModelConfig
+
+        super().__init__(obs, obs_groups, obs_set, output_dim, hidden_dims=[16])
+        self.mlp = PhaseHeads(self.obs_dim, output_dim, 3, TeacherModelConfig(hidden_dims=(16,)))
+
+    def get_latent(self, obs, masks=None, hidden_state=None):
+        return torch.cat([obs[g] for g in self.obs_groups], dim=-1) * 3.0  # distinct phases across samples
+
+
+def test_warmup_distillation_fits_the_teachers_phase():
+    """With ``phase_weight`` the replay keeps the teacher's phase and the student's phase logits learn it."""
+    from dqwarp.models.teacher import select_phase
+
+    n, steps = 8, 2
+    rollout = [_obs(n, seed=s) for s in range(steps)]
+    env = types.SimpleNamespace(num_envs=n, num_actions=9)
+    algorithm = {"class_name": "dqwarp.distill:WarmupDistillation", "gradient_length": 1, "learning_rate": 1e-3,
+                 "replay_samples": n * steps, "replay_batch_size": n, "replay_ratio": 2.0, "phase_weight": 1.0}
+    cfg = {
+        "num_steps_per_env": steps,
+        "obs_groups": {"student": ["proprio", "images"], "teacher": ["teacher"]},
+        "algorithm": algorithm,
+        "student": {"class_name": "dqwarp.models.dsm:DSMStudent", "phase_heads": 3},
+        "teacher": {"class_name": _PhaseTeacher},
+        "multi_gpu": None,
+    }
+    torch.manual_seed(0)
+    alg = Distillation.construct_algorithm(rollout[0], env, cfg, "cpu")
+    student, teacher = alg.get_policy(), alg.teacher
+    with torch.no_grad():
+        labels = [teacher.mlp.split(teacher.get_latent(o))[1].argmax(-1) for o in rollout]
+        # the teacher acts with its most likely phase's output
+        outs, logits = teacher.mlp.split(teacher.get_latent(rollout[0]))
+        torch.testing.assert_close(teacher(rollout[0]), select_phase(outs, logits.argmax(-1)))
+    assert len(set(torch.cat(labels).tolist())) > 1
+
+    def agreement():
+        student.eval()
+        with torch.no_grad():
+            return float(sum((student.mlp.split(student.get_latent(o))[1].argmax(-1) == lab).float().mean()
+                             for o, lab in zip(rollout, labels, strict=True)) / steps)
+
+    before = agreement()
+    alg.train_mode()
+    for _ in range(20):
+        with torch.inference_mode():
+            for obs in rollout:
+                alg.act(obs)
+                alg.process_env_step(obs, torch.zeros(n), torch.zeros(n), {})
+        alg.update()
+    assert torch.equal(alg.replay.labels[0, :, :, -1].long(), torch.stack(labels))  # the phase column
+    assert agreement() == 1.0 > before
+    for bad in ({"phase_weight": 1.0, "replay_samples": 0}, {"phase_weight": -1.0}):
+        with pytest.raises(ValueError, match="phase_weight"):
+            Distillation.construct_algorithm(rollout[0], env, {**cfg, "algorithm": {**algorithm, **bad}}, "cpu")
+    cfg["student"] = {"class_name": "dqwarp.models.dsm:DSMStudent", "phase_heads": 2}  # not the teacher's count
+    with pytest.raises(ValueError, match="phase_weight"):
         Distillation.construct_algorithm(rollout[0], env, cfg, "cpu")
 
 

@@ -112,6 +112,18 @@ def test_distill_overrides():
             distill_overrides([bad])
 
 
+def test_phase_weight_gives_the_student_the_teachers_phase_heads():
+    teacher = {"obs_groups": {"actor": ["teacher"]}, "actor": {"class_name": "x", "phase_heads": 5}}
+    algorithm = {"phase_weight": 0.5, "replay_samples": 768}
+    cfg = student_train_cfg("dsm", teacher, STUDENT_PRESETS["cpu"], algorithm)
+    assert cfg["student"]["phase_heads"] == 5 and cfg["algorithm"]["phase_weight"] == 0.5
+    assert "phase_heads" not in student_train_cfg("dsm", teacher, STUDENT_PRESETS["cpu"])["student"]
+    with pytest.raises(ValueError, match="replay"):
+        student_train_cfg("dsm", teacher, STUDENT_PRESETS["cpu"], {"phase_weight": 0.5})
+    with pytest.raises(ValueError, match="phase_heads"):
+        student_train_cfg("dsm", {**teacher, "actor": {"class_name": "x"}}, STUDENT_PRESETS["cpu"], algorithm)
+
+
 def test_student_cfg_copies_the_teacher_actor():
     teacher = {"obs_groups": {"actor": ["teacher", "object_feature"]}, "actor": {"class_name": "x", "a": 1}}
     cfg = student_train_cfg("cnn_gru", teacher, STUDENT_PRESETS["cpu"])

@@ -93,6 +93,7 @@ class CNNGRUStudent(ImageStudentModel):
         output_scale: factors of the head's outputs (:class:`~dqwarp.models.dsm.ImageStudentModel`); empty: none.
         aux_group, aux_columns: the auxiliary target on the recurrent output (the same class); empty: none.
         use_own_actions: False leaves the policy's own previous outputs out of the state (the same class).
+        phase_heads: one output layer per phase of the teacher (the same class); 0: one.
     """
 
     is_recurrent: bool = True
@@ -120,13 +121,14 @@ class CNNGRUStudent(ImageStudentModel):
         aux_group: str = "",
         aux_columns: tuple[int, int] | list[int] = (0, 3),
         use_own_actions: bool = True,
+        phase_heads: int = 0,
     ):
         if rnn_type not in ("gru", "lstm"):
             raise ValueError(f"rnn_type must be 'gru' or 'lstm', got {rnn_type!r}")
         self._rnn_hidden_dim = rnn_hidden_dim
         super().__init__(
             obs, obs_groups, obs_set, output_dim, hidden_dims, activation, obs_normalization, distribution_cfg,
-            output_scale, aux_group, aux_columns, use_own_actions,
+            output_scale, aux_group, aux_columns, use_own_actions, phase_heads,
         )
         g = self.student_groups
         cnn = ConvEncoder(

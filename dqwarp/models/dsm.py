@@ -147,10 +147,13 @@ class ImageStudentModel(MLPModel):
 
     def __init__(self, obs, obs_groups, obs_set, output_dim, hidden_dims, activation, obs_normalization, dist_cfg,
                  output_scale: tuple[float, ...] | list[float] = (), aux_group: str = "",
-                 aux_columns: tuple[int, int] | list[int] = (0, 3), use_own_actions: bool = True):
+                 aux_columns: tuple[int, int] | list[int] = (0, 3), use_own_actions: bool = True,
+                 phase_heads: int = 0):
         """rsl-rl's ``MLPModel`` arguments (``dist_cfg`` is its ``distribution_cfg``), ``output_scale``,
         ``use_own_actions`` (False: the state leaves out the ``"proprio"`` columns :data:`PROPRIO_OWN_ACTIONS`, the
-        policy's own previous outputs, as the teacher's option of that name), and the
+        policy's own previous outputs, as the teacher's option of that name), ``phase_heads`` (P >= 2: the head
+        has one output layer per phase of the teacher and phase logits, as the teacher's option of that name; the
+        action is the most likely phase's, and :meth:`phase_forward` gives a chosen phase's for the fit), and the
         auxiliary target: with ``aux_group`` (a group of ``obs``, e.g. the teacher's ``"teacher"``, whose columns
         ``aux_columns`` = [start, stop) are the object's position in the robot frame [m]) a linear head on the
         latent predicts those columns while training, and :attr:`aux_loss` holds its mean squared error (training
@@ -159,7 +162,7 @@ class ImageStudentModel(MLPModel):
         Raises:
             ValueError: ``output_scale`` with a length other than ``output_dim`` or a factor not above 0; an
                 ``aux_group`` not in ``obs`` or empty ``aux_columns``; ``use_own_actions`` False without a
-                ``"proprio"`` group of width ``PROPRIO_DIM``.
+                ``"proprio"`` group of width ``PROPRIO_DIM``; ``phase_heads`` 1 or below 0.
         """
         dist_cfg = FIXED_STD_DISTRIBUTION if dist_cfg is None else dist_cfg
         self.use_own_actions = bool(use_own_actions)  # read by _get_obs_dim, which MLPModel's __init__ calls
@@ -167,7 +170,16 @@ class ImageStudentModel(MLPModel):
         self.output_scale = tuple(float(f) for f in output_scale)
         if self.output_scale and (len(self.output_scale) != output_dim or min(self.output_scale) <= 0.0):
             raise ValueError(f"output_scale needs {output_dim} factors above 0, got {self.output_scale}")
-        if self.output_scale:
+        if phase_heads < 0 or phase_heads == 1:
+            raise ValueError(f"phase_heads must be 0 (one output layer) or at least 2, got {phase_heads}")
+        self.phase_heads = int(phase_heads)
+        if self.phase_heads:
+            from dqwarp.models.teacher import PhaseHeads, TeacherModelConfig
+
+            head = TeacherModelConfig(hidden_dims=tuple(hidden_dims), activation=activation,
+                                      output_scale=self.output_scale)
+            self.mlp = PhaseHeads(self._get_latent_dim(), self.mlp[-1].out_features, self.phase_heads, head)
+        elif self.output_scale:
             self.mlp.append(self.scale_module())
         self.aux_group, self.aux_columns = aux_group, tuple(int(c) for c in aux_columns)
         self.aux_head = None
@@ -177,6 +189,23 @@ class ImageStudentModel(MLPModel):
             if aux_group not in obs.keys() or not 0 <= start < stop <= obs[aux_group].shape[-1]:
                 raise ValueError(f"aux_group {aux_group!r} with columns {self.aux_columns}: not in the observations")
             self.aux_head = nn.Linear(self._get_latent_dim(), stop - start)
+
+    def phase_forward(self, obs: TensorDict, phase: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """For the fit (``phase_heads``): the deterministic action (B, 9) of each sample's ``phase`` (B,) head
+        rather than the most likely one's, and the phase logits (B, P). One step of a batch, as ``forward``
+        without masks (a recurrent student's hidden state advances)."""
+        from dqwarp.models.teacher import select_phase
+
+        if not self.phase_heads:
+            raise ValueError("phase_forward needs a student with phase_heads")
+        latent = self.get_latent(obs)
+        outs, logits = self.mlp.split(latent)
+        action = self._finish(latent, select_phase(outs, phase))
+        return (action if self.distribution is None else self.distribution.deterministic_output(action)), logits
+
+    def _finish(self, latent: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        """The action after the head: the head's (a subclass may add to it)."""
+        return action
 
     def _auxiliary(self, latent: torch.Tensor, obs: TensorDict, masks: torch.Tensor | None) -> None:
         """Set :attr:`aux_loss` from the latent (B, L) of one step, when training with an auxiliary target."""
@@ -505,6 +534,7 @@ class DSMStudent(ImageStudentModel):
         frame_encoder: the encoder's (:class:`DSMEncoder`): ``"cnn"``, the paper's, or ``"keypoints"``.
         use_own_actions: False leaves the policy's own previous outputs out of the state
             (:class:`ImageStudentModel`).
+        phase_heads: one output layer per phase of the teacher (:class:`ImageStudentModel`); 0: one.
     """
 
     is_recurrent: bool = False
@@ -535,11 +565,12 @@ class DSMStudent(ImageStudentModel):
         aux_columns: tuple[int, int] | list[int] = (0, 3),
         frame_encoder: str = "cnn",
         use_own_actions: bool = True,
+        phase_heads: int = 0,
     ):
         self._token_dim = token_dim
         super().__init__(
             obs, obs_groups, obs_set, output_dim, hidden_dims, activation, obs_normalization, distribution_cfg,
-            output_scale, aux_group, aux_columns, use_own_actions,
+            output_scale, aux_group, aux_columns, use_own_actions, phase_heads,
         )
         g = self.student_groups
         self.encoder = DSMEncoder(
@@ -584,13 +615,15 @@ class DSMStudent(ImageStudentModel):
         if masks is not None:
             obs = unpad_trajectories(obs, masks)
         fusion = self.get_latent(obs)
-        action = self.mlp(fusion)
-        if self.residual is not None:
-            action = action + self.residual(fusion, action)
+        action = self._finish(fusion, self.mlp(fusion))
         if self.distribution is not None and stochastic_output:
             self.distribution.update(action)
             return self.distribution.sample()
         return action if self.distribution is None else self.distribution.deterministic_output(action)
+
+    def _finish(self, latent: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        """The head's action plus the residual correction."""
+        return action if self.residual is None else action + self.residual(latent, action)
 
     def as_jit(self) -> nn.Module:
         """A TorchScript-able copy: ``forward(state (B, S), images (B, 12, H, W)) -> action (B, 9)``."""
