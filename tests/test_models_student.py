@@ -456,6 +456,22 @@ def test_cnn_gru_export_matches_module(tmp_path):
 # ---------------------------------------------------------------------------------------------- distillation
 
 
+def _distil(alg, rollout, rounds, dones=None):
+    """``rounds`` x (the rollout's steps through ``alg.act`` and ``process_env_step``, then ``alg.update()``), in
+    training mode; the updates' behaviour losses. ``dones``: per step (N,), none by default."""
+    n = rollout[0].batch_size[0]
+    dones = dones or [torch.zeros(n)] * len(rollout)
+    alg.train_mode()
+    losses = []
+    for _ in range(rounds):
+        with torch.inference_mode():
+            for obs, done in zip(rollout, dones, strict=True):
+                alg.act(obs)
+                alg.process_env_step(obs, torch.zeros(n), done, {})
+        losses.append(alg.update()["behavior"])
+    return losses
+
+
 @pytest.mark.parametrize("student", ["dqwarp.models.dsm:DSMStudent", "dqwarp.models.cnn_gru:CNNGRUStudent"])
 def test_distillation_update_fits_a_random_teacher(student):
     n, steps = 4, 2
@@ -480,14 +496,7 @@ def test_distillation_update_fits_a_random_teacher(student):
     alg = Distillation.construct_algorithm(rollout[0], env, cfg, "cpu")
     teacher_before = [p.clone() for p in alg.teacher.parameters()]
     student_before = [p.clone() for p in alg.student.parameters()]
-    alg.train_mode()
-    losses = []
-    for _ in range(5):
-        with torch.inference_mode():
-            for obs, done in zip(rollout, dones, strict=True):
-                alg.act(obs)
-                alg.process_env_step(obs, torch.zeros(n), done, {})
-        losses.append(alg.update()["behavior"])
+    losses = _distil(alg, rollout, 5, dones)
     assert alg.get_policy().output_std.shape == (n, 9)  # what the runner logs
     assert all(torch.equal(a, b) for a, b in zip(teacher_before, alg.teacher.parameters(), strict=True))
     assert any(not torch.equal(a, b) for a, b in zip(student_before, alg.student.parameters(), strict=True))
@@ -520,13 +529,7 @@ def test_warmup_distillation_fits_the_auxiliary_target():
             return float((student.aux_head(fusion) - rollout[0]["teacher"][:, :3]).square().mean())
 
     before = aux_error()
-    alg.train_mode()
-    for _ in range(30):
-        with torch.inference_mode():
-            for obs in rollout:
-                alg.act(obs)
-                alg.process_env_step(obs, torch.zeros(n), torch.zeros(n), {})
-        alg.update()
+    _distil(alg, rollout, 30)
     assert aux_error() < 0.5 * before
     cfg["student"] = {"class_name": "dqwarp.models.dsm:DSMStudent"}  # a weight without a target is refused
     with pytest.raises(ValueError, match="aux"):
@@ -580,13 +583,7 @@ def test_warmup_distillation_fits_the_teachers_phase():
                              for o, lab in zip(rollout, labels, strict=True)) / steps)
 
     before = agreement()
-    alg.train_mode()
-    for _ in range(20):
-        with torch.inference_mode():
-            for obs in rollout:
-                alg.act(obs)
-                alg.process_env_step(obs, torch.zeros(n), torch.zeros(n), {})
-        alg.update()
+    _distil(alg, rollout, 20)
     assert torch.equal(alg.replay.labels[0, :, :, -1].long(), torch.stack(labels))  # the phase column
     assert agreement() == 1.0 > before
     for bad in ({"phase_weight": 1.0, "replay_samples": 0}, {"phase_weight": -1.0}):
