@@ -22,6 +22,8 @@ import torch
 from rsl_rl.algorithms import Distillation
 from tensordict import TensorDict
 
+from dqwarp.models.dsm import IMAGE_FEATURES
+
 __all__ = [
     "DISTILL_ALGORITHM_KEYS",
     "DISTILL_KEYS",
@@ -108,7 +110,7 @@ class ReplayBuffer:
             c = self.capacity
             for g in self.groups:
                 x = obs[g]
-                dtype = torch.float16 if x.dim() >= 5 and x.is_floating_point() else x.dtype
+                dtype = torch.float16 if x.dim() >= 5 and x.is_floating_point() and g != IMAGE_FEATURES else x.dtype
                 self.obs[g] = torch.zeros(c, *x.shape, dtype=dtype, device=x.device)
             self.labels = torch.zeros(c, *labels.shape, device=labels.device)
             self.dones = torch.zeros(c, *dones.shape[:2], dtype=torch.bool, device=dones.device)
@@ -123,6 +125,21 @@ class ReplayBuffer:
             self.hidden[i].copy_(hidden)
         self.next = (i + 1) % self.capacity
         self.size = min(self.size + 1, self.capacity)
+
+    def convert(self, group: str, key: str, fn, capacity: int) -> None:
+        """Replace the group ``group`` by ``fn`` of it under ``key`` in every stored rollout (``fn``: (T, N, ...) ->
+        (T, N, ...)), and hold ``capacity`` rollouts from now on (the newest kept if fewer)."""
+        if capacity < 1:
+            raise ValueError(f"a replay buffer holds at least one rollout, got capacity {capacity}")
+        order = [(self.next - self.size + k) % self.capacity for k in range(self.size)]  # oldest first
+        old = self.obs, self.labels, self.dones, self.hidden
+        self.groups = [key if g == group else g for g in self.groups]
+        self.capacity, self.obs, self.size, self.next = capacity, {}, 0, 0
+        self.labels = self.dones = self.hidden = None
+        for i in order[-capacity:]:
+            obs = {g: (fn(v[i]) if g == group else v[i]) for g, v in old[0].items()}
+            obs[key] = obs.pop(group)
+            self.push(obs, old[1][i], old[2][i], None if old[3] is None else old[3][i])
 
     def sample(self, count: int, length: int, generator: torch.Generator | None = None):
         """``count`` random sequences of ``length`` consecutive steps, each from one world of one stored rollout.
@@ -186,6 +203,13 @@ class WarmupDistillation(Distillation):
         warmup_replay_ratio: ``replay_ratio`` of the updates after the teacher-driven warm-up's rollouts (None: the
             same): more fitting on the teacher's own states, where the auxiliary target teaches the image stream
             where the object is before the student drives.
+        encoder_steps: above 0 (with a replay): after this many vectorised steps the student's image encoder
+            (``image_encoder``: the DSM's frame CNN, the CNN + GRU's CNN) is frozen, and the replay keeps its image
+            features (:data:`~dqwarp.models.dsm.IMAGE_FEATURES`, from ``encode_images``) instead of the images: the
+            stored images are encoded once, then each new rollout's. The rest of the student trains on, at a
+            fraction of the cost per sample, so that the replay's ratio and size can grow (the images are 124 KB a
+            sample, the DSM's tokens 1.5 KB). On resume the encoder is frozen again at the first update.
+        feature_replay_samples: the replay's size in samples once the encoder is frozen (0: ``replay_samples``).
         phase_weight: above 0 (with a replay, a teacher and a student with the same ``phase_heads``): the teacher's
             phase (the argmax of its phase logits, the phase whose output it acts with) is kept with each label;
             the student's action is fitted on that phase's output layer (``phase_forward``) and its phase logits
@@ -198,13 +222,14 @@ class WarmupDistillation(Distillation):
             ``action_scale`` not of 9 factors above 0, an ``aux_weight`` for a student without an auxiliary target,
             a ``replay_ratio`` or ``warmup_replay_ratio`` not above 0 or a ``replay_batch_size`` below 1 (or, for a
             recurrent student, below ``gradient_length``); a ``phase_weight`` below 0, or above 0 without a
-            replay or without phase heads of the same count in the teacher and the student.
+            replay or without phase heads of the same count in the teacher and the student; a negative
+            ``encoder_steps`` or ``feature_replay_samples``, or ``encoder_steps`` without a replay.
     """
 
     def __init__(self, *args, warmup_steps: int = 0, mix_steps: int = 0, action_scale: list[float] | None = None,
                  aux_weight: float = 0.0, replay_samples: int = 0, replay_ratio: float = 1.0,
                  replay_batch_size: int = 64, warmup_replay_ratio: float | None = None, phase_weight: float = 0.0,
-                 **kwargs):
+                 encoder_steps: int = 0, feature_replay_samples: int = 0, **kwargs):
         if warmup_steps < 0 or mix_steps < 0:
             raise ValueError(f"warmup_steps and mix_steps must be >= 0, got {warmup_steps} and {mix_steps}")
         if replay_samples < 0 or not replay_ratio > 0.0 or replay_batch_size < 1:
@@ -216,7 +241,15 @@ class WarmupDistillation(Distillation):
             raise ValueError(f"action_scale needs 9 factors above 0, got {action_scale}")
         if aux_weight < 0.0 or phase_weight < 0.0:
             raise ValueError(f"aux_weight and phase_weight must be >= 0, got {aux_weight} and {phase_weight}")
+        if encoder_steps < 0 or feature_replay_samples < 0:
+            raise ValueError(f"encoder_steps and feature_replay_samples must be >= 0, got {encoder_steps} and "
+                             f"{feature_replay_samples}")
+        if encoder_steps and not replay_samples:
+            raise ValueError("encoder_steps needs the replay (replay_samples above 0)")
         super().__init__(*args, **kwargs)
+        self.encoder_steps = encoder_steps
+        self.feature_replay_samples = feature_replay_samples or replay_samples
+        self.encoder_frozen = False
         self.phase_weight = phase_weight
         self.rollout_phase = None
         if phase_weight > 0.0:
@@ -310,10 +343,17 @@ class WarmupDistillation(Distillation):
             return super().update()
         self.num_updates += 1
         storage = self.storage
+        if self.encoder_steps and not self.encoder_frozen and self.act_steps > self.encoder_steps:
+            self._freeze_encoder()
         labels = storage.privileged_actions
         if self.phase_weight > 0.0:  # the teacher's phase as a last label column
             labels = torch.cat([labels, self.rollout_phase.unsqueeze(-1).to(labels.dtype)], dim=-1)
-        self.replay.push(storage.observations, labels, storage.dones, self.rollout_hidden if self.recurrent else None)
+        obs = storage.observations
+        if self.encoder_frozen:
+            image_group = self._raw_student.student_groups.image_group
+            obs = {g: obs[g] for g in self.replay.groups if g != IMAGE_FEATURES}
+            obs[IMAGE_FEATURES] = self._encode(storage.observations[image_group])
+        self.replay.push(obs, labels, storage.dones, self.rollout_hidden if self.recurrent else None)
         student = self.student
         live = student.get_hidden_state()
         live = live.detach().clone() if isinstance(live, torch.Tensor) else live
@@ -349,6 +389,22 @@ class WarmupDistillation(Distillation):
         storage.clear()
         return {"behavior": total / count}
 
+    def _freeze_encoder(self) -> None:
+        """Freeze the student's image encoder and turn the replay's images into their features (``encoder_steps``)."""
+        self._raw_student.image_encoder.requires_grad_(False)
+        self.encoder_frozen = True
+        rollout = self.storage.num_transitions_per_env * self.storage.num_envs
+        self.replay.convert(self._raw_student.student_groups.image_group, IMAGE_FEATURES, self._encode,
+                            max(1, self.feature_replay_samples // rollout))
+
+    @torch.no_grad()
+    def _encode(self, images: torch.Tensor, chunk: int = 256) -> torch.Tensor:
+        """The frozen encoder's features (T, N, ...) of a rollout's images (T, N, 12, H, W), ``chunk`` at a time."""
+        flat = images.flatten(0, 1)
+        feats = torch.cat([self._raw_student.encode_images(flat[i:i + chunk].float())
+                           for i in range(0, flat.shape[0], chunk)])
+        return feats.view(*images.shape[:2], *feats.shape[1:])
+
     def save(self) -> dict:
         return {**super().save(), "act_steps": self.act_steps}
 
@@ -372,6 +428,8 @@ DISTILL_KEYS = {
     "replay_batch_size": (int, 1, True),
     "warmup_replay_ratio": (float, 0.0, False),
     "phase_weight": (float, 0.0, True),
+    "encoder_iterations": (int, 1, True),
+    "feature_replay_samples": (int, 0, True),
 }
 """Keys of ``--distill KEY=VALUE`` with their bounds: ``learning_rate``, ``gradient_length``,
 ``num_learning_epochs`` and ``aux_weight`` change the algorithm (:data:`DISTILL_ALGORITHM_KEYS`), the two
@@ -382,7 +440,10 @@ squared error (:class:`~dqwarp.models.dsm.ImageStudentModel`; not the paper's). 
 ``warmup_replay_ratio`` replays more after the teacher-driven warm-up's rollouts (:class:`WarmupDistillation`; not
 the paper's). ``phase_weight`` above 0 (with a replay and a teacher with ``phase_heads``) gives the student the
 teacher's phase heads: each phase's output layer and the phase logits, the action fitted on the teacher's phase's
-layer and the logits by cross-entropy to the teacher's phase with that weight (not the paper's)."""
+layer and the logits by cross-entropy to the teacher's phase with that weight (not the paper's).
+``encoder_iterations`` (with a replay) freezes the student's image encoder after that many iterations and replays
+its features from then on, in a replay of ``feature_replay_samples`` (default ``replay_samples``;
+:class:`WarmupDistillation`'s ``encoder_steps``; not the paper's)."""
 DISTILL_ALGORITHM_KEYS = tuple(k for k in DISTILL_KEYS if not k.endswith("_iterations"))
 """The :data:`DISTILL_KEYS` of the algorithm config, which a resumed run takes from its ``config.json``."""
 STUDENT_MODEL_KEYS = ("obs_normalization", "use_own_actions")
@@ -511,6 +572,7 @@ def student_train_cfg(student: str, teacher_train: dict, preset: dict, algorithm
             ),
             "warmup_steps": preset["warmup_iterations"] * preset["num_steps_per_env"],
             "mix_steps": preset.get("mix_iterations", 0) * preset["num_steps_per_env"],
+            "encoder_steps": preset.get("encoder_iterations", 0) * preset["num_steps_per_env"],
             **({"action_scale": list(action_scale)} if action_scale is not None else {}),
             **(algorithm or {}),
         },

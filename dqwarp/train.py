@@ -735,6 +735,7 @@ def train_student(args: argparse.Namespace) -> Path:
         # the run's settings (a run without mix_steps predates it: a hard switch)
         algorithm = {k: saved_algorithm[k] for k in (*DISTILL_ALGORITHM_KEYS, "warmup_steps") if k in saved_algorithm}
         algorithm["mix_steps"] = saved_algorithm.get("mix_steps", 0)
+        algorithm["encoder_steps"] = saved_algorithm.get("encoder_steps", 0)
         saved_model = previous["train"].get("student", {})
         model = {k: saved_model[k] for k in STUDENT_MODEL_KEYS if k in saved_model}
     try:
@@ -845,7 +846,7 @@ def _parser() -> argparse.ArgumentParser:
         help="student: change one distillation setting, e.g. --distill learning_rate=3e-4 (repeatable; keys "
         "dqwarp.distill.DISTILL_KEYS: learning_rate, gradient_length, num_learning_epochs, warmup_iterations, "
         "mix_iterations, aux_weight, replay_samples, replay_ratio, replay_batch_size, warmup_replay_ratio, "
-        "phase_weight; and the "
+        "phase_weight, encoder_iterations, feature_replay_samples; and the "
         "student model's dqwarp.distill.STUDENT_MODEL_KEYS, true or false: obs_normalization, use_own_actions). A "
         "resume keeps the run's",
     )

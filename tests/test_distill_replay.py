@@ -9,7 +9,7 @@ from tensordict import TensorDict
 
 from dqwarp.distill import ReplayBuffer, WarmupDistillation
 from dqwarp.models.cnn_gru import CNNGRUStudent
-from dqwarp.models.dsm import DSMStudent
+from dqwarp.models.dsm import IMAGE_FEATURES, DSMStudent
 
 T, N, H, W = 6, 4, 20, 32
 GROUPS = {"student": ["proprio", "images"], "teacher": ["teacher"]}
@@ -143,3 +143,63 @@ def test_warmup_replay_ratio_replays_more_after_the_teachers_rollouts():
     assert same.warmup_replay_steps == same.replay_steps == 2 * T * N // 8
     with pytest.raises(ValueError, match="warmup_replay_ratio"):
         _algorithm(DSMStudent, replay_samples=10, warmup_replay_ratio=0.0)
+
+
+@pytest.mark.parametrize("student_cls", [DSMStudent, CNNGRUStudent])
+def test_image_features_stand_in_for_the_images(student_cls):
+    """A batch that carries ``encode_images`` of its images under IMAGE_FEATURES gives the same actions, without
+    the images; other features give other actions."""
+    torch.manual_seed(0)
+    obs = _obs(N, 0)
+    student = student_cls(obs, GROUPS, "student", 9).eval()
+    with torch.no_grad():
+        feats = student.encode_images(obs["images"])
+        ref = student(obs)
+        student.reset()
+        light = TensorDict({"proprio": obs["proprio"], IMAGE_FEATURES: feats}, batch_size=[N])
+        torch.testing.assert_close(student(light), ref)
+        student.reset()
+        light[IMAGE_FEATURES] = feats + 1.0
+        assert not torch.allclose(student(light), ref)
+    assert feats.shape == ((N, 2, 3, 64) if student_cls is DSMStudent else (N, 64))
+
+
+@pytest.mark.parametrize("student_cls", [DSMStudent, CNNGRUStudent])
+def test_frozen_encoder_replays_features(student_cls):
+    """With ``encoder_steps`` the image encoder trains until that step, then stays as it is while the rest trains;
+    the replay's images become the frozen encoder's features (of the float16 images it held), it grows to
+    ``feature_replay_samples``, and a resumed run past the step freezes at its first update."""
+    alg, _ = _algorithm(student_cls, replay_samples=2 * T * N, replay_batch_size=6, encoder_steps=2 * T,
+                        feature_replay_samples=4 * T * N)
+    enc = alg.student.image_encoder
+    kept = []
+    for it in range(4):
+        _rollout(alg, it)
+        if it == 2:
+            stored = alg.replay.obs["images"].clone()  # the two rollouts held before the freeze
+            held = alg.replay.next
+        before_enc = [p.clone() for p in enc.parameters()]
+        before_head = [p.clone() for p in alg.student.mlp.parameters()]
+        alg.update()
+        enc_moved = any(not torch.equal(a, b) for a, b in zip(before_enc, enc.parameters(), strict=True))
+        assert enc_moved == (it < 2) and alg.encoder_frozen == (it >= 2)
+        assert any(not torch.equal(a, b) for a, b in zip(before_head, alg.student.mlp.parameters(), strict=True))
+        kept.append(alg.replay.groups)
+    assert "images" in kept[1] and IMAGE_FEATURES not in kept[1]
+    assert IMAGE_FEATURES in kept[2] and "images" not in kept[2] and "images" not in alg.replay.obs
+    assert alg.replay.capacity == 4 and alg.replay.size == 4
+    assert alg.replay.obs[IMAGE_FEATURES].dtype == torch.float32
+    with torch.no_grad():  # the oldest stored rollout, encoded by the frozen encoder
+        oldest = stored[held % 2].flatten(0, 1).float()
+        want = alg.student.encode_images(oldest).view(T, N, *alg.replay.obs[IMAGE_FEATURES].shape[3:])
+    torch.testing.assert_close(alg.replay.obs[IMAGE_FEATURES][0], want)
+    resumed, _ = _algorithm(student_cls, replay_samples=2 * T * N, encoder_steps=2 * T)
+    resumed.act_steps = 2 * T  # as a checkpoint past the freeze restores it
+    _rollout(resumed, 0)
+    resumed.update()
+    assert resumed.encoder_frozen and resumed.replay.capacity == 2 and IMAGE_FEATURES in resumed.replay.obs
+    assert not any(p.requires_grad for p in resumed.student.image_encoder.parameters())
+    with pytest.raises(ValueError, match="encoder_steps needs the replay"):
+        _algorithm(student_cls, encoder_steps=T)
+    with pytest.raises(ValueError, match="encoder_steps"):
+        _algorithm(student_cls, replay_samples=10, encoder_steps=-1)

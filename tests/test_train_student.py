@@ -105,7 +105,13 @@ def test_distill_overrides():
     algorithm, _, model = distill_overrides(["replay_samples=38400", "replay_ratio=2", "replay_batch_size=64"])
     assert algorithm == {"replay_samples": 38400, "replay_ratio": 2.0, "replay_batch_size": 64}
     assert model == {}
-    for bad in ("learning_rate=0", "gradient_length=1.5", "gradient_length=0", "mix_iterations=-1", "lr=1",
+    algorithm, preset, _ = distill_overrides(["encoder_iterations=20", "feature_replay_samples=230400"])
+    assert algorithm == {"feature_replay_samples": 230400} and preset == {"encoder_iterations": 20}
+    steps = student_train_cfg("dsm", {"obs_groups": {"actor": ["teacher"]}, "actor": {"class_name": "x"}},
+                              {**STUDENT_PRESETS["cpu"], **preset}, algorithm)["algorithm"]
+    assert steps["encoder_steps"] == 20 * 24 and steps["feature_replay_samples"] == 230400
+    for bad in ("encoder_iterations=0", "feature_replay_samples=-1",
+                "learning_rate=0", "gradient_length=1.5", "gradient_length=0", "mix_iterations=-1", "lr=1",
                 "learning_rate", "warmup_iterations=x", "aux_weight=-1", "replay_samples=-1", "replay_ratio=0",
                 "replay_batch_size=0", "obs_normalization=yes", "use_own_actions=2"):
         with pytest.raises(ValueError, match="--distill"):
@@ -131,7 +137,7 @@ def test_student_cfg_copies_the_teacher_actor():
     assert cfg["obs_groups"]["student"] == ["proprio", "images"]
     assert cfg["student"]["class_name"] == "dqwarp.models.cnn_gru:CNNGRUStudent"
     assert cfg["algorithm"]["warmup_steps"] == 15 * 24 and cfg["algorithm"]["gradient_length"] == 6
-    assert cfg["algorithm"]["mix_steps"] == 135 * 24
+    assert cfg["algorithm"]["mix_steps"] == 135 * 24 and cfg["algorithm"]["encoder_steps"] == 0
     smoke = student_train_cfg("dsm", teacher, STUDENT_PRESETS["smoke"])  # 4 steps per rollout
     assert smoke["algorithm"]["gradient_length"] == 4
     with pytest.raises(ValueError, match="student"):

@@ -154,12 +154,20 @@ class CNNGRUStudent(ImageStudentModel):
         :class:`~rsl_rl.modules.RNN` returns them.
         """
         state = self._state(obs)
-        images = obs[self.student_groups.image_group]
-        lead = images.shape[:-3]
-        feats = self.features(images.reshape(-1, *images.shape[-3:])).view(*lead, -1)
+        feats = self.image_features(obs)
         latent = self.rnn(torch.cat([state, feats], dim=-1), masks, hidden_state).squeeze(0)
         self._auxiliary(latent, obs, masks)
         return latent
+
+    @property
+    def image_encoder(self) -> nn.Module:
+        """The CNN (with its channel gather)."""
+        return self.features
+
+    def encode_images(self, images: torch.Tensor) -> torch.Tensor:
+        """Images (..., 12, H, W) -> CNN features (..., feature_dim)."""
+        lead = images.shape[:-3]
+        return self.features(images.reshape(-1, *images.shape[-3:])).view(*lead, -1)
 
     def reset(self, dones: torch.Tensor | None = None, hidden_state=None) -> None:
         """Zero the hidden state of the done envs (dones (B,)), or set / clear all of it."""

@@ -55,6 +55,7 @@ from dqwarp.models.teacher import PROPRIO_STATE_DIM as PROPRIO_DIM
 __all__ = [
     "ConvEncoder",
     "FIXED_STD_DISTRIBUTION",
+    "IMAGE_FEATURES",
     "DSMEncoder",
     "DSMStudent",
     "GuidedTransformer",
@@ -74,6 +75,10 @@ MODALITIES = 2
 """Channels per frame: 0 target mask, 1 mask x normalised depth."""
 IMAGE_CHANNELS = VIEWS * FRAMES * MODALITIES
 """Channels of the image group (12)."""
+IMAGE_FEATURES = "image_features"
+"""The key under which an observation batch may carry a student's image features in place of its images (the
+output of :meth:`ImageStudentModel.encode_images`): the replay of a distillation with a frozen image encoder keeps
+those rather than the images (:class:`dqwarp.distill.WarmupDistillation`'s ``encoder_steps``)."""
 FRAME_ENCODERS = ("cnn", "keypoints")
 """The DSM's frame encoders: the paper's CNN (:class:`ConvEncoder`) and a spatial soft-argmax
 (:class:`KeypointEncoder`, an option)."""
@@ -207,6 +212,23 @@ class ImageStudentModel(MLPModel):
         """The action after the head: the head's (a subclass may add to it)."""
         return action
 
+    @property
+    def image_encoder(self) -> nn.Module:
+        """The module that maps the images to their features (:meth:`encode_images`), the part a distillation may
+        freeze; a subclass sets it."""
+        raise NotImplementedError
+
+    def encode_images(self, images: torch.Tensor) -> torch.Tensor:
+        """Images (..., 12, H, W) -> the features the rest of the network reads from them (per subclass)."""
+        raise NotImplementedError
+
+    def image_features(self, obs: TensorDict) -> torch.Tensor:
+        """The image features of a batch: its :data:`IMAGE_FEATURES` if it carries them, else
+        :meth:`encode_images` of its image group."""
+        if IMAGE_FEATURES in obs.keys():
+            return obs[IMAGE_FEATURES]
+        return self.encode_images(obs[self.student_groups.image_group])
+
     def _auxiliary(self, latent: torch.Tensor, obs: TensorDict, masks: torch.Tensor | None) -> None:
         """Set :attr:`aux_loss` from the latent (B, L) of one step, when training with an auxiliary target."""
         if self.aux_head is not None and masks is None and torch.is_grad_enabled():
@@ -243,17 +265,20 @@ class ImageStudentModel(MLPModel):
     def export_inputs(self, obs: TensorDict) -> tuple[torch.Tensor, torch.Tensor]:
         """The groups as the exported model (:meth:`as_jit`) takes them: the raw robot state (..., state_dim), the
         1-D groups concatenated, and the image group (..., 12, H, W)."""
-        g = self.student_groups
-        return torch.cat([obs[name] for name in g.state_groups], dim=-1), obs[g.image_group]
+        return self._raw_state(obs), obs[self.student_groups.image_group]
+
+    def _raw_state(self, obs: TensorDict) -> torch.Tensor:
+        """The raw robot state (..., state_dim): the 1-D groups concatenated."""
+        return torch.cat([obs[name] for name in self.student_groups.state_groups], dim=-1)
 
     def _state(self, obs: TensorDict) -> torch.Tensor:
         """The normalised robot state the model reads, (..., :attr:`state_width`)."""
-        return self.obs_normalizer(self.export_inputs(obs)[0].index_select(-1, self.state_columns))
+        return self.obs_normalizer(self._raw_state(obs).index_select(-1, self.state_columns))
 
     def update_normalization(self, obs: TensorDict) -> None:
         """Update the state normaliser from a batch of observations (images are not normalised)."""
         if self.obs_normalization:
-            self.obs_normalizer.update(self.export_inputs(obs)[0].index_select(-1, self.state_columns))
+            self.obs_normalizer.update(self._raw_state(obs).index_select(-1, self.state_columns))
 
     @property
     def export_input_names(self) -> list[str]:
@@ -472,12 +497,20 @@ class DSMEncoder(nn.Module):
 
     def forward(self, state: torch.Tensor, images: torch.Tensor) -> torch.Tensor:
         """State (B, state_dim) and images (B, 12, H, W), dqwarp's channel order -> fusion (B, out_dim)."""
+        return self.fuse(state, self.frame_tokens(images))
+
+    def frame_tokens(self, images: torch.Tensor) -> torch.Tensor:
+        """Images (B, 12, H, W), dqwarp's channel order -> frame tokens (B, views 2, frames 3, token_dim), the
+        frame CNN's output (base view first)."""
         b, h, w = images.shape[0], images.shape[2], images.shape[3]
         # (B, 12, H, W) is (B, view, frame, k, H, W) in memory: one CNN pass over all B * 6 frames
         x = images.reshape(b * self.views * self.frames, self.modalities, h, w)
         if self.channels_last:
             x = x.contiguous(memory_format=torch.channels_last)
-        tokens = self.frame_cnn(x).view(b, self.views, self.frames, -1)
+        return self.frame_cnn(x).view(b, self.views, self.frames, -1)
+
+    def fuse(self, state: torch.Tensor, tokens: torch.Tensor) -> torch.Tensor:
+        """State (B, state_dim) and frame tokens (B, 2, 3, token_dim) (:meth:`frame_tokens`) -> fusion (B, out_dim)."""
         base = self.base_transformer(tokens[:, 0], state)
         wrist = self.wrist_transformer(tokens[:, 1], state)
         return torch.cat([self.wrist_proj(wrist), self.base_proj(base), state], dim=-1)
@@ -596,9 +629,18 @@ class DSMStudent(ImageStudentModel):
         """The head's input: the fusion vector, 2 * token_dim + :attr:`state_width`."""
         return 2 * self._token_dim + self.state_width
 
+    @property
+    def image_encoder(self) -> nn.Module:
+        """The frame encoder (the CNN shared over frames and views)."""
+        return self.encoder.frame_cnn
+
+    def encode_images(self, images: torch.Tensor) -> torch.Tensor:
+        """Images (B, 12, H, W) -> frame tokens (B, 2, 3, token_dim) (:meth:`DSMEncoder.frame_tokens`)."""
+        return self.encoder.frame_tokens(images)
+
     def get_latent(self, obs: TensorDict, masks: torch.Tensor | None = None, hidden_state=None) -> torch.Tensor:
         """Observations -> fusion (B, 2 * token_dim + state_dim) (and the auxiliary loss, when training one)."""
-        fusion = self.encoder(self._state(obs), obs[self.student_groups.image_group])
+        fusion = self.encoder.fuse(self._state(obs), self.image_features(obs))
         self._auxiliary(fusion, obs, masks)
         return fusion
 
