@@ -279,6 +279,31 @@ def test_a_dagger_clone_is_a_teacher_to_distil(tmp_path):
         torch.testing.assert_close(ckpt["teacher_state_dict"][key], value)
 
 
+def test_a_copy_of_the_teacher_distils_through_the_runner(tmp_path, monkeypatch):
+    """``tools/distill_teacher_copy.py``: the student is a fresh GFM teacher network on the teacher's groups; the
+    phase fit and the replay run through the real runner, and its weights are not the teacher's."""
+    import sys
+
+    import dqwarp.distill as distill
+    from dqwarp.b1z1_constants import REPO_DIR
+
+    monkeypatch.syspath_prepend(str(REPO_DIR / "tools"))
+    import distill_teacher_copy as tool
+
+    monkeypatch.setattr(distill, "student_train_cfg", tool._copy_cfg(distill.student_train_cfg))
+    run = tmp_path / "copy"
+    argv = ["--stage", "student", "--teacher", str(REPO_DIR.joinpath(*train.COMMITTED_TEACHER)), "--preset", "smoke",
+            "--run-dir", str(run), "--no-progress", "--distill", "replay_samples=16", "--distill", "phase_weight=0.5"]
+    assert train.main(argv) == 0 and "distill_teacher_copy" in sys.modules
+    cfg = json.loads((run / "config.json").read_text())["train"]
+    assert cfg["student"]["class_name"] == "distill_teacher_copy:TeacherCopyStudent"
+    assert cfg["obs_groups"]["student"] == cfg["obs_groups"]["teacher"]
+    ckpt = torch.load(run / "model_1.pt", weights_only=False)
+    student, teacher = ckpt["student_state_dict"], ckpt["teacher_state_dict"]
+    net = {k for k in teacher if not k.startswith("distribution.")}  # the std differs: the students' is fixed
+    assert net <= set(student) and any(not torch.equal(student[k], teacher[k]) for k in net)
+
+
 def test_the_main_job_runs_every_stage_and_prints_its_table(tmp_path, capsys):
     """``python -m dqwarp.train --device cpu``: LLP, teacher and student at smoke scale into one folder (rsl-rl's
     per-iteration log in ``<stage>.log``), then the oracle and the committed teacher on a small benchmark, a table,
