@@ -683,6 +683,7 @@ def train_student(args: argparse.Namespace) -> Path:
         distill_overrides,
         student_train_cfg,
     )
+    from dqwarp.evaluation import file_sha256
     from dqwarp.imitation import action_scale
     from dqwarp.policies.teacher import teacher_run_config
     from dqwarp.tasks.dqbench import HL_REWARD_TERMS, BenchConfig, BenchTask, make_bench_cfg
@@ -738,6 +739,21 @@ def train_student(args: argparse.Namespace) -> Path:
         algorithm["encoder_steps"] = saved_algorithm.get("encoder_steps", 0)
         saved_model = previous["train"].get("student", {})
         model = {k: saved_model[k] for k in STUDENT_MODEL_KEYS if k in saved_model}
+    image_encoder = None
+    if args.image_encoder is not None:
+        if saved_algorithm is not None:
+            raise UsageError("--image-encoder: a resumed run keeps its encoder (its checkpoint holds it)")
+        from dqwarp.encoder_pretrain import load_image_encoder
+
+        try:
+            image_encoder = load_image_encoder(args.image_encoder, student)
+        except (FileNotFoundError, ValueError) as e:
+            raise UsageError(f"--image-encoder: {e}") from None
+        if not algorithm.get("replay_samples"):
+            raise UsageError("--image-encoder needs the replay (--distill replay_samples=S), which keeps the frozen "
+                             "encoder's features")
+        if "encoder_iterations" not in preset:  # frozen from the first update
+            algorithm["encoder_steps"] = 1
     try:
         train_cfg = student_train_cfg(student, teacher_cfg["train"], preset, algorithm, action_scale=scale,
                                       model=model)
@@ -750,6 +766,8 @@ def train_student(args: argparse.Namespace) -> Path:
         "student": student,
         "student_loss": student_loss,
         "teacher_checkpoint": str(Path(teacher).resolve()),
+        **({"image_encoder": {"path": str(Path(args.image_encoder).resolve()),
+                              "sha256": file_sha256(args.image_encoder)}} if image_encoder is not None else {}),
         "task": dataclasses.asdict(task_cfg),
         "train": train_cfg,
     }
@@ -766,6 +784,8 @@ def train_student(args: argparse.Namespace) -> Path:
         # a PPO checkpoint or a DAgger clone (``dagger.pt``, without the runner's ``infos``): the distillation
         # algorithm loads the teacher from ``actor_state_dict`` only
         runner.alg.load(torch.load(teacher, map_location="cpu", weights_only=False), None, True)
+        if image_encoder is not None:
+            runner.alg._raw_student.image_encoder.load_state_dict(image_encoder)
         return 0
 
     return _learn(args, "student", env, train_cfg, run_dir, preset, t0, previous, resolved,
@@ -849,6 +869,14 @@ def _parser() -> argparse.ArgumentParser:
         "phase_weight, encoder_iterations, feature_replay_samples; and the "
         "student model's dqwarp.distill.STUDENT_MODEL_KEYS, true or false: obs_normalization, use_own_actions). A "
         "resume keeps the run's",
+    )
+    ap.add_argument(
+        "--image-encoder",
+        metavar="FILE",
+        default=None,
+        help="student: start the student's image encoder from FILE (python -m dqwarp.encoder_pretrain fit, for the "
+        "same --student) and freeze it from the first update, or after --distill encoder_iterations=K; not on a "
+        "resume",
     )
     ap.add_argument(
         "--student-loss",

@@ -1,0 +1,265 @@
+"""A perception warm-up for the vision students: fit the image encoder to the object's position before distilling.
+
+``python -m dqwarp.encoder_pretrain collect --teacher CHECKPOINT --seeds 7 9 10 --out DIR`` drives the benchmark
+task (as the teacher trained on it, cameras rendered) with the teacher, or with ``--driver STUDENT_CHECKPOINT`` a
+student, and writes one ``seed<S>.pt`` per seed: every world's rendered ``images`` (float16, (N, 12, 54, 96)),
+``proprio`` (N, 67) and ``target``, the object's position in the robot frame (N, 3) [m] (the ``teacher`` group's
+first columns, the students' auxiliary target), for ``--steps`` high-level steps after 3 (the first frames hold no
+history).
+
+``python -m dqwarp.encoder_pretrain fit --student dsm_keypoints --data DIR/seed7.pt ... --val DIR/seed8.pt --out
+FILE`` fits the student's image encoder (``ImageStudentModel.image_encoder``: the DSM's frame encoder, the CNN +
+GRU's CNN) and a head ``[features, normalised proprio] -> 256 -> 3`` (ELU) to ``target`` by mean squared error
+(Adam), and keeps the encoder of the lowest mean validation error. The DSM's features are its frame encoder's
+tokens of the newest base and the newest wrist frame (its encoder is shared by all frames, so the fit needs only
+those); the CNN + GRU's its feature of the whole stack. ``FILE`` holds the encoder's ``state_dict``
+(``"image_encoder"``), the student, the validation errors per evaluation and the data; ``python -m dqwarp.train
+--stage student --image-encoder FILE`` starts the student from it (:mod:`dqwarp.train`).
+
+The DAgger students learn the object's place only through the action loss and the auxiliary loss, on data the
+replay holds; on their own states they located it no better than the batch's mean (``docs/log/student.md``).
+Here the encoder learns it from tens of thousands of labelled frames first (not the paper's).
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from pathlib import Path
+
+from dqwarp.cli import ArgumentParser, UsageError, at_least, cli_main
+
+__all__ = ["collect", "fit", "image_encoder_features", "load_image_encoder", "main"]
+
+FIRST_STEP = 3
+"""Steps skipped at the start of a collection: the frame history is filled by then."""
+
+
+def collect(teacher: str | Path, seeds: list[int], out: str | Path, *, steps: int = 123, num_envs: int = 32,
+            driver: str | Path | None = None, progress: bool = True) -> list[Path]:
+    """Drive the task with the teacher (or the student checkpoint ``driver``) and save its samples, one file per
+    seed (see the module docstring); returns the files.
+
+    Raises:
+        FileNotFoundError, ValueError: a checkpoint that is missing or not of its stage.
+    """
+    import torch
+    from tqdm import tqdm
+
+    from dqwarp.export_policy import _task
+    from dqwarp.policies.teacher import load_run_model
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    files = []
+    for seed in seeds:
+        task = _task("student", Path(teacher).parent / "config.json", num_envs, seed)
+        obs = task.get_observations()
+        policy = load_run_model(driver, obs, "student") if driver else load_run_model(teacher, obs, "teacher")
+        images, proprio, target = [], [], []
+        with torch.inference_mode():
+            for t in tqdm(range(steps + FIRST_STEP), desc=f"seed {seed}", disable=not progress):
+                actions = policy(obs)
+                if t >= FIRST_STEP:
+                    images.append(obs["images"].half().clone())
+                    proprio.append(obs["proprio"].clone())
+                    target.append(obs["teacher"][:, :3].clone())
+                obs, _, _, _ = task.step(actions)
+        path = out / f"seed{seed}.pt"
+        torch.save({"images": torch.cat(images), "proprio": torch.cat(proprio), "target": torch.cat(target),
+                    "driver": str(driver or teacher), "seed": seed}, path)
+        files.append(path)
+        print(f"[encoder_pretrain] {path}: {len(target) * num_envs} samples", flush=True)
+    return files
+
+
+def image_encoder_features(model, images):
+    """What the fit's head reads of a student's image encoder: for a DSM its frame encoder's tokens of the newest
+    frame of each view, (B, 2 * token) (channels ``(view * 3 + 2) * 2 + k``); else ``encode_images`` flattened."""
+    import torch
+
+    from dqwarp.models.dsm import FRAMES, MODALITIES, VIEWS, DSMStudent
+
+    if isinstance(model, DSMStudent):
+        b, h, w = images.shape[0], images.shape[-2], images.shape[-1]
+        newest = images.reshape(b, VIEWS, FRAMES, MODALITIES, h, w)[:, :, -1].reshape(b * VIEWS, MODALITIES, h, w)
+        if model.encoder.channels_last:
+            newest = newest.contiguous(memory_format=torch.channels_last)
+        return model.image_encoder(newest).reshape(b, -1)
+    return model.encode_images(images).flatten(1)
+
+
+def _load(files: list[str | Path]) -> dict:
+    import torch
+
+    parts = [torch.load(f, map_location="cpu", weights_only=False) for f in files]
+    for f, p in zip(files, parts, strict=True):
+        if not isinstance(p, dict) or not {"images", "proprio", "target"} <= set(p):
+            raise ValueError(f"{f}: not a collection of dqwarp.encoder_pretrain (images, proprio, target)")
+    return {k: torch.cat([p[k] for p in parts]) for k in ("images", "proprio", "target")}
+
+
+def fit(student: str, data: list[str | Path], val: list[str | Path], out: str | Path, *, steps: int = 10000,
+        batch_size: int = 64, learning_rate: float = 1e-3, eval_every: int = 500, seed: int = 0,
+        progress: bool = True) -> dict:
+    """Fit ``student``'s image encoder to the object's position on ``data``, choose it on ``val`` and save it to
+    ``out`` (see the module docstring); returns the record written beside the encoder (without its weights).
+
+    Raises:
+        ValueError: an unknown student, a file that is not a collection, or a collection of another image size.
+    """
+    import torch
+    from rsl_rl.utils import resolve_callable
+    from tensordict import TensorDict
+    from torch import nn
+    from tqdm import tqdm
+
+    from dqwarp.distill import STUDENT_MODELS, STUDENT_OPTIONS
+
+    if student not in STUDENT_MODELS:
+        raise ValueError(f"unknown student {student!r}; valid: {', '.join(STUDENT_MODELS)}")
+    torch.manual_seed(seed)
+    train, valid = _load(data), _load(val)
+    obs = TensorDict({"proprio": train["proprio"][:1], "images": train["images"][:1].float()}, batch_size=[1])
+    model = resolve_callable(STUDENT_MODELS[student])(obs, {"student": ["proprio", "images"]}, "student", 9,
+                                                      channels_last=True, **STUDENT_OPTIONS.get(student, {}))
+    encoder = model.image_encoder
+    width = image_encoder_features(model, obs["images"]).shape[-1]
+    mu, sd = train["proprio"].mean(0), train["proprio"].std(0) + 1e-3
+    centre = train["target"].mean(0)  # the head predicts the offset from the training mean
+    head = nn.Sequential(nn.Linear(width + mu.numel(), 256), nn.ELU(), nn.Linear(256, 3))
+    optimizer = torch.optim.Adam([*encoder.parameters(), *head.parameters()], lr=learning_rate)
+
+    def predict(images, proprio):
+        return centre + head(torch.cat([image_encoder_features(model, images.float()), (proprio - mu) / sd], dim=-1))
+
+    def errors(d, chunk=256):
+        encoder.eval()
+        with torch.no_grad():
+            e = torch.cat([(predict(d["images"][i:i + chunk], d["proprio"][i:i + chunk]) - d["target"][i:i + chunk])
+                           .norm(dim=-1) for i in range(0, len(d["target"]), chunk)])
+        encoder.train()
+        return e
+
+    baseline = (valid["target"] - centre).norm(dim=-1).mean().item()
+    history, best, best_state = [], float("inf"), None
+    t0 = time.time()
+    bar = tqdm(range(1, steps + 1), desc="encoder fit", disable=not progress)
+    for step in bar:
+        i = torch.randint(len(train["target"]), (batch_size,))
+        loss = (predict(train["images"][i], train["proprio"][i]) - train["target"][i]).square().sum(-1).mean()
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+        if step % eval_every == 0 or step == steps:
+            e = errors(valid)
+            history.append({"step": step, "val_mean_m": round(e.mean().item(), 4),
+                            "val_median_m": round(e.median().item(), 4), "wall_s": round(time.time() - t0, 1)})
+            bar.set_postfix(val=f"{e.mean().item():.3f} m")
+            print(f"[encoder_pretrain] step {step}: validation error mean {e.mean().item():.3f} m, median "
+                  f"{e.median().item():.3f} m (the training mean predicts {baseline:.3f} m)", flush=True)
+            if e.mean().item() < best:
+                best = e.mean().item()
+                best_state = {k: v.detach().clone() for k, v in encoder.state_dict().items()}
+    record = {
+        "student": student,
+        "train_samples": len(train["target"]),
+        "val_samples": len(valid["target"]),
+        "data": [str(f) for f in data],
+        "val": [str(f) for f in val],
+        "steps": steps,
+        "batch_size": batch_size,
+        "learning_rate": learning_rate,
+        "seed": seed,
+        "val_mean_predictor_m": round(baseline, 4),
+        "best_val_mean_m": round(best, 4),
+        "history": history,
+        "wall_s": round(time.time() - t0, 1),
+    }
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    torch.save({**record, "image_encoder": best_state}, out)
+    out.with_suffix(".json").write_text(json.dumps(record, indent=2) + "\n")
+    return record
+
+
+def load_image_encoder(path: str | Path, student: str) -> dict:
+    """The encoder ``state_dict`` of a :func:`fit` file for ``student``.
+
+    Raises:
+        FileNotFoundError: no such file.
+        ValueError: not a :func:`fit` file, or one of another student.
+    """
+    import torch
+
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no such image encoder file")
+    saved = torch.load(path, map_location="cpu", weights_only=False)
+    if not isinstance(saved, dict) or "image_encoder" not in saved:
+        raise ValueError(f"{path}: not an image encoder of dqwarp.encoder_pretrain fit")
+    if saved.get("student") != student:
+        raise ValueError(f"{path}: an encoder of the {saved.get('student')!r} student, not of {student!r}")
+    return saved["image_encoder"]
+
+
+class _CommandParser(ArgumentParser):
+    """A sub-command's parser: its refusals are one line too."""
+
+    def __init__(self, prog: str = "", **kwargs):
+        super().__init__("encoder_pretrain", **kwargs)
+        self.prog = prog or self.prog
+
+
+def _parser() -> ArgumentParser:
+    ap = ArgumentParser("encoder_pretrain", description=__doc__.split("\n\n")[0])
+    sub = ap.add_subparsers(dest="command", required=True, parser_class=_CommandParser)
+    c = sub.add_parser("collect", help="drive the task and save images, proprio and the object's position")
+    c.add_argument("--teacher", required=True, help="the teacher checkpoint (beside its run's config.json)")
+    c.add_argument("--driver", default=None, help="a student checkpoint that drives instead of the teacher")
+    c.add_argument("--seeds", type=int, nargs="+", required=True, help="task seeds, one file each (tuning seeds)")
+    c.add_argument("--steps", type=at_least(1), default=123, help="high-level steps kept per seed (default 123)")
+    c.add_argument("--num-envs", type=at_least(1), default=32, help="worlds (default 32)")
+    c.add_argument("--out", required=True, help="folder of the seed<S>.pt files")
+    c.add_argument("--no-progress", action="store_true", help="no progress bar")
+    f = sub.add_parser("fit", help="fit a student's image encoder to the object's position")
+    f.add_argument("--student", default="dsm", help="the student (dqwarp.distill.STUDENT_MODELS; default dsm)")
+    f.add_argument("--data", nargs="+", required=True, help="collections to fit")
+    f.add_argument("--val", nargs="+", required=True, help="collections to choose the encoder on")
+    f.add_argument("--steps", type=at_least(1), default=10000, help="optimizer steps (default 10000)")
+    f.add_argument("--batch-size", type=at_least(1), default=64, help="samples per step (default 64)")
+    f.add_argument("--learning-rate", type=float, default=1e-3, help="Adam's rate (default 1e-3)")
+    f.add_argument("--eval-every", type=at_least(1), default=500, help="steps between validations (default 500)")
+    f.add_argument("--threads", type=at_least(1), default=None, help="torch threads (default torch's)")
+    f.add_argument("--out", required=True, help="the encoder file (a .json record beside it)")
+    f.add_argument("--no-progress", action="store_true", help="no progress bar")
+    return ap
+
+
+@cli_main("encoder_pretrain")
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    try:
+        if args.command == "collect":
+            from dqwarp.warp_setup import init_warp
+
+            init_warp()
+            collect(args.teacher, args.seeds, args.out, steps=args.steps, num_envs=args.num_envs, driver=args.driver,
+                    progress=not args.no_progress)
+        else:
+            if args.threads:
+                import torch
+
+                torch.set_num_threads(args.threads)
+            record = fit(args.student, args.data, args.val, args.out, steps=args.steps, batch_size=args.batch_size,
+                         learning_rate=args.learning_rate, eval_every=args.eval_every, progress=not args.no_progress)
+            print(f"[encoder_pretrain] {args.out}: best validation error {record['best_val_mean_m']:.3f} m "
+                  f"(mean predictor {record['val_mean_predictor_m']:.3f} m)", flush=True)
+    except (FileNotFoundError, ValueError) as e:
+        raise UsageError(str(e)) from None
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
