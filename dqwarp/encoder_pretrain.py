@@ -13,7 +13,9 @@ GRU's CNN) and a head ``[features, normalised proprio] -> 256 -> 3`` (ELU) to ``
 (Adam), and keeps the encoder of the lowest mean validation error. The DSM's features are its frame encoder's
 tokens of the newest base and the newest wrist frame (its encoder is shared by all frames, so the fit needs only
 those); the CNN + GRU's its feature of the whole stack. ``FILE`` holds the encoder's ``state_dict``
-(``"image_encoder"``), the student, the validation errors per evaluation and the data; ``python -m dqwarp.train
+(``"image_encoder"``), the head's (``"head"``) with its input normalisation, the student, the validation errors
+per evaluation (mean, median, and the mean within :data:`NEAR_M` of the robot) and the data (a ``.json`` beside it
+without the weights); ``python -m dqwarp.train
 --stage student --image-encoder FILE`` starts the student from it (:mod:`dqwarp.train`).
 
 The DAgger students learn the object's place only through the action loss and the auxiliary loss, on data the
@@ -34,6 +36,9 @@ __all__ = ["collect", "fit", "image_encoder_features", "load_image_encoder", "ma
 
 FIRST_STEP = 3
 """Steps skipped at the start of a collection: the frame history is filled by then."""
+NEAR_M = 0.8
+"""Distance [m] of the object from the robot's base frame origin below which a validation sample counts as near
+(the reach of a grasp), reported apart: far samples dominate the mean."""
 
 
 def collect(teacher: str | Path, seeds: list[int], out: str | Path, *, steps: int = 123, num_envs: int = 32,
@@ -97,6 +102,9 @@ def _load(files: list[str | Path]) -> dict:
     for f, p in zip(files, parts, strict=True):
         if not isinstance(p, dict) or not {"images", "proprio", "target"} <= set(p):
             raise ValueError(f"{f}: not a collection of dqwarp.encoder_pretrain (images, proprio, target)")
+        if p["images"].shape[1:] != parts[0]["images"].shape[1:]:
+            raise ValueError(f"{f}: images of {tuple(p['images'].shape[1:])}, {files[0]}: "
+                             f"{tuple(parts[0]['images'].shape[1:])}")
     return {k: torch.cat([p[k] for p in parts]) for k in ("images", "proprio", "target")}
 
 
@@ -121,6 +129,9 @@ def fit(student: str, data: list[str | Path], val: list[str | Path], out: str | 
         raise ValueError(f"unknown student {student!r}; valid: {', '.join(STUDENT_MODELS)}")
     torch.manual_seed(seed)
     train, valid = _load(data), _load(val)
+    if valid["images"].shape[1:] != train["images"].shape[1:]:
+        raise ValueError(f"validation images of {tuple(valid['images'].shape[1:])}, training images of "
+                         f"{tuple(train['images'].shape[1:])}")
     obs = TensorDict({"proprio": train["proprio"][:1], "images": train["images"][:1].float()}, batch_size=[1])
     model = resolve_callable(STUDENT_MODELS[student])(obs, {"student": ["proprio", "images"]}, "student", 9,
                                                       channels_last=True, **STUDENT_OPTIONS.get(student, {}))
@@ -143,6 +154,7 @@ def fit(student: str, data: list[str | Path], val: list[str | Path], out: str | 
         return e
 
     baseline = (valid["target"] - centre).norm(dim=-1).mean().item()
+    near = valid["target"].norm(dim=-1) < NEAR_M
     history, best, best_state = [], float("inf"), None
     t0 = time.time()
     bar = tqdm(range(1, steps + 1), desc="encoder fit", disable=not progress)
@@ -154,14 +166,18 @@ def fit(student: str, data: list[str | Path], val: list[str | Path], out: str | 
         optimizer.step()
         if step % eval_every == 0 or step == steps:
             e = errors(valid)
+            near_mean = e[near].mean().item() if near.any() else float("nan")
             history.append({"step": step, "val_mean_m": round(e.mean().item(), 4),
-                            "val_median_m": round(e.median().item(), 4), "wall_s": round(time.time() - t0, 1)})
+                            "val_median_m": round(e.median().item(), 4), "val_near_mean_m": round(near_mean, 4),
+                            "wall_s": round(time.time() - t0, 1)})
             bar.set_postfix(val=f"{e.mean().item():.3f} m")
             print(f"[encoder_pretrain] step {step}: validation error mean {e.mean().item():.3f} m, median "
-                  f"{e.median().item():.3f} m (the training mean predicts {baseline:.3f} m)", flush=True)
+                  f"{e.median().item():.3f} m, within {NEAR_M} m {near_mean:.3f} m (the training mean predicts "
+                  f"{baseline:.3f} m)", flush=True)
             if e.mean().item() < best:
                 best = e.mean().item()
-                best_state = {k: v.detach().clone() for k, v in encoder.state_dict().items()}
+                best_state = {"image_encoder": {k: v.detach().clone() for k, v in encoder.state_dict().items()},
+                              "head": {k: v.detach().clone() for k, v in head.state_dict().items()}}
     record = {
         "student": student,
         "train_samples": len(train["target"]),
@@ -173,13 +189,15 @@ def fit(student: str, data: list[str | Path], val: list[str | Path], out: str | 
         "learning_rate": learning_rate,
         "seed": seed,
         "val_mean_predictor_m": round(baseline, 4),
+        "val_near_samples": int(near.sum()),
         "best_val_mean_m": round(best, 4),
         "history": history,
         "wall_s": round(time.time() - t0, 1),
     }
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    torch.save({**record, "image_encoder": best_state}, out)
+    # the head and its input normalisation too, to read the encoder's positions back (not needed to distil)
+    torch.save({**record, **best_state, "proprio_mean": mu, "proprio_std": sd, "target_centre": centre}, out)
     out.with_suffix(".json").write_text(json.dumps(record, indent=2) + "\n")
     return record
 

@@ -68,6 +68,10 @@ def test_the_fit_learns_the_place_of_the_mask(tmp_path):
     assert set(state) == set(_student("dsm_keypoints", (18, 30)).image_encoder.state_dict())
     with pytest.raises(ValueError, match="not of 'dsm'"):
         encoder_pretrain.load_image_encoder(out, "dsm")
+    torch.save(_blobs(4, g, hw=(20, 30)), tmp_path / "other.pt")
+    with pytest.raises(ValueError, match="images of"):
+        encoder_pretrain.fit("dsm", [tmp_path / "train.pt"], [tmp_path / "other.pt"], tmp_path / "x.pt", steps=1,
+                             progress=False)
     with pytest.raises(ValueError, match="not a collection"):
         encoder_pretrain.fit("dsm", [out], [tmp_path / "val.pt"], tmp_path / "x.pt", steps=1, progress=False)
 
