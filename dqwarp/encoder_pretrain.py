@@ -10,13 +10,13 @@ history).
 ``python -m dqwarp.encoder_pretrain fit --student dsm_keypoints --data DIR/seed7.pt ... --val DIR/seed8.pt --out
 FILE`` fits the student's image encoder (``ImageStudentModel.image_encoder``: the DSM's frame encoder, the CNN +
 GRU's CNN) and a head ``[features, normalised proprio] -> 256 -> 3`` (ELU) to ``target`` by mean squared error
-(Adam), and keeps the encoder of the lowest mean validation error. The DSM's features are its frame encoder's
-tokens of the newest base and the newest wrist frame (its encoder is shared by all frames, so the fit needs only
-those); the CNN + GRU's its feature of the whole stack. ``FILE`` holds the encoder's ``state_dict``
-(``"image_encoder"``), the head's (``"head"``) with its input normalisation, the student, the validation errors
-per evaluation (mean, median, and the mean within :data:`NEAR_M` of the robot) and the data (a ``.json`` beside it
-without the weights); ``python -m dqwarp.train
---stage student --image-encoder FILE`` starts the student from it (:mod:`dqwarp.train`).
+(Adam) on the samples that show the object in the newest frame of either view (:func:`in_view`), and keeps the
+encoder of the lowest mean validation error. The DSM's features are its frame encoder's tokens of the newest base
+and the newest wrist frame (its encoder is shared by all frames, so the fit needs only those); the CNN + GRU's its
+feature of the whole stack. ``FILE`` holds the encoder's ``state_dict`` (``"image_encoder"``), the head's
+(``"head"``) with its input normalisation, the student, the validation errors per evaluation (mean, median, and the
+mean within :data:`NEAR_M` of the robot) and the data (a ``.json`` beside it without the weights); ``python -m
+dqwarp.train --stage student --image-encoder FILE`` starts the student from it (:mod:`dqwarp.train`).
 
 The DAgger students learn the object's place only through the action loss and the auxiliary loss, on data the
 replay holds; on their own states they located it no better than the batch's mean (``docs/log/student.md``).
@@ -32,7 +32,7 @@ from pathlib import Path
 
 from dqwarp.cli import ArgumentParser, UsageError, at_least, cli_main
 
-__all__ = ["collect", "fit", "image_encoder_features", "load_image_encoder", "main"]
+__all__ = ["collect", "fit", "image_encoder_features", "in_view", "load_image_encoder", "main"]
 
 FIRST_STEP = 3
 """Steps skipped at the start of a collection: the frame history is filled by then."""
@@ -105,7 +105,20 @@ def _load(files: list[str | Path]) -> dict:
         if p["images"].shape[1:] != parts[0]["images"].shape[1:]:
             raise ValueError(f"{f}: images of {tuple(p['images'].shape[1:])}, {files[0]}: "
                              f"{tuple(parts[0]['images'].shape[1:])}")
-    return {k: torch.cat([p[k] for p in parts]) for k in ("images", "proprio", "target")}
+    keep = torch.cat([in_view(p["images"]) for p in parts])
+    data = {k: torch.cat([p[k] for p in parts]) for k in ("images", "proprio", "target")}
+    del parts
+    return {k: v[keep] for k, v in data.items()}
+
+
+def in_view(images):
+    """Which samples (N,) show the object in the newest frame of either view (a mask pixel in channel 4 or 10 of
+    (N, 12, H, W)): in the others the images say nothing of where it is, and their errors (the object out of view
+    can be metres away) would dominate the fit."""
+    from dqwarp.models.dsm import FRAMES, MODALITIES
+
+    newest = [(view * FRAMES + FRAMES - 1) * MODALITIES for view in (0, 1)]
+    return images[:, newest].flatten(1).amax(dim=1) > 0
 
 
 def fit(student: str, data: list[str | Path], val: list[str | Path], out: str | Path, *, steps: int = 10000,
@@ -129,6 +142,8 @@ def fit(student: str, data: list[str | Path], val: list[str | Path], out: str | 
         raise ValueError(f"unknown student {student!r}; valid: {', '.join(STUDENT_MODELS)}")
     torch.manual_seed(seed)
     train, valid = _load(data), _load(val)
+    if not len(train["target"]) or not len(valid["target"]):
+        raise ValueError("no sample of the training or the validation data shows the object")
     if valid["images"].shape[1:] != train["images"].shape[1:]:
         raise ValueError(f"validation images of {tuple(valid['images'].shape[1:])}, training images of "
                          f"{tuple(train['images'].shape[1:])}")
@@ -180,7 +195,7 @@ def fit(student: str, data: list[str | Path], val: list[str | Path], out: str | 
                               "head": {k: v.detach().clone() for k, v in head.state_dict().items()}}
     record = {
         "student": student,
-        "train_samples": len(train["target"]),
+        "train_samples": len(train["target"]),  # in view
         "val_samples": len(valid["target"]),
         "data": [str(f) for f in data],
         "val": [str(f) for f in val],

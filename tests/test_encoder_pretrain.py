@@ -34,6 +34,11 @@ def test_the_fit_reads_the_dsm_newest_frames_and_the_cnn_gru_stack():
         newer = images.clone()
         newer[:, [4, 5]] = 0.0  # the newest base frame
         assert not torch.allclose(encoder_pretrain.image_encoder_features(model, newer), features)
+    shown = encoder_pretrain.in_view(images)
+    assert shown.all() and encoder_pretrain.in_view(newer).all()  # the wrist frame still shows it
+    hidden = images.clone()
+    hidden[:, [4, 5, 10, 11]] = 0.0  # only older frames show it
+    assert not encoder_pretrain.in_view(hidden).any()
     model = _student("cnn_gru")
     torch.testing.assert_close(encoder_pretrain.image_encoder_features(model, images),
                                model.encode_images(images).flatten(1))
