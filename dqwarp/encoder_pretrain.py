@@ -41,7 +41,7 @@ NEAR_M = 0.8
 (the reach of a grasp), reported apart: far samples dominate the mean."""
 
 
-def collect(teacher: str | Path, seeds: list[int], out: str | Path, *, steps: int = 123, num_envs: int = 32,
+def collect(teacher: str | Path, seeds: list[int], out: str | Path, *, steps: int = 120, num_envs: int = 32,
             driver: str | Path | None = None, progress: bool = True) -> list[Path]:
     """Drive the task with the teacher (or the student checkpoint ``driver``) and save its samples, one file per
     seed (see the module docstring); returns the files.
@@ -252,7 +252,7 @@ def _parser() -> ArgumentParser:
     c.add_argument("--teacher", required=True, help="the teacher checkpoint (beside its run's config.json)")
     c.add_argument("--driver", default=None, help="a student checkpoint that drives instead of the teacher")
     c.add_argument("--seeds", type=int, nargs="+", required=True, help="task seeds, one file each (tuning seeds)")
-    c.add_argument("--steps", type=at_least(1), default=123, help="high-level steps kept per seed (default 123)")
+    c.add_argument("--steps", type=at_least(1), default=120, help="high-level steps kept per seed, after the first 3")
     c.add_argument("--num-envs", type=at_least(1), default=32, help="worlds (default 32)")
     c.add_argument("--out", required=True, help="folder of the seed<S>.pt files")
     c.add_argument("--no-progress", action="store_true", help="no progress bar")
