@@ -532,8 +532,9 @@ def student_train_cfg(student: str, teacher_train: dict, preset: dict, algorithm
         model: changes to the student model's settings (:data:`STUDENT_MODEL_KEYS`).
 
     Raises:
-        ValueError: for an unknown student, a ``gradient_length`` that does not divide the rollout, or a
-            ``phase_weight`` without a replay or for a teacher without ``phase_heads``.
+        ValueError: for an unknown student, a ``gradient_length`` that does not divide the rollout, a frozen image
+            encoder (``encoder_steps``) without a replay, or a ``phase_weight`` without a replay or for a teacher
+            without ``phase_heads``.
     """
     if student not in STUDENT_MODELS:
         raise ValueError(f"unknown student {student!r}; valid: {', '.join(STUDENT_MODELS)}")
@@ -545,6 +546,10 @@ def student_train_cfg(student: str, teacher_train: dict, preset: dict, algorithm
             raise ValueError("phase_weight needs the replay (replay_samples above 0)")
         phases = {"phase_heads": int(teacher_train["actor"]["phase_heads"])}
     steps = preset["num_steps_per_env"]
+    encoder_steps = (algorithm or {}).get("encoder_steps", preset.get("encoder_iterations", 0) * steps)
+    if encoder_steps and not (algorithm or {}).get("replay_samples"):
+        raise ValueError("a frozen image encoder (encoder_iterations, --image-encoder) needs the replay "
+                         "(replay_samples above 0), which keeps its features")
     if algorithm and "gradient_length" in algorithm and steps % algorithm["gradient_length"]:
         raise ValueError(f"gradient_length {algorithm['gradient_length']} does not divide the rollout's {steps} steps")
     return {
@@ -572,7 +577,7 @@ def student_train_cfg(student: str, teacher_train: dict, preset: dict, algorithm
             ),
             "warmup_steps": preset["warmup_iterations"] * preset["num_steps_per_env"],
             "mix_steps": preset.get("mix_iterations", 0) * preset["num_steps_per_env"],
-            "encoder_steps": preset.get("encoder_iterations", 0) * preset["num_steps_per_env"],
+            "encoder_steps": encoder_steps,
             **({"action_scale": list(action_scale)} if action_scale is not None else {}),
             **(algorithm or {}),
         },

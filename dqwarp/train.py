@@ -749,9 +749,6 @@ def train_student(args: argparse.Namespace) -> Path:
             image_encoder = load_image_encoder(args.image_encoder, student)
         except (FileNotFoundError, ValueError) as e:
             raise UsageError(f"--image-encoder: {e}") from None
-        if not algorithm.get("replay_samples"):
-            raise UsageError("--image-encoder needs the replay (--distill replay_samples=S), which keeps the frozen "
-                             "encoder's features")
         if "encoder_iterations" not in preset:  # frozen from the first update
             algorithm["encoder_steps"] = 1
     try:

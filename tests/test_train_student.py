@@ -107,8 +107,11 @@ def test_distill_overrides():
     assert model == {}
     algorithm, preset, _ = distill_overrides(["encoder_iterations=20", "feature_replay_samples=230400"])
     assert algorithm == {"feature_replay_samples": 230400} and preset == {"encoder_iterations": 20}
-    steps = student_train_cfg("dsm", {"obs_groups": {"actor": ["teacher"]}, "actor": {"class_name": "x"}},
-                              {**STUDENT_PRESETS["cpu"], **preset}, algorithm)["algorithm"]
+    teacher = {"obs_groups": {"actor": ["teacher"]}, "actor": {"class_name": "x"}}
+    with pytest.raises(ValueError, match="needs the replay"):  # the features live in the replay
+        student_train_cfg("dsm", teacher, {**STUDENT_PRESETS["cpu"], **preset}, algorithm)
+    steps = student_train_cfg("dsm", teacher, {**STUDENT_PRESETS["cpu"], **preset},
+                              {**algorithm, "replay_samples": 768})["algorithm"]
     assert steps["encoder_steps"] == 20 * 24 and steps["feature_replay_samples"] == 230400
     for bad in ("encoder_iterations=0", "feature_replay_samples=-1",
                 "learning_rate=0", "gradient_length=1.5", "gradient_length=0", "mix_iterations=-1", "lr=1",
