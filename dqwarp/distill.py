@@ -215,6 +215,10 @@ class WarmupDistillation(Distillation):
             the student's action is fitted on that phase's output layer (``phase_forward``) and its phase logits
             by cross-entropy to it, with this weight. A blend of the teacher's phase outputs fitted by one layer
             closes the gripper late and averages the EE steps where the teacher switches phase.
+        latent_weight: above 0 (with a replay and a student with a ``teacher_head``,
+            :class:`~dqwarp.models.dsm.TeacherHead`): the estimated part of the teacher's latent at each step is
+            kept with the label, and this weight times the mean squared error of the student's estimate of it joins
+            the loss. The action loss alone reaches the estimate only through the frozen head.
         *args, **kwargs: ``Distillation``'s.
 
     Raises:
@@ -223,13 +227,14 @@ class WarmupDistillation(Distillation):
             a ``replay_ratio`` or ``warmup_replay_ratio`` not above 0 or a ``replay_batch_size`` below 1 (or, for a
             recurrent student, below ``gradient_length``); a ``phase_weight`` below 0, or above 0 without a
             replay or without phase heads of the same count in the teacher and the student; a negative
-            ``encoder_steps`` or ``feature_replay_samples``, or ``encoder_steps`` without a replay.
+            ``encoder_steps`` or ``feature_replay_samples``, or ``encoder_steps`` without a replay; a negative
+            ``latent_weight``, or one above 0 without a replay or a teacher head.
     """
 
     def __init__(self, *args, warmup_steps: int = 0, mix_steps: int = 0, action_scale: list[float] | None = None,
                  aux_weight: float = 0.0, replay_samples: int = 0, replay_ratio: float = 1.0,
                  replay_batch_size: int = 64, warmup_replay_ratio: float | None = None, phase_weight: float = 0.0,
-                 encoder_steps: int = 0, feature_replay_samples: int = 0, **kwargs):
+                 encoder_steps: int = 0, feature_replay_samples: int = 0, latent_weight: float = 0.0, **kwargs):
         if warmup_steps < 0 or mix_steps < 0:
             raise ValueError(f"warmup_steps and mix_steps must be >= 0, got {warmup_steps} and {mix_steps}")
         if replay_samples < 0 or not replay_ratio > 0.0 or replay_batch_size < 1:
@@ -239,8 +244,9 @@ class WarmupDistillation(Distillation):
             raise ValueError(f"warmup_replay_ratio must be above 0, got {warmup_replay_ratio}")
         if action_scale is not None and (len(action_scale) != 9 or min(action_scale) <= 0.0):
             raise ValueError(f"action_scale needs 9 factors above 0, got {action_scale}")
-        if aux_weight < 0.0 or phase_weight < 0.0:
-            raise ValueError(f"aux_weight and phase_weight must be >= 0, got {aux_weight} and {phase_weight}")
+        if aux_weight < 0.0 or phase_weight < 0.0 or latent_weight < 0.0:
+            raise ValueError(f"aux_weight, phase_weight and latent_weight must be >= 0, got {aux_weight}, "
+                             f"{phase_weight} and {latent_weight}")
         if encoder_steps < 0 or feature_replay_samples < 0:
             raise ValueError(f"encoder_steps and feature_replay_samples must be >= 0, got {encoder_steps} and "
                              f"{feature_replay_samples}")
@@ -252,6 +258,11 @@ class WarmupDistillation(Distillation):
         self.encoder_frozen = False
         self.phase_weight = phase_weight
         self.rollout_phase = None
+        self.latent_weight = latent_weight
+        self.rollout_target = None
+        self.teacher_head = getattr(self._raw_student, "teacher_head", None)
+        if latent_weight > 0.0 and (not replay_samples or self.teacher_head is None):
+            raise ValueError("latent_weight needs the replay and a student with a teacher_head")
         if phase_weight > 0.0:
             phases = getattr(self._raw_student, "phase_heads", 0)
             if not replay_samples or not phases or getattr(self._raw_teacher.mlp, "phases", None) != phases:
@@ -301,8 +312,8 @@ class WarmupDistillation(Distillation):
         if self.replay is not None and self.recurrent:
             self._record_hidden(obs.batch_size[0])
         student = super().act(obs)
-        if self.phase_weight > 0.0:
-            self._record_phase(obs)
+        if self.phase_weight > 0.0 or self.latent_weight > 0.0:
+            self._record_teacher(obs)
         self.act_steps += 1
         if share >= 1.0:
             return self.transition.privileged_actions
@@ -312,14 +323,23 @@ class WarmupDistillation(Distillation):
         teacher = torch.rand(student.shape[0], 1, device=student.device) < share
         return torch.where(teacher, self.transition.privileged_actions, student)
 
-    def _record_phase(self, obs: TensorDict) -> None:
-        """Keep the teacher's phase at this step (the argmax of its phase logits) for the replay's labels."""
+    @torch.no_grad()
+    def _record_teacher(self, obs: TensorDict) -> None:
+        """Keep, for the replay's labels, the teacher's phase at this step (the argmax of its phase logits) with
+        ``phase_weight``, and the estimated part of its latent with ``latent_weight``."""
         teacher = self._raw_teacher
-        phase = teacher.mlp.split(teacher.get_latent(obs))[1].argmax(-1)
-        if self.rollout_phase is None:
-            self.rollout_phase = torch.zeros(self.storage.num_transitions_per_env, phase.shape[0],
-                                             dtype=torch.long, device=self.device)
-        self.rollout_phase[self.storage.step].copy_(phase)
+        latent = teacher.get_latent(obs)
+        steps, t = self.storage.num_transitions_per_env, self.storage.step
+        if self.phase_weight > 0.0:
+            phase = teacher.mlp.split(latent)[1].argmax(-1)
+            if self.rollout_phase is None:
+                self.rollout_phase = torch.zeros(steps, phase.shape[0], dtype=torch.long, device=self.device)
+            self.rollout_phase[t].copy_(phase)
+        if self.latent_weight > 0.0:
+            target = self.teacher_head.target(latent)
+            if self.rollout_target is None:
+                self.rollout_target = torch.zeros(steps, *target.shape, device=self.device)
+            self.rollout_target[t].copy_(target)
 
     def _record_hidden(self, n: int) -> None:
         """Keep the recurrent student's hidden state before this step (zeros before the first) for the replay."""
@@ -346,6 +366,8 @@ class WarmupDistillation(Distillation):
         if self.encoder_steps and not self.encoder_frozen and self.act_steps > self.encoder_steps:
             self._freeze_encoder()
         labels = storage.privileged_actions
+        if self.latent_weight > 0.0:  # the teacher's latent's estimated part after the action
+            labels = torch.cat([labels, self.rollout_target], dim=-1)
         if self.phase_weight > 0.0:  # the teacher's phase as a last label column
             labels = torch.cat([labels, self.rollout_phase.unsqueeze(-1).to(labels.dtype)], dim=-1)
         obs = storage.observations
@@ -366,13 +388,18 @@ class WarmupDistillation(Distillation):
                 student.reset(hidden_state=hidden)
             loss = 0.0
             for obs, label, done in steps:
+                width = label.shape[-1] - (1 if self.phase_weight > 0.0 else 0)
+                action_label = label[:, :width] if self.latent_weight <= 0.0 else label[:, :9]
                 if self.phase_weight > 0.0:
                     phase = label[:, -1].long()
                     action, logits = self._raw_student.phase_forward(obs, phase)
-                    step_loss = self.loss_fn(action, label[:, :-1]) + self.phase_weight * (
+                    step_loss = self.loss_fn(action, action_label) + self.phase_weight * (
                         torch.nn.functional.cross_entropy(logits, phase))
                 else:
-                    step_loss = self.loss_fn(student(obs), label)
+                    step_loss = self.loss_fn(student(obs), action_label)
+                if self.latent_weight > 0.0:
+                    estimate, self._raw_student.estimate = self._raw_student.estimate, None
+                    step_loss = step_loss + self.latent_weight * (estimate - label[:, 9:width]).square().mean()
                 loss = loss + step_loss / length
                 total += float(step_loss.detach())
                 count += 1
@@ -412,6 +439,8 @@ class WarmupDistillation(Distillation):
         resumed = super().load(loaded_dict, load_cfg, strict)
         if "student_state_dict" in loaded_dict and (load_cfg is None or load_cfg.get("student")):
             self.act_steps = int(loaded_dict.get("act_steps", 0))
+        elif self.teacher_head is not None and self.teacher_loaded:  # a fresh student: the teacher's head
+            self.teacher_head.adopt(self._raw_teacher)
         return resumed
 
 
@@ -430,6 +459,7 @@ DISTILL_KEYS = {
     "phase_weight": (float, 0.0, True),
     "encoder_iterations": (int, 1, True),
     "feature_replay_samples": (int, 0, True),
+    "latent_weight": (float, 0.0, True),
 }
 """Keys of ``--distill KEY=VALUE`` with their bounds: ``learning_rate``, ``gradient_length``,
 ``num_learning_epochs`` and ``aux_weight`` change the algorithm (:data:`DISTILL_ALGORITHM_KEYS`), the two
@@ -443,15 +473,18 @@ teacher's phase heads: each phase's output layer and the phase logits, the actio
 layer and the logits by cross-entropy to the teacher's phase with that weight (not the paper's).
 ``encoder_iterations`` (with a replay) freezes the student's image encoder after that many iterations and replays
 its features from then on, in a replay of ``feature_replay_samples`` (default ``replay_samples``;
-:class:`WarmupDistillation`'s ``encoder_steps``; not the paper's)."""
+:class:`WarmupDistillation`'s ``encoder_steps``; not the paper's). ``latent_weight`` (with a replay and the
+``teacher_head`` model key) fits the student's estimate of the teacher's latent with that weight (not the
+paper's)."""
 DISTILL_ALGORITHM_KEYS = tuple(k for k in DISTILL_KEYS if not k.endswith("_iterations"))
 """The :data:`DISTILL_KEYS` of the algorithm config, which a resumed run takes from its ``config.json``."""
-STUDENT_MODEL_KEYS = ("obs_normalization", "use_own_actions")
+STUDENT_MODEL_KEYS = ("obs_normalization", "use_own_actions", "teacher_head")
 """Keys of ``--distill KEY=VALUE`` that set the student model (``true`` / ``false`` or ``1`` / ``0``; a resumed run
 takes them from its ``config.json``): ``obs_normalization`` normalises the student's robot state with rsl-rl's
 running normaliser (off by default, as the original), ``use_own_actions=false`` leaves the student's own previous
 outputs (gripper and base commands, last action) out of its state
-(:class:`~dqwarp.models.dsm.ImageStudentModel`; both not the paper's)."""
+(:class:`~dqwarp.models.dsm.ImageStudentModel`), ``teacher_head=true`` gives a DSM the teacher's head, frozen, on
+its estimate of the teacher's latent (:class:`~dqwarp.models.dsm.TeacherHead`); all three not the paper's."""
 
 
 def distill_overrides(items: list[str] | None) -> tuple[dict, dict, dict]:
@@ -538,13 +571,22 @@ def student_train_cfg(student: str, teacher_train: dict, preset: dict, algorithm
     """
     if student not in STUDENT_MODELS:
         raise ValueError(f"unknown student {student!r}; valid: {', '.join(STUDENT_MODELS)}")
+    model = dict(model or {})
+    if model.pop("teacher_head", False):  # the teacher's actor config, its head frozen on the DSM's estimate
+        if not STUDENT_MODELS[student].endswith(":DSMStudent"):
+            raise ValueError(f"teacher_head is an option of the DSM students, not of {student!r}")
+        model.update(teacher_head=dict(teacher_train["actor"]), residual_dims=[])
+    if (algorithm or {}).get("latent_weight") and ("teacher_head" not in model or not algorithm.get("replay_samples")):
+        raise ValueError("latent_weight needs the teacher_head model key (teacher_head=true) and the replay "
+                         "(replay_samples above 0)")
     phases = {}
     if (algorithm or {}).get("phase_weight"):
         if not teacher_train["actor"].get("phase_heads"):
             raise ValueError("phase_weight needs a teacher with phase_heads")
         if not algorithm.get("replay_samples"):
             raise ValueError("phase_weight needs the replay (replay_samples above 0)")
-        phases = {"phase_heads": int(teacher_train["actor"]["phase_heads"])}
+        if "teacher_head" not in model:  # a teacher head has the teacher's
+            phases = {"phase_heads": int(teacher_train["actor"]["phase_heads"])}
     steps = preset["num_steps_per_env"]
     encoder_steps = (algorithm or {}).get("encoder_steps", preset.get("encoder_iterations", 0) * steps)
     if encoder_steps and not (algorithm or {}).get("replay_samples"):
@@ -565,7 +607,7 @@ def student_train_cfg(student: str, teacher_train: dict, preset: dict, algorithm
             **({"output_scale": list(action_scale)} if action_scale is not None else {}),
             # the object's position in the robot frame, the teacher group's first columns (docs/dqbench.md)
             **({"aux_group": "teacher", "aux_columns": [0, 3]} if (algorithm or {}).get("aux_weight") else {}),
-            **(model or {}),
+            **model,
             **phases,
         },
         "teacher": dict(teacher_train["actor"]),

@@ -863,8 +863,9 @@ def _parser() -> argparse.ArgumentParser:
         help="student: change one distillation setting, e.g. --distill learning_rate=3e-4 (repeatable; keys "
         "dqwarp.distill.DISTILL_KEYS: learning_rate, gradient_length, num_learning_epochs, warmup_iterations, "
         "mix_iterations, aux_weight, replay_samples, replay_ratio, replay_batch_size, warmup_replay_ratio, "
-        "phase_weight, encoder_iterations, feature_replay_samples; and the "
-        "student model's dqwarp.distill.STUDENT_MODEL_KEYS, true or false: obs_normalization, use_own_actions). A "
+        "phase_weight, encoder_iterations, feature_replay_samples, latent_weight; and the "
+        "student model's dqwarp.distill.STUDENT_MODEL_KEYS, true or false: obs_normalization, use_own_actions, "
+        "teacher_head). A "
         "resume keeps the run's",
     )
     ap.add_argument(

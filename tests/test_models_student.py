@@ -609,3 +609,64 @@ def test_bench_student_test_mode():
     assert row["model"] == "cnn_gru" and row["batch"] == 2 and row["parameters"] == 8_435_890
     assert 0 < row["forward_cpu_ms_per_sample"] < row["train_cpu_ms_per_sample"]
     assert line.strip().startswith("cnn_gru: train")
+
+
+# ---------------------------------------------------------------------------------------------- teacher head
+
+
+def _gfm_obs(n, seed=0):
+    """The teacher's groups and a student's of the same worlds: ``proprio`` is the ``teacher`` group's last 67."""
+    from dqwarp.models.gfm import GRASP_FEATURES
+
+    g = torch.Generator().manual_seed(seed)
+    state = torch.randn(n, 86, generator=g) * 2.0 + 1.0
+    grasps = torch.randn(n, 30, GRASP_FEATURES, generator=g)
+    grasps[..., 9] = (torch.rand(n, 30, generator=g) > 0.3).float()  # valid
+    obs = _obs(n, seed=seed)
+    obs["teacher"] = state
+    obs["proprio"] = state[:, 19:].clone()
+    obs["grasps"] = grasps.flatten(1)
+    obs["object_feature"] = torch.rand(n, 1024, generator=g)
+    return obs
+
+
+def test_teacher_head_with_the_teachers_latent_is_the_teacher(tmp_path):
+    """The DSM's ``teacher_head``: given the estimated part of the teacher's latent, it acts exactly as the
+    teacher; only its estimator trains; the export keeps the head."""
+    from dqwarp.models.dsm import TeacherHead
+    from dqwarp.models.teacher import GFMTeacher, make_teacher_model_cfg
+
+    obs = _gfm_obs(16)
+    cfg = make_teacher_model_cfg("actor", phase_heads=3, output_scale=list(SCALE), grasp_frame="goal",
+                                 pose_repr="axes", ee_offset=True, gfm_out_dim=15)
+    kwargs = {k: v for k, v in cfg.items() if k != "class_name"}
+    groups = {"student": ["proprio", "images"], "teacher": ["teacher", "grasps", "object_feature"]}
+    torch.manual_seed(0)
+    teacher = GFMTeacher(obs, groups, "teacher", 9, **kwargs)
+    teacher.update_normalization(obs)  # non-trivial statistics
+    student = DSMStudent(obs, groups, "student", 9, teacher_head=cfg, residual_dims=(), frame_encoder="keypoints")
+    head = student.teacher_head
+    assert isinstance(head, TeacherHead) and student.phase_heads == 3
+    # of the teacher's 86 + 128 + 15 latent columns the student knows the 67 normalised proprio ones
+    assert (head.latent_dim, head.estimate_dim) == (229, 229 - 67)
+    assert not any(p.requires_grad for p in head.parameters())
+    head.adopt(teacher)
+    teacher.eval()
+    student.eval()
+    with torch.no_grad():
+        latent = teacher.get_latent(obs)
+        torch.testing.assert_close(head.latent(head.target(latent), obs["proprio"]), latent)
+        torch.testing.assert_close(head(head.target(latent), obs["proprio"]), teacher(obs))
+        action = student(obs)
+        torch.testing.assert_close(action, head(student.mlp(student.get_latent(obs)), obs["proprio"]))
+    OnPolicyRunner.export_policy_to_jit(_runner(student), str(tmp_path))
+    with torch.no_grad():
+        assert (torch.jit.load(str(tmp_path / "policy.pt"))(obs["proprio"], obs["images"]) - action).abs().max() < 1e-5
+    with pytest.raises(ValueError, match="phase_heads"):
+        DSMStudent(obs, groups, "student", 9, teacher_head=cfg, residual_dims=(), phase_heads=3)
+    with pytest.raises(ValueError, match="residual"):
+        DSMStudent(obs, groups, "student", 9, teacher_head=cfg)
+    teacher.input.state_normalizer = torch.nn.Identity()
+    teacher.input.latent_dim = 200
+    with pytest.raises(ValueError, match="latent"):
+        head.adopt(teacher)

@@ -153,12 +153,14 @@ class ImageStudentModel(MLPModel):
     def __init__(self, obs, obs_groups, obs_set, output_dim, hidden_dims, activation, obs_normalization, dist_cfg,
                  output_scale: tuple[float, ...] | list[float] = (), aux_group: str = "",
                  aux_columns: tuple[int, int] | list[int] = (0, 3), use_own_actions: bool = True,
-                 phase_heads: int = 0):
+                 phase_heads: int = 0, teacher_head: dict | None = None):
         """rsl-rl's ``MLPModel`` arguments (``dist_cfg`` is its ``distribution_cfg``), ``output_scale``,
         ``use_own_actions`` (False: the state leaves out the ``"proprio"`` columns :data:`PROPRIO_OWN_ACTIONS`, the
         policy's own previous outputs, as the teacher's option of that name), ``phase_heads`` (P >= 2: the head
         has one output layer per phase of the teacher and phase logits, as the teacher's option of that name; the
         action is the most likely phase's, and :meth:`phase_forward` gives a chosen phase's for the fit), and the
+        ``teacher_head`` (the teacher's actor config: the head is the teacher's, frozen, on an estimate of its latent,
+        :class:`TeacherHead`; ``phase_heads`` must then be 0, the teacher's are used), and the
         auxiliary target: with ``aux_group`` (a group of ``obs``, e.g. the teacher's ``"teacher"``, whose columns
         ``aux_columns`` = [start, stop) are the object's position in the robot frame [m]) a linear head on the
         latent predicts those columns while training, and :attr:`aux_loss` holds its mean squared error (training
@@ -167,7 +169,8 @@ class ImageStudentModel(MLPModel):
         Raises:
             ValueError: ``output_scale`` with a length other than ``output_dim`` or a factor not above 0; an
                 ``aux_group`` not in ``obs`` or empty ``aux_columns``; ``use_own_actions`` False without a
-                ``"proprio"`` group of width ``PROPRIO_DIM``; ``phase_heads`` 1 or below 0.
+                ``"proprio"`` group of width ``PROPRIO_DIM``; ``phase_heads`` 1 or below 0; ``teacher_head`` with
+                ``phase_heads`` or with state groups other than ``"proprio"``.
         """
         dist_cfg = FIXED_STD_DISTRIBUTION if dist_cfg is None else dist_cfg
         self.use_own_actions = bool(use_own_actions)  # read by _get_obs_dim, which MLPModel's __init__ calls
@@ -178,7 +181,18 @@ class ImageStudentModel(MLPModel):
         if phase_heads < 0 or phase_heads == 1:
             raise ValueError(f"phase_heads must be 0 (one output layer) or at least 2, got {phase_heads}")
         self.phase_heads = int(phase_heads)
-        if self.phase_heads:
+        self.teacher_head: TeacherHead | None = None
+        self.estimate: torch.Tensor | None = None
+        if teacher_head:
+            if self.phase_heads:
+                raise ValueError("teacher_head brings the teacher's own phase heads: phase_heads must be 0")
+            if self.student_groups.state_groups != ["proprio"]:
+                raise ValueError(f"teacher_head reads the 'proprio' group alone, got "
+                                 f"{self.student_groups.state_groups}")
+            self.teacher_head = TeacherHead(teacher_head, self.mlp[-1].out_features)
+            self.mlp = MLP(self._get_latent_dim(), self.teacher_head.estimate_dim, list(hidden_dims), activation)
+            self.phase_heads = self.teacher_head.phases
+        elif self.phase_heads:
             from dqwarp.models.teacher import PhaseHeads, TeacherModelConfig
 
             head = TeacherModelConfig(hidden_dims=tuple(hidden_dims), activation=activation,
@@ -204,13 +218,30 @@ class ImageStudentModel(MLPModel):
         if not self.phase_heads:
             raise ValueError("phase_forward needs a student with phase_heads")
         latent = self.get_latent(obs)
-        outs, logits = self.mlp.split(latent)
+        if self.teacher_head is not None:
+            outs, logits = self.teacher_head.split(self._estimate(latent), self._raw_state(obs))
+        else:
+            outs, logits = self.mlp.split(latent)
         action = self._finish(latent, select_phase(outs, phase))
         return (action if self.distribution is None else self.distribution.deterministic_output(action)), logits
 
     def _finish(self, latent: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         """The action after the head: the head's (a subclass may add to it)."""
         return action
+
+    def _head(self, latent: torch.Tensor, obs: TensorDict) -> torch.Tensor:
+        """The head's action (B, 9) from the latent (B, L): :attr:`mlp`'s, or with a teacher head the teacher's
+        head on :attr:`mlp`'s estimate of the teacher's latent."""
+        if self.teacher_head is None:
+            return self.mlp(latent)
+        return self.teacher_head(self._estimate(latent), self._raw_state(obs))
+
+    def _estimate(self, latent: torch.Tensor) -> torch.Tensor:
+        """With a teacher head: :attr:`mlp`'s estimate (B, E) of the teacher's latent, kept in :attr:`estimate`
+        while training (for the fit of ``latent_weight``, :class:`dqwarp.distill.WarmupDistillation`)."""
+        est = self.mlp(latent)
+        self.estimate = est if torch.is_grad_enabled() else None
+        return est
 
     @property
     def image_encoder(self) -> nn.Module:
@@ -534,6 +565,97 @@ class ResidualHead(nn.Module):
         return self.mlp(torch.cat([fusion, action], dim=-1))
 
 
+class TeacherHead(nn.Module):
+    """The teacher's MLP head on an estimate of the teacher's latent: the DSM's ``teacher_head`` option (not the
+    paper's).
+
+    The teacher (:class:`~dqwarp.models.teacher.GFMTeacher`) acts with ``head([norm(state), enc(feature), GFM])``
+    (:func:`~dqwarp.models.teacher.teacher_latent_layout`). Of its latent a student knows the normalised
+    ``proprio`` columns (the state's last 67, from the teacher's normaliser); the rest, the estimated part (E,
+    :attr:`estimate_dim`: the object's pose and velocity, the platform's position, the base's velocity, the
+    encoded object feature and the GFM's output), comes from the student's images through its own head
+    (:attr:`ImageStudentModel.mlp`). With a perfect estimate the student acts as the teacher; the estimate can be
+    fitted to the teacher's latent directly (``latent_weight``) rather than only through the actions. The head
+    and the normaliser's statistics are copied from the teacher (:meth:`adopt`) and frozen.
+
+    Args:
+        teacher_cfg: the teacher's actor config (:class:`~dqwarp.models.teacher.TeacherModelConfig` fields, its
+            ``class_name`` ignored).
+        action_dim: the head's output width (9).
+    """
+
+    def __init__(self, teacher_cfg: dict, action_dim: int):
+        super().__init__()
+        from dqwarp.models.teacher import TEACHER_STATE_DIM, TeacherModelConfig, make_head, teacher_latent_layout
+
+        cfg = TeacherModelConfig(**{k: v for k, v in teacher_cfg.items() if k != "class_name"})
+        columns, latent_dim = teacher_latent_layout(cfg)
+        start = TEACHER_STATE_DIM - PROPRIO_DIM  # the state's proprio columns (docs/dqbench.md)
+        known = [i for i, c in enumerate(columns) if c >= start]
+        estimated = [i for i in range(latent_dim) if i not in set(known)]
+        self.latent_dim, self.estimate_dim, self.phases = latent_dim, len(estimated), int(cfg.phase_heads)
+        self.register_buffer("proprio_columns", torch.tensor([columns[i] - start for i in known], dtype=torch.long))
+        self.register_buffer("estimated_positions", torch.tensor(estimated, dtype=torch.long))
+        # latent = cat([estimate, known]).index_select(order)
+        order = torch.empty(latent_dim, dtype=torch.long)
+        order[estimated] = torch.arange(len(estimated))
+        order[known] = len(estimated) + torch.arange(len(known))
+        self.register_buffer("order", order)
+        self.register_buffer("known_mean", torch.zeros(len(known)))
+        self.register_buffer("known_scale", torch.ones(len(known)))
+        self.head = make_head(cfg, latent_dim, action_dim)
+        self.requires_grad_(False)
+
+    def latent(self, estimate: torch.Tensor, proprio: torch.Tensor) -> torch.Tensor:
+        """The teacher's latent (B, latent_dim) from the estimate (B, E) and the raw ``proprio`` (B, 67)."""
+        known = (proprio.index_select(-1, self.proprio_columns) - self.known_mean) / self.known_scale
+        return torch.cat([estimate, known], dim=-1).index_select(-1, self.order)
+
+    def forward(self, estimate: torch.Tensor, proprio: torch.Tensor) -> torch.Tensor:
+        """The teacher head's output (B, action_dim) (its most likely phase's, with phase heads)."""
+        return self.head(self.latent(estimate, proprio))
+
+    def split(self, estimate: torch.Tensor, proprio: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """With phase heads: every phase's output (B, P, action_dim) and the phase logits (B, P)."""
+        return self.head.split(self.latent(estimate, proprio))
+
+    def target(self, teacher_latent: torch.Tensor) -> torch.Tensor:
+        """The estimated part (B, E) of the teacher's latent (B, latent_dim): what the estimate is fitted to."""
+        return teacher_latent.index_select(-1, self.estimated_positions)
+
+    @torch.no_grad()
+    def adopt(self, teacher: nn.Module) -> None:
+        """Copy the head and the proprio columns' normaliser statistics from a loaded teacher
+        (:class:`~dqwarp.models.teacher.GFMTeacher` of the same config).
+
+        Raises:
+            ValueError: a teacher whose latent is not this head's.
+        """
+        if teacher.input.latent_dim != self.latent_dim:
+            raise ValueError(f"the teacher's latent has {teacher.input.latent_dim} columns, this head reads "
+                             f"{self.latent_dim}")
+        self.head.load_state_dict(teacher.mlp.state_dict())
+        norm = teacher.input.state_normalizer
+        positions = [int(i) for i in range(self.latent_dim) if int(self.order[i]) >= self.estimate_dim]
+        if hasattr(norm, "_mean"):  # rsl-rl's EmpiricalNormalization: (x - mean) / (std + eps)
+            self.known_mean.copy_(norm._mean[0, positions])
+            self.known_scale.copy_(norm._std[0, positions] + norm.eps)
+
+
+class _Head(nn.Module):
+    """The export's head: ``(fusion, raw state) -> action`` (the DSM's MLP, or its teacher head on its estimate)."""
+
+    def __init__(self, model: ImageStudentModel):
+        super().__init__()
+        self.mlp = copy.deepcopy(model.mlp)
+        self.teacher_head = copy.deepcopy(model.teacher_head) if model.teacher_head is not None else None
+
+    def forward(self, fusion: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
+        if self.teacher_head is None:
+            return self.mlp(fusion)
+        return self.teacher_head(self.mlp(fusion), state)
+
+
 class _NoResidual(nn.Module):
     """Stands in for a disabled residual MLP in the export modules (a zero correction)."""
 
@@ -568,6 +690,8 @@ class DSMStudent(ImageStudentModel):
         use_own_actions: False leaves the policy's own previous outputs out of the state
             (:class:`ImageStudentModel`).
         phase_heads: one output layer per phase of the teacher (:class:`ImageStudentModel`); 0: one.
+        teacher_head: the teacher's actor config: its head, frozen, on the DSM head's estimate of its latent
+            (:class:`TeacherHead`; not the paper's); needs ``residual_dims`` empty. None: the paper's head.
     """
 
     is_recurrent: bool = False
@@ -599,11 +723,12 @@ class DSMStudent(ImageStudentModel):
         frame_encoder: str = "cnn",
         use_own_actions: bool = True,
         phase_heads: int = 0,
+        teacher_head: dict | None = None,
     ):
         self._token_dim = token_dim
         super().__init__(
             obs, obs_groups, obs_set, output_dim, hidden_dims, activation, obs_normalization, distribution_cfg,
-            output_scale, aux_group, aux_columns, use_own_actions, phase_heads,
+            output_scale, aux_group, aux_columns, use_own_actions, phase_heads, teacher_head,
         )
         g = self.student_groups
         self.encoder = DSMEncoder(
@@ -619,6 +744,8 @@ class DSMStudent(ImageStudentModel):
             channels_last=channels_last,
             frame_encoder=frame_encoder,
         )
+        if residual_dims and teacher_head:
+            raise ValueError("teacher_head replaces the head: residual_dims must be empty")
         self.residual = ResidualHead(self.encoder.out_dim, output_dim, tuple(residual_dims)) if residual_dims else None
         if self.residual is not None and self.output_scale:
             self.residual.mlp.append(self.scale_module())
@@ -657,7 +784,7 @@ class DSMStudent(ImageStudentModel):
         if masks is not None:
             obs = unpad_trajectories(obs, masks)
         fusion = self.get_latent(obs)
-        action = self._finish(fusion, self.mlp(fusion))
+        action = self._finish(fusion, self._head(fusion, obs))
         if self.distribution is not None and stochastic_output:
             self.distribution.update(action)
             return self.distribution.sample()
@@ -687,7 +814,7 @@ class _DSMExport(nn.Module):
         self.obs_normalizer = copy.deepcopy(model.obs_normalizer)
         self.register_buffer("state_columns", model.state_columns.detach().cpu().clone())
         self.encoder = copy.deepcopy(model.encoder)
-        self.mlp = copy.deepcopy(model.mlp)
+        self.head = _Head(model)
         self.residual = copy.deepcopy(model.residual) if model.residual is not None else _NoResidual()
         self.deterministic_output = (
             model.distribution.as_deterministic_output_module() if model.distribution is not None else nn.Identity()
@@ -700,7 +827,7 @@ class _DSMExport(nn.Module):
     def forward(self, state: torch.Tensor, images: torch.Tensor) -> torch.Tensor:
         """Raw state (B, S) and images (B, 12, H, W) -> deterministic action (B, 9)."""
         fusion = self.encoder(self.obs_normalizer(state.index_select(-1, self.state_columns)), images)
-        action = self.mlp(fusion)
+        action = self.head(fusion, state)
         action = action + self.residual(fusion, action)
         return self.deterministic_output(action)
 

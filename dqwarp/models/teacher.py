@@ -95,9 +95,12 @@ __all__ = [
     "GFMTeacher",
     "TeacherModelConfig",
     "TeacherInput",
+    "make_head",
     "make_teacher_model_cfg",
     "select_phase",
+    "teacher_latent_layout",
     "teacher_obs_groups",
+    "teacher_state_columns",
     "teacher_train_cfg",
 ]
 
@@ -277,6 +280,34 @@ def teacher_train_cfg(variant: str = "dq", **algorithm) -> dict:
     }
 
 
+def teacher_state_columns(cfg: TeacherModelConfig) -> list[int]:
+    """The columns of the ``teacher`` group a configuration keeps in its state (the variants drop some)."""
+    dropped = set(range(OBJECT_VELOCITY.start, OBJECT_VELOCITY.stop)) if not cfg.use_object_velocity else set()
+    if not cfg.use_platform_position:
+        dropped |= set(range(PLATFORM_POSITION.start, PLATFORM_POSITION.stop))
+    if not cfg.use_own_actions:
+        dropped |= set(OWN_ACTIONS)
+    return [c for c in range(TEACHER_STATE_DIM) if c not in dropped]
+
+
+def teacher_latent_layout(cfg: TeacherModelConfig) -> tuple[list[int], int]:
+    """The state columns a configuration keeps (:func:`teacher_state_columns`) and the width of its latent, the
+    MLP head's input ``[norm(state), enc(feature), GFM]`` (:class:`TeacherInput`)."""
+    columns = teacher_state_columns(cfg)
+    return columns, len(columns) + cfg.feature_dim + (cfg.gfm_out_dim if cfg.use_gfm else 0)
+
+
+def make_head(cfg: TeacherModelConfig, latent_dim: int, out_dim: int) -> nn.Module:
+    """The teacher's MLP head on its latent: :class:`PhaseHeads` with ``phase_heads``, else rsl-rl's ``MLP``
+    (``hidden_dims``, ``activation``), each times ``output_scale`` when set."""
+    if cfg.phase_heads:
+        return PhaseHeads(latent_dim, out_dim, cfg.phase_heads, cfg)
+    mlp = MLP(latent_dim, out_dim, list(cfg.hidden_dims), cfg.activation)
+    if cfg.output_scale:
+        mlp.append(OutputScale(cfg.output_scale))
+    return mlp
+
+
 class TeacherInput(nn.Module):
     """Everything before the MLP head: input selection, normalisers, feature encoder and GFM.
 
@@ -431,13 +462,7 @@ class GFMTeacher(MLPModel):
         self.obs_groups = groups
         self.obs_dim = sum(obs[name].shape[-1] for name in groups)
         self.obs_normalization = cfg.obs_normalization
-        dropped = set(range(OBJECT_VELOCITY.start, OBJECT_VELOCITY.stop)) if not cfg.use_object_velocity else set()
-        if not cfg.use_platform_position:
-            dropped |= set(range(PLATFORM_POSITION.start, PLATFORM_POSITION.stop))
-        if not cfg.use_own_actions:
-            dropped |= set(OWN_ACTIONS)
-        columns = [c for c in range(TEACHER_STATE_DIM) if c not in dropped]
-        self.input = TeacherInput(columns, obs[cfg.feature_group].shape[-1], num_grasps, cfg)
+        self.input = TeacherInput(teacher_state_columns(cfg), obs[cfg.feature_group].shape[-1], num_grasps, cfg)
         if cfg.distribution_cfg is not None:
             dist_class, dist_cfg = resolve_class(cfg.distribution_cfg)
             self.distribution = dist_class(output_dim, **dist_cfg)
@@ -447,12 +472,7 @@ class GFMTeacher(MLPModel):
             mlp_output_dim = output_dim
         if cfg.output_scale and len(cfg.output_scale) != mlp_output_dim:
             raise ValueError(f"output_scale needs {mlp_output_dim} factors (one per output), got {cfg.output_scale}")
-        if cfg.phase_heads:
-            self.mlp = PhaseHeads(self._get_latent_dim(), mlp_output_dim, cfg.phase_heads, cfg)
-        else:
-            self.mlp = MLP(self._get_latent_dim(), mlp_output_dim, list(cfg.hidden_dims), cfg.activation)
-            if cfg.output_scale:
-                self.mlp.append(OutputScale(cfg.output_scale))
+        self.mlp = make_head(cfg, self._get_latent_dim(), mlp_output_dim)
         if self.distribution is not None:
             self.distribution.init_mlp_weights(self.mlp)
 
