@@ -573,9 +573,8 @@ def student_train_cfg(student: str, teacher_train: dict, preset: dict, algorithm
         raise ValueError(f"unknown student {student!r}; valid: {', '.join(STUDENT_MODELS)}")
     model = dict(model or {})
     if model.pop("teacher_head", False):  # the teacher's actor config, its head frozen on the DSM's estimate
-        if not STUDENT_MODELS[student].endswith(":DSMStudent"):
-            raise ValueError(f"teacher_head is an option of the DSM students, not of {student!r}")
-        model.update(teacher_head=dict(teacher_train["actor"]), residual_dims=[])
+        dsm = STUDENT_MODELS[student].endswith(":DSMStudent")
+        model.update(teacher_head=dict(teacher_train["actor"]), **({"residual_dims": []} if dsm else {}))
     if (algorithm or {}).get("latent_weight") and ("teacher_head" not in model or not algorithm.get("replay_samples")):
         raise ValueError("latent_weight needs the teacher_head model key (teacher_head=true) and the replay "
                          "(replay_samples above 0)")

@@ -630,8 +630,9 @@ def _gfm_obs(n, seed=0):
     return obs
 
 
-def test_teacher_head_with_the_teachers_latent_is_the_teacher(tmp_path):
-    """The DSM's ``teacher_head``: given the estimated part of the teacher's latent, it acts exactly as the
+@pytest.mark.parametrize("recurrent", [False, True])
+def test_teacher_head_with_the_teachers_latent_is_the_teacher(tmp_path, recurrent):
+    """A student's ``teacher_head``: given the estimated part of the teacher's latent, it acts exactly as the
     teacher; only its estimator trains; the export keeps the head."""
     from dqwarp.models.dsm import TeacherHead
     from dqwarp.models.teacher import GFMTeacher, make_teacher_model_cfg
@@ -644,7 +645,10 @@ def test_teacher_head_with_the_teachers_latent_is_the_teacher(tmp_path):
     torch.manual_seed(0)
     teacher = GFMTeacher(obs, groups, "teacher", 9, **kwargs)
     teacher.update_normalization(obs)  # non-trivial statistics
-    student = DSMStudent(obs, groups, "student", 9, teacher_head=cfg, residual_dims=(), frame_encoder="keypoints")
+    if recurrent:
+        student = CNNGRUStudent(obs, groups, "student", 9, teacher_head=cfg)
+    else:
+        student = DSMStudent(obs, groups, "student", 9, teacher_head=cfg, residual_dims=(), frame_encoder="keypoints")
     head = student.teacher_head
     assert isinstance(head, TeacherHead) and student.phase_heads == 3
     # of the teacher's 86 + 128 + 15 latent columns the student knows the 67 normalised proprio ones
@@ -657,11 +661,18 @@ def test_teacher_head_with_the_teachers_latent_is_the_teacher(tmp_path):
         latent = teacher.get_latent(obs)
         torch.testing.assert_close(head.latent(head.target(latent), obs["proprio"]), latent)
         torch.testing.assert_close(head(head.target(latent), obs["proprio"]), teacher(obs))
+        student.reset()
         action = student(obs)
+        student.reset()
         torch.testing.assert_close(action, head(student.mlp(student.get_latent(obs)), obs["proprio"]))
+        student.reset()
     OnPolicyRunner.export_policy_to_jit(_runner(student), str(tmp_path))
     with torch.no_grad():
         assert (torch.jit.load(str(tmp_path / "policy.pt"))(obs["proprio"], obs["images"]) - action).abs().max() < 1e-5
+    if recurrent:
+        with pytest.raises(NotImplementedError, match="one step"):
+            student(obs, masks=torch.ones(1, 16, dtype=torch.bool))
+        return
     with pytest.raises(ValueError, match="phase_heads"):
         DSMStudent(obs, groups, "student", 9, teacher_head=cfg, residual_dims=(), phase_heads=3)
     with pytest.raises(ValueError, match="residual"):
@@ -670,3 +681,53 @@ def test_teacher_head_with_the_teachers_latent_is_the_teacher(tmp_path):
     teacher.input.latent_dim = 200
     with pytest.raises(ValueError, match="latent"):
         head.adopt(teacher)
+
+
+def test_warmup_distillation_fits_the_teachers_latent():
+    """With ``teacher_head`` and ``latent_weight``: a fresh student takes the loaded teacher's head, the replay
+    keeps the estimated part of the teacher's latent after the action, and the student's estimate learns it."""
+    from dqwarp.models.teacher import make_teacher_model_cfg
+
+    n, steps = 8, 2
+    rollout = [_gfm_obs(n, seed=s) for s in range(steps)]
+    env = types.SimpleNamespace(num_envs=n, num_actions=9)
+    actor = make_teacher_model_cfg("actor", phase_heads=3, output_scale=list(SCALE))
+    algorithm = {"class_name": "dqwarp.distill:WarmupDistillation", "gradient_length": 1, "learning_rate": 1e-3,
+                 "replay_samples": n * steps, "replay_batch_size": n, "replay_ratio": 2.0, "phase_weight": 0.5,
+                 "latent_weight": 1.0, "action_scale": list(SCALE)}
+    cfg = {
+        "num_steps_per_env": steps,
+        "obs_groups": {"student": ["proprio", "images"], "teacher": ["teacher", "grasps", "object_feature"]},
+        "algorithm": algorithm,
+        "student": {"class_name": "dqwarp.models.dsm:DSMStudent", "teacher_head": actor, "residual_dims": [],
+                    "frame_encoder": "keypoints"},
+        "teacher": actor,
+        "multi_gpu": None,
+    }
+    torch.manual_seed(0)
+    alg = Distillation.construct_algorithm(rollout[0], env, cfg, "cpu")
+    student, teacher = alg.get_policy(), alg.teacher
+    teacher.update_normalization(rollout[0])
+    alg.load({"actor_state_dict": teacher.state_dict()}, None, True)  # as the stage loads its teacher
+    head = student.teacher_head
+    with torch.no_grad():
+        targets = [head.target(teacher.get_latent(o)) for o in rollout]
+        torch.testing.assert_close(head(targets[0], rollout[0]["proprio"]), teacher(rollout[0]))
+    frozen = [p.clone() for p in head.parameters()]
+
+    def estimate_error():
+        student.eval()
+        with torch.no_grad():
+            return float(sum((student.mlp(student.get_latent(o)) - t).square().mean()
+                             for o, t in zip(rollout, targets, strict=True)))
+
+    before = estimate_error()
+    _distil(alg, rollout, 20)
+    labels = alg.replay.labels[0]  # (steps, n, 9 + E + 1)
+    assert labels.shape[-1] == 9 + head.estimate_dim + 1
+    torch.testing.assert_close(labels[:, :, 9:-1], torch.stack(targets))
+    assert estimate_error() < 0.5 * before
+    assert all(torch.equal(a, b) for a, b in zip(frozen, head.parameters(), strict=True))
+    cfg["student"] = {"class_name": "dqwarp.models.dsm:DSMStudent", "phase_heads": 3}  # no head to estimate for
+    with pytest.raises(ValueError, match="latent_weight"):
+        Distillation.construct_algorithm(rollout[0], env, cfg, "cpu")

@@ -133,6 +133,23 @@ def test_phase_weight_gives_the_student_the_teachers_phase_heads():
         student_train_cfg("dsm", {**teacher, "actor": {"class_name": "x"}}, STUDENT_PRESETS["cpu"], algorithm)
 
 
+def test_teacher_head_takes_the_teachers_actor_config():
+    teacher = {"obs_groups": {"actor": ["teacher"]}, "actor": {"class_name": "x", "phase_heads": 5}}
+    algorithm = {"phase_weight": 0.5, "replay_samples": 768, "latent_weight": 1.0}
+    cfg = student_train_cfg("dsm", teacher, STUDENT_PRESETS["cpu"], algorithm, model={"teacher_head": True})
+    # the teacher's own phase heads and head, the DSM's residual MLP off
+    assert cfg["student"]["teacher_head"] == teacher["actor"] and cfg["student"]["residual_dims"] == []
+    assert "phase_heads" not in cfg["student"] and cfg["algorithm"]["latent_weight"] == 1.0
+    gru = student_train_cfg("cnn_gru", teacher, STUDENT_PRESETS["cpu"], model={"teacher_head": True})["student"]
+    assert gru["teacher_head"] == teacher["actor"] and "residual_dims" not in gru
+    off = student_train_cfg("dsm", teacher, STUDENT_PRESETS["cpu"], model={"teacher_head": False})["student"]
+    assert "teacher_head" not in off and "residual_dims" not in off
+    for model, alg in (({}, {"latent_weight": 1.0, "replay_samples": 768}),
+                       ({"teacher_head": True}, {"latent_weight": 1.0})):
+        with pytest.raises(ValueError, match="latent_weight"):
+            student_train_cfg("dsm", teacher, STUDENT_PRESETS["cpu"], alg, model=model)
+
+
 def test_student_cfg_copies_the_teacher_actor():
     teacher = {"obs_groups": {"actor": ["teacher", "object_feature"]}, "actor": {"class_name": "x", "a": 1}}
     cfg = student_train_cfg("cnn_gru", teacher, STUDENT_PRESETS["cpu"])

@@ -21,6 +21,12 @@ on every state:
   the batch's mean position (the predictor that knows nothing); and split by what the cameras see (the object's
   mask in the newest base frame; only in the newest wrist frame; in an older frame only; in no frame): the share
   of the samples, the head's error and the object's distance; and by the object's distance (``DISTANCE_BANDS``).
+* ``estimate`` (a student with a teacher head, ``--distill teacher_head=true``): per part of the estimated teacher
+  latent (:data:`STATE_PARTS`, the encoded object feature, the GFM's output), the root mean squared error of the
+  student's estimate against the teacher's latent on the same state, the spread of the teacher's (its root mean
+  squared deviation from the batch's mean: a constant predictor's error), and the loss of the teacher head's
+  action when that part alone is given the teacher's value (``all``: every part; 0 up to rounding, as the head is
+  the teacher's): which part's error costs the action most.
 
 Not a benchmark: the figures are for finding why a student fails (``docs/log/student.md``).
 """
@@ -33,6 +39,11 @@ import sys
 from pathlib import Path
 
 ACTION_NAMES = ("x", "y", "z", "roll", "pitch", "yaw", "gripper", "vx", "yaw_rate")
+STATE_PARTS = {
+    "object_position": (0, 3), "object_quaternion": (3, 7), "object_velocity": (7, 13),
+    "platform_position": (13, 16), "base_velocity": (16, 19),
+}
+"""Columns [start, stop) of the ``teacher`` group a student does not observe (``dqwarp.models.teacher``), by part."""
 DISTANCE_BANDS = (0.0, 0.5, 1.0, float("inf"))
 """Edges [m] of the object's distance from the robot-frame origin by which the auxiliary error is also split."""
 VIEWS = {
@@ -64,6 +75,9 @@ def probe(checkpoint: Path, *, steps: int, num_envs: int, seed: int, driver: str
     teacher = load_run_model(run["teacher_checkpoint"], obs, "teacher")
     scale = action_scale(task.cfg)
     has_aux = getattr(student, "aux_head", None) is not None
+    head = getattr(student, "teacher_head", None)
+    parts = _estimate_parts(head, teacher) if head is not None else {}
+    estimates, targets, proprios, labels = [], [], [], []
     errors, zeroed, copies, rows = [], [], [], []
     last = fresh = None  # the action applied at the previous step, and which worlds reset after it
     images = student.student_groups.image_group
@@ -93,6 +107,11 @@ def probe(checkpoint: Path, *, steps: int, num_envs: int, seed: int, driver: str
                         for o in (obs, blank)]
                 mean = (target - target.mean(0)).norm(dim=-1)
                 rows.append(torch.stack([dist[0], dist[1], mean, target.norm(dim=-1), view.float()], 1))
+            if head is not None:
+                estimates.append(keeping_state(lambda o: student.mlp(student.get_latent(o)), obs))
+                targets.append(head.target(teacher.get_latent(obs)))
+                proprios.append(obs["proprio"].clone())
+                labels.append(label)
             action = student(obs)
             errors.append(action_errors(action, label, scale, clip_aware=True).abs())
             zeroed.append(action_errors(keeping_state(student, blank), label, scale, clip_aware=True).abs())
@@ -132,7 +151,35 @@ def probe(checkpoint: Path, *, steps: int, num_envs: int, seed: int, driver: str
             aux["by_distance"].append({"from_m": lo, "to_m": hi, "share": float(m.mean()),
                                        "error_m": float(r[m, 0].mean()) if m.any() else float("nan")})
         out["aux"] = aux
+    if head is not None:
+        est, tgt, pro, lab = (torch.cat(v) for v in (estimates, targets, proprios, labels))
+        estimate = {}
+        for name, idx in {**parts, "all": list(range(est.shape[-1]))}.items():
+            given = est.clone()
+            given[:, idx] = tgt[:, idx]
+            with torch.inference_mode():
+                loss_given = float(action_errors(head(given, pro), lab, scale, clip_aware=True).square().mean())
+            estimate[name] = {
+                "rmse": float((est[:, idx] - tgt[:, idx]).square().mean().sqrt()) if name != "all" else None,
+                "spread": float((tgt[:, idx] - tgt[:, idx].mean(0)).square().mean().sqrt()) if name != "all" else None,
+                "loss_given": loss_given,
+            }
+        out["estimate"] = estimate
     return out
+
+
+def _estimate_parts(head, teacher) -> dict[str, list[int]]:
+    """The columns of a teacher head's estimate (:class:`dqwarp.models.dsm.TeacherHead`) by part: the
+    :data:`STATE_PARTS`, ``object_feature`` (the encoded feature) and ``gfm`` (the GFM's output)."""
+    columns = teacher.input.state_columns.tolist()
+    parts: dict[str, list[int]] = {}
+    for k, pos in enumerate(head.estimated_positions.tolist()):
+        if pos < len(columns):
+            name = next(n for n, (a, b) in STATE_PARTS.items() if a <= columns[pos] < b)
+        else:
+            name = "object_feature" if pos < len(columns) + teacher.cfg.feature_dim else "gfm"
+        parts.setdefault(name, []).append(k)
+    return parts
 
 
 def _print(out: dict) -> None:
@@ -143,6 +190,15 @@ def _print(out: dict) -> None:
         if out[key] is not None:
             print(f"{label:>16}" + "".join(f"{out[key][n]:>10.3f}" for n in ACTION_NAMES)
                   + f"{out['loss'][key]:>10.4f}")
+    est = out.get("estimate")
+    if est:
+        print(f"teacher-latent estimate (normalised units): rmse / the teacher's spread; the action loss with that "
+              f"part given (none given: {out['loss']['errors']:.4f})")
+        for name, v in est.items():
+            if v["rmse"] is None:
+                print(f"  {name:>18}: loss {v['loss_given']:.4f}")
+            else:
+                print(f"  {name:>18}: {v['rmse']:.3f} / {v['spread']:.3f}, loss {v['loss_given']:.4f}")
     aux = out.get("aux")
     if aux:
         print(f"auxiliary position error [m]: images {aux['images_m']:.3f}, zeroed {aux['zeroed_m']:.3f}, "

@@ -35,7 +35,7 @@ from rsl_rl.modules import RNN
 from tensordict import TensorDict
 from torch import nn
 
-from dqwarp.models.dsm import IMAGE_CHANNELS, ConvEncoder, ImageStudentModel
+from dqwarp.models.dsm import IMAGE_CHANNELS, ConvEncoder, ExportHead, ImageStudentModel
 
 __all__ = ["CNNGRUStudent", "VBC_CHANNELS", "vbc_channel_index"]
 
@@ -94,6 +94,8 @@ class CNNGRUStudent(ImageStudentModel):
         aux_group, aux_columns: the auxiliary target on the recurrent output (the same class); empty: none.
         use_own_actions: False leaves the policy's own previous outputs out of the state (the same class).
         phase_heads: one output layer per phase of the teacher (the same class); 0: one.
+        teacher_head: the teacher's actor config: its head, frozen, on the head's estimate of its latent (the same
+            class; :class:`~dqwarp.models.dsm.TeacherHead`; not VBC's). None: VBC's head.
     """
 
     is_recurrent: bool = True
@@ -122,13 +124,14 @@ class CNNGRUStudent(ImageStudentModel):
         aux_columns: tuple[int, int] | list[int] = (0, 3),
         use_own_actions: bool = True,
         phase_heads: int = 0,
+        teacher_head: dict | None = None,
     ):
         if rnn_type not in ("gru", "lstm"):
             raise ValueError(f"rnn_type must be 'gru' or 'lstm', got {rnn_type!r}")
         self._rnn_hidden_dim = rnn_hidden_dim
         super().__init__(
             obs, obs_groups, obs_set, output_dim, hidden_dims, activation, obs_normalization, distribution_cfg,
-            output_scale, aux_group, aux_columns, use_own_actions, phase_heads,
+            output_scale, aux_group, aux_columns, use_own_actions, phase_heads, teacher_head,
         )
         g = self.student_groups
         cnn = ConvEncoder(
@@ -158,6 +161,25 @@ class CNNGRUStudent(ImageStudentModel):
         latent = self.rnn(torch.cat([state, feats], dim=-1), masks, hidden_state).squeeze(0)
         self._auxiliary(latent, obs, masks)
         return latent
+
+    def forward(self, obs: TensorDict, masks: torch.Tensor | None = None, hidden_state=None,
+                stochastic_output: bool = False) -> torch.Tensor:
+        """rsl-rl's forward; with a teacher head one step at a time (no ``masks``): the teacher's head on the
+        estimate (:meth:`ImageStudentModel._head`).
+
+        Raises:
+            NotImplementedError: padded trajectories (``masks``) with a teacher head.
+        """
+        if self.teacher_head is None:
+            return super().forward(obs, masks, hidden_state, stochastic_output)
+        if masks is not None:
+            raise NotImplementedError("a teacher head steps one step at a time (the replay's update), not padded "
+                                      "trajectories")
+        action = self._head(self.get_latent(obs), obs)
+        if self.distribution is not None and stochastic_output:
+            self.distribution.update(action)
+            return self.distribution.sample()
+        return action if self.distribution is None else self.distribution.deterministic_output(action)
 
     @property
     def image_encoder(self) -> nn.Module:
@@ -206,7 +228,7 @@ class _CNNGRUExportBase(nn.Module):
         self.register_buffer("state_columns", model.state_columns.detach().cpu().clone())
         self.features = copy.deepcopy(model.features)
         self.gru = copy.deepcopy(model.rnn.rnn).cpu()
-        self.mlp = copy.deepcopy(model.mlp)
+        self.head = ExportHead(model)
         self.deterministic_output = (
             model.distribution.as_deterministic_output_module() if model.distribution is not None else nn.Identity()
         )
@@ -221,7 +243,7 @@ class _CNNGRUExportBase(nn.Module):
         """One step: raw state (B, S), (B, 12, H, W), hidden (layers, B, hidden) -> action (B, 9), new hidden."""
         x = torch.cat([self.obs_normalizer(state.index_select(-1, self.state_columns)), self.features(images)], dim=-1)
         y, h_out = self.gru(x.unsqueeze(0), h)
-        return self.deterministic_output(self.mlp(y.squeeze(0))), h_out
+        return self.deterministic_output(self.head(y.squeeze(0), state)), h_out
 
 
 class _CNNGRUJit(_CNNGRUExportBase):

@@ -58,12 +58,14 @@ __all__ = [
     "IMAGE_FEATURES",
     "DSMEncoder",
     "DSMStudent",
+    "ExportHead",
     "GuidedTransformer",
     "FRAME_ENCODERS",
     "IMAGE_CHANNELS",
     "ImageStudentModel",
     "KeypointEncoder",
     "StudentGroups",
+    "TeacherHead",
     "resolve_student_groups",
 ]
 
@@ -642,7 +644,7 @@ class TeacherHead(nn.Module):
             self.known_scale.copy_(norm._std[0, positions] + norm.eps)
 
 
-class _Head(nn.Module):
+class ExportHead(nn.Module):
     """The export's head: ``(fusion, raw state) -> action`` (the DSM's MLP, or its teacher head on its estimate)."""
 
     def __init__(self, model: ImageStudentModel):
@@ -814,7 +816,7 @@ class _DSMExport(nn.Module):
         self.obs_normalizer = copy.deepcopy(model.obs_normalizer)
         self.register_buffer("state_columns", model.state_columns.detach().cpu().clone())
         self.encoder = copy.deepcopy(model.encoder)
-        self.head = _Head(model)
+        self.head = ExportHead(model)
         self.residual = copy.deepcopy(model.residual) if model.residual is not None else _NoResidual()
         self.deterministic_output = (
             model.distribution.as_deterministic_output_module() if model.distribution is not None else nn.Identity()
