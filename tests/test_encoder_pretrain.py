@@ -56,7 +56,11 @@ def _blobs(n: int, generator: torch.Generator, hw=(18, 30)) -> dict:
             c = (view * 3 + 2) * 2
             images[i, c, rows[i]:rows[i] + 3, cols[i]:cols[i] + 3] = 1.0
             images[i, c + 1, rows[i]:rows[i] + 3, cols[i]:cols[i] + 3] = target[i, 2]
-    return {"images": images.half(), "proprio": torch.randn(n, 67, generator=generator), "target": target}
+    # a latent target of two parts: an affine map of the place, and a constant no image tells
+    latent = torch.cat([target @ torch.tensor([[2.0, 0.0, 1.0], [0.0, -3.0, 0.0], [0.0, 0.0, 0.5]]),
+                        torch.full((n, 2), 0.7)], dim=-1)
+    return {"images": images.half(), "proprio": torch.randn(n, 67, generator=generator), "target": target,
+            "latent_target": latent, "latent_parts": {"place": [0, 1, 2], "constant": [3, 4]}}
 
 
 def test_the_fit_learns_the_place_of_the_mask(tmp_path):
@@ -79,6 +83,15 @@ def test_the_fit_learns_the_place_of_the_mask(tmp_path):
                              progress=False)
     with pytest.raises(ValueError, match="not a collection"):
         encoder_pretrain.fit("dsm", [out], [tmp_path / "val.pt"], tmp_path / "x.pt", steps=1, progress=False)
+    latent = encoder_pretrain.fit("dsm_keypoints", [tmp_path / "train.pt"], [tmp_path / "val.pt"],
+                                  tmp_path / "latent.pt", steps=300, batch_size=32, learning_rate=3e-3,
+                                  eval_every=300, target="latent", progress=False)
+    assert latent["target"] == "latent" and latent["best_val_rmse"] < 0.5 * latent["val_spread"]
+    parts = latent["history"][-1]["val_parts_rmse_spread"]  # per part: rmse, spread
+    assert parts["constant"][1] == 0.0 and parts["place"][0] < 0.5 * parts["place"][1]
+    with pytest.raises(ValueError, match="target"):
+        encoder_pretrain.fit("dsm", [tmp_path / "train.pt"], [tmp_path / "val.pt"], tmp_path / "x.pt", steps=1,
+                             target="shape", progress=False)
 
 
 def test_collect_fit_and_distil_from_the_fitted_encoder(tmp_path, capsys):
@@ -92,6 +105,9 @@ def test_collect_fit_and_distil_from_the_fitted_encoder(tmp_path, capsys):
     sample = torch.load(data / "seed3.pt", weights_only=False)
     assert sample["images"].shape == (4, 12, 54, 96) and sample["images"].dtype == torch.float16
     assert sample["proprio"].shape == (4, 67) and sample["target"].shape == (4, 3)
+    # the committed teacher's latent less the 67 proprio columns a student has
+    assert sample["latent_target"].shape == (4, 86 + 128 + 15 - 67)
+    assert sorted(sum(sample["latent_parts"].values(), [])) == list(range(86 + 128 + 15 - 67))
     enc = tmp_path / "enc.pt"
     assert encoder_pretrain.main(["fit", "--student", "dsm", "--data", str(data / "seed3.pt"), "--val",
                                   str(data / "seed3.pt"), "--steps", "2", "--batch-size", "2", "--out", str(enc),

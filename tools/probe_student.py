@@ -22,9 +22,9 @@ on every state:
   mask in the newest base frame; only in the newest wrist frame; in an older frame only; in no frame): the share
   of the samples, the head's error and the object's distance; and by the object's distance (``DISTANCE_BANDS``).
 * ``estimate`` (a student with a teacher head, ``--distill teacher_head=true``): per part of the estimated teacher
-  latent (:data:`STATE_PARTS`, the encoded object feature, the GFM's output), the root mean squared error of the
-  student's estimate against the teacher's latent on the same state, the spread of the teacher's (its root mean
-  squared deviation from the batch's mean: a constant predictor's error), and the loss of the teacher head's
+  latent (``dqwarp.models.dsm.STATE_PARTS``, the encoded object feature, the GFM's output), the root mean squared
+  error of the student's estimate against the teacher's latent on the same state, the spread of the teacher's (its
+  root mean squared deviation from the batch's mean: a constant predictor's error), and the loss of the teacher head's
   action when that part alone is given the teacher's value (``all``: every part; 0 up to rounding, as the head is
   the teacher's): which part's error costs the action most.
 
@@ -39,11 +39,6 @@ import sys
 from pathlib import Path
 
 ACTION_NAMES = ("x", "y", "z", "roll", "pitch", "yaw", "gripper", "vx", "yaw_rate")
-STATE_PARTS = {
-    "object_position": (0, 3), "object_quaternion": (3, 7), "object_velocity": (7, 13),
-    "platform_position": (13, 16), "base_velocity": (16, 19),
-}
-"""Columns [start, stop) of the ``teacher`` group a student does not observe (``dqwarp.models.teacher``), by part."""
 DISTANCE_BANDS = (0.0, 0.5, 1.0, float("inf"))
 """Edges [m] of the object's distance from the robot-frame origin by which the auxiliary error is also split."""
 VIEWS = {
@@ -76,7 +71,7 @@ def probe(checkpoint: Path, *, steps: int, num_envs: int, seed: int, driver: str
     scale = action_scale(task.cfg)
     has_aux = getattr(student, "aux_head", None) is not None
     head = getattr(student, "teacher_head", None)
-    parts = _estimate_parts(head, teacher) if head is not None else {}
+    parts = head.parts if head is not None else {}
     estimates, targets, proprios, labels = [], [], [], []
     errors, zeroed, copies, rows = [], [], [], []
     last = fresh = None  # the action applied at the previous step, and which worlds reset after it
@@ -166,20 +161,6 @@ def probe(checkpoint: Path, *, steps: int, num_envs: int, seed: int, driver: str
             }
         out["estimate"] = estimate
     return out
-
-
-def _estimate_parts(head, teacher) -> dict[str, list[int]]:
-    """The columns of a teacher head's estimate (:class:`dqwarp.models.dsm.TeacherHead`) by part: the
-    :data:`STATE_PARTS`, ``object_feature`` (the encoded feature) and ``gfm`` (the GFM's output)."""
-    columns = teacher.input.state_columns.tolist()
-    parts: dict[str, list[int]] = {}
-    for k, pos in enumerate(head.estimated_positions.tolist()):
-        if pos < len(columns):
-            name = next(n for n, (a, b) in STATE_PARTS.items() if a <= columns[pos] < b)
-        else:
-            name = "object_feature" if pos < len(columns) + teacher.cfg.feature_dim else "gfm"
-        parts.setdefault(name, []).append(k)
-    return parts
 
 
 def _print(out: dict) -> None:

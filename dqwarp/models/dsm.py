@@ -64,6 +64,7 @@ __all__ = [
     "IMAGE_CHANNELS",
     "ImageStudentModel",
     "KeypointEncoder",
+    "STATE_PARTS",
     "StudentGroups",
     "TeacherHead",
     "resolve_student_groups",
@@ -81,6 +82,12 @@ IMAGE_FEATURES = "image_features"
 """The key under which an observation batch may carry a student's image features in place of its images (the
 output of :meth:`ImageStudentModel.encode_images`): the replay of a distillation with a frozen image encoder keeps
 those rather than the images (:class:`dqwarp.distill.WarmupDistillation`'s ``encoder_steps``)."""
+STATE_PARTS = {
+    "object_position": (0, 3), "object_quaternion": (3, 7), "object_velocity": (7, 13),
+    "platform_position": (13, 16), "base_velocity": (16, 19),
+}
+"""Columns [start, stop) of the ``teacher`` group that a student does not observe, by part
+(``dqwarp.models.teacher``): what a :class:`TeacherHead` estimates of the teacher's state."""
 FRAME_ENCODERS = ("cnn", "keypoints")
 """The DSM's frame encoders: the paper's CNN (:class:`ConvEncoder`) and a spatial soft-argmax
 (:class:`KeypointEncoder`, an option)."""
@@ -596,6 +603,14 @@ class TeacherHead(nn.Module):
         known = [i for i, c in enumerate(columns) if c >= start]
         estimated = [i for i in range(latent_dim) if i not in set(known)]
         self.latent_dim, self.estimate_dim, self.phases = latent_dim, len(estimated), int(cfg.phase_heads)
+        self.parts: dict[str, list[int]] = {}
+        """The estimate's columns by part: :data:`STATE_PARTS`, ``object_feature`` (the encoded feature), ``gfm``."""
+        for k, pos in enumerate(estimated):
+            if pos < len(columns):
+                name = next(n for n, (a, b) in STATE_PARTS.items() if a <= columns[pos] < b)
+            else:
+                name = "object_feature" if pos < len(columns) + cfg.feature_dim else "gfm"
+            self.parts.setdefault(name, []).append(k)
         self.register_buffer("proprio_columns", torch.tensor([columns[i] - start for i in known], dtype=torch.long))
         self.register_buffer("estimated_positions", torch.tensor(estimated, dtype=torch.long))
         # latent = cat([estimate, known]).index_select(order)
