@@ -139,10 +139,11 @@ def in_view(images):
 
 def fit(student: str, data: list[str | Path], val: list[str | Path], out: str | Path, *, steps: int = 10000,
         batch_size: int = 64, learning_rate: float = 1e-3, eval_every: int = 500, seed: int = 0,
-        target: str = "position", progress: bool = True) -> dict:
+        target: str = "position", init: str | Path | None = None, progress: bool = True) -> dict:
     """Fit ``student``'s image encoder to the object's position (or with ``target="latent"`` to the teacher head's
     estimate) on ``data``, choose it on ``val`` and save it to ``out`` (see the module docstring); returns the
-    record written beside the encoder (without its weights). With ``"latent"`` the errors are root mean squared
+    record written beside the encoder (without its weights). ``init``: a :func:`fit` file of the same student whose
+    encoder the fit starts from (None: a fresh one). With ``"latent"`` the errors are root mean squared
     (normalised units), overall and per part, beside the spread of the validation targets; the position's are
     distances [m].
 
@@ -175,6 +176,8 @@ def fit(student: str, data: list[str | Path], val: list[str | Path], out: str | 
     model = resolve_callable(STUDENT_MODELS[student])(obs, {"student": ["proprio", "images"]}, "student", 9,
                                                       channels_last=True, **STUDENT_OPTIONS.get(student, {}))
     encoder = model.image_encoder
+    if init is not None:
+        encoder.load_state_dict(load_image_encoder(init, student))
     width = image_encoder_features(model, obs["images"]).shape[-1]
     mu, sd = train["proprio"].mean(0), train["proprio"].std(0) + 1e-3
     centre = train["target"].mean(0)  # the head predicts the offset from the training mean
@@ -251,6 +254,7 @@ def fit(student: str, data: list[str | Path], val: list[str | Path], out: str | 
         "batch_size": batch_size,
         "learning_rate": learning_rate,
         "seed": seed,
+        "init": str(init) if init is not None else None,
         # position: the training mean's mean distance [m] and the best mean distance; latent: the validation
         # targets' spread and the best rmse (normalised units)
         "val_mean_predictor_m" if not rms else "val_spread": round(baseline, 4),
@@ -312,6 +316,7 @@ def _parser() -> ArgumentParser:
                    help="the object's position (default) or the teacher head's estimate of the teacher's latent")
     f.add_argument("--data", nargs="+", required=True, help="collections to fit")
     f.add_argument("--val", nargs="+", required=True, help="collections to choose the encoder on")
+    f.add_argument("--init", default=None, help="a fit file of the same student to start the encoder from")
     f.add_argument("--steps", type=at_least(1), default=10000, help="optimizer steps (default 10000)")
     f.add_argument("--batch-size", type=at_least(1), default=64, help="samples per step (default 64)")
     f.add_argument("--learning-rate", type=float, default=1e-3, help="Adam's rate (default 1e-3)")
@@ -339,7 +344,7 @@ def main(argv: list[str] | None = None) -> int:
                 torch.set_num_threads(args.threads)
             record = fit(args.student, args.data, args.val, args.out, steps=args.steps, batch_size=args.batch_size,
                          learning_rate=args.learning_rate, eval_every=args.eval_every, target=args.target,
-                         progress=not args.no_progress)
+                         init=args.init, progress=not args.no_progress)
             if args.target == "latent":
                 print(f"[encoder_pretrain] {args.out}: best validation rmse {record['best_val_rmse']:.3f} (the "
                       f"spread {record['val_spread']:.3f})", flush=True)

@@ -85,7 +85,8 @@ def test_the_fit_learns_the_place_of_the_mask(tmp_path):
         encoder_pretrain.fit("dsm", [out], [tmp_path / "val.pt"], tmp_path / "x.pt", steps=1, progress=False)
     latent = encoder_pretrain.fit("dsm_keypoints", [tmp_path / "train.pt"], [tmp_path / "val.pt"],
                                   tmp_path / "latent.pt", steps=300, batch_size=32, learning_rate=3e-3,
-                                  eval_every=300, target="latent", progress=False)
+                                  eval_every=300, target="latent", init=out, progress=False)
+    assert latent["init"] == str(out)
     assert latent["target"] == "latent" and latent["best_val_rmse"] < 0.5 * latent["val_spread"]
     parts = latent["history"][-1]["val_parts_rmse_spread"]  # per part: rmse, spread
     assert parts["constant"][1] == 0.0 and parts["place"][0] < 0.5 * parts["place"][1]
