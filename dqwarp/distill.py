@@ -366,6 +366,7 @@ class WarmupDistillation(Distillation):
         if self.encoder_steps and not self.encoder_frozen and self.act_steps > self.encoder_steps:
             self._freeze_encoder()
         labels = storage.privileged_actions
+        actions = labels.shape[-1]  # the label's layout: the action, the latent's estimated part, the phase
         if self.latent_weight > 0.0:  # the teacher's latent's estimated part after the action
             labels = torch.cat([labels, self.rollout_target], dim=-1)
         if self.phase_weight > 0.0:  # the teacher's phase as a last label column
@@ -388,8 +389,7 @@ class WarmupDistillation(Distillation):
                 student.reset(hidden_state=hidden)
             loss = 0.0
             for obs, label, done in steps:
-                width = label.shape[-1] - (1 if self.phase_weight > 0.0 else 0)
-                action_label = label[:, :width] if self.latent_weight <= 0.0 else label[:, :9]
+                action_label = label[:, :actions]
                 if self.phase_weight > 0.0:
                     phase = label[:, -1].long()
                     action, logits = self._raw_student.phase_forward(obs, phase)
@@ -399,7 +399,8 @@ class WarmupDistillation(Distillation):
                     step_loss = self.loss_fn(student(obs), action_label)
                 if self.latent_weight > 0.0:
                     estimate, self._raw_student.estimate = self._raw_student.estimate, None
-                    step_loss = step_loss + self.latent_weight * (estimate - label[:, 9:width]).square().mean()
+                    target = label[:, actions:actions + estimate.shape[-1]]
+                    step_loss = step_loss + self.latent_weight * (estimate - target).square().mean()
                 loss = loss + step_loss / length
                 total += float(step_loss.detach())
                 count += 1

@@ -197,15 +197,14 @@ def fit(student: str, data: list[str | Path], val: list[str | Path], out: str | 
         return r
 
     def errors(d):
-        """Per sample: the distance [m] (position) or the root mean squared error over the columns (latent)."""
-        r = residuals(d)
-        return r.norm(dim=-1) if target == "position" else r.square().mean(-1).sqrt()
+        """Per sample: the distance [m] of the predicted position."""
+        return residuals(d).norm(dim=-1)
 
     rms = target == "latent"
     spread = valid["target"] - (valid["target"].mean(0) if rms else centre)
     baseline = (spread.square().mean().sqrt() if rms else spread.norm(dim=-1).mean()).item()
     unit = "" if rms else " m"
-    near = valid["target"].norm(dim=-1) < NEAR_M
+    near = None if rms else valid["target"].norm(dim=-1) < NEAR_M  # the object's distance: a position's only
     history, best, best_state = [], float("inf"), None
     t0 = time.time()
     bar = tqdm(range(1, steps + 1), desc="encoder fit", disable=not progress)
@@ -258,7 +257,7 @@ def fit(student: str, data: list[str | Path], val: list[str | Path], out: str | 
         # position: the training mean's mean distance [m] and the best mean distance; latent: the validation
         # targets' spread and the best rmse (normalised units)
         "val_mean_predictor_m" if not rms else "val_spread": round(baseline, 4),
-        "val_near_samples": int(near.sum()),
+        **({} if rms else {"val_near_samples": int(near.sum())}),
         "best_val_mean_m" if not rms else "best_val_rmse": round(best, 4),
         "history": history,
         "wall_s": round(time.time() - t0, 1),

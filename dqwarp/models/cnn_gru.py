@@ -175,11 +175,7 @@ class CNNGRUStudent(ImageStudentModel):
         if masks is not None:
             raise NotImplementedError("a teacher head steps one step at a time (the replay's update), not padded "
                                       "trajectories")
-        action = self._head(self.get_latent(obs), obs)
-        if self.distribution is not None and stochastic_output:
-            self.distribution.update(action)
-            return self.distribution.sample()
-        return action if self.distribution is None else self.distribution.deterministic_output(action)
+        return self._output(self._head(self.get_latent(obs), obs), stochastic_output)
 
     @property
     def image_encoder(self) -> nn.Module:

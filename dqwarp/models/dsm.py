@@ -49,7 +49,13 @@ from rsl_rl.utils import unpad_trajectories
 from tensordict import TensorDict
 from torch import nn
 
-from dqwarp.models.teacher import PROPRIO_OWN_ACTIONS
+from dqwarp.models.teacher import (
+    OBJECT_POSE,
+    OBJECT_VELOCITY,
+    PLATFORM_POSITION,
+    PROPRIO_OWN_ACTIONS,
+    TEACHER_STATE_DIM,
+)
 from dqwarp.models.teacher import PROPRIO_STATE_DIM as PROPRIO_DIM
 
 __all__ = [
@@ -83,11 +89,15 @@ IMAGE_FEATURES = "image_features"
 output of :meth:`ImageStudentModel.encode_images`): the replay of a distillation with a frozen image encoder keeps
 those rather than the images (:class:`dqwarp.distill.WarmupDistillation`'s ``encoder_steps``)."""
 STATE_PARTS = {
-    "object_position": (0, 3), "object_quaternion": (3, 7), "object_velocity": (7, 13),
-    "platform_position": (13, 16), "base_velocity": (16, 19),
+    "object_position": (OBJECT_POSE.start, OBJECT_POSE.start + 3),
+    "object_quaternion": (OBJECT_POSE.start + 3, OBJECT_POSE.stop),
+    "object_velocity": (OBJECT_VELOCITY.start, OBJECT_VELOCITY.stop),
+    "platform_position": (PLATFORM_POSITION.start, PLATFORM_POSITION.stop),
+    "base_velocity": (PLATFORM_POSITION.stop, TEACHER_STATE_DIM - PROPRIO_DIM),
 }
 """Columns [start, stop) of the ``teacher`` group that a student does not observe, by part
-(``dqwarp.models.teacher``): what a :class:`TeacherHead` estimates of the teacher's state."""
+(``dqwarp.models.teacher``'s column constants; the base velocity, 16:19, sits between the platform and ``proprio``):
+what a :class:`TeacherHead` estimates of the teacher's state."""
 FRAME_ENCODERS = ("cnn", "keypoints")
 """The DSM's frame encoders: the paper's CNN (:class:`ConvEncoder`) and a spatial soft-argmax
 (:class:`KeypointEncoder`, an option)."""
@@ -237,6 +247,13 @@ class ImageStudentModel(MLPModel):
     def _finish(self, latent: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         """The action after the head: the head's (a subclass may add to it)."""
         return action
+
+    def _output(self, action: torch.Tensor, stochastic_output: bool) -> torch.Tensor:
+        """The head's action through the distribution: a sample when ``stochastic_output``, else the mean."""
+        if self.distribution is not None and stochastic_output:
+            self.distribution.update(action)
+            return self.distribution.sample()
+        return action if self.distribution is None else self.distribution.deterministic_output(action)
 
     def _head(self, latent: torch.Tensor, obs: TensorDict) -> torch.Tensor:
         """The head's action (B, 9) from the latent (B, L): :attr:`mlp`'s, or with a teacher head the teacher's
@@ -595,7 +612,7 @@ class TeacherHead(nn.Module):
 
     def __init__(self, teacher_cfg: dict, action_dim: int):
         super().__init__()
-        from dqwarp.models.teacher import TEACHER_STATE_DIM, TeacherModelConfig, make_head, teacher_latent_layout
+        from dqwarp.models.teacher import TeacherModelConfig, make_head, teacher_latent_layout
 
         cfg = TeacherModelConfig(**{k: v for k, v in teacher_cfg.items() if k != "class_name"})
         columns, latent_dim = teacher_latent_layout(cfg)
@@ -801,11 +818,7 @@ class DSMStudent(ImageStudentModel):
         if masks is not None:
             obs = unpad_trajectories(obs, masks)
         fusion = self.get_latent(obs)
-        action = self._finish(fusion, self._head(fusion, obs))
-        if self.distribution is not None and stochastic_output:
-            self.distribution.update(action)
-            return self.distribution.sample()
-        return action if self.distribution is None else self.distribution.deterministic_output(action)
+        return self._output(self._finish(fusion, self._head(fusion, obs)), stochastic_output)
 
     def _finish(self, latent: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         """The head's action plus the residual correction."""
